@@ -1,0 +1,112 @@
+"""The Python API: ``estimate`` and ``complete`` for scripts.
+
+    >>> from depthcli import estimate, complete
+    >>> depth_m = estimate(rgb)            # rgb: H x W x 3 uint8, RGB order
+    >>> dense_m = complete(sparse_m)       # sparse_m: H x W float32 metres, 0 = missing
+
+Inputs can be numpy arrays, PIL images, paths, or lists of these; a list returns a list.
+Outputs are ``H x W float32`` depth in metres, the size of the input.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import io
+from .errors import InputError
+from .inference import DepthPredictor, load_model
+from .transforms import check_rgb, check_sparse
+
+__all__ = ["estimate", "complete", "load_model", "DepthPredictor"]
+
+_CACHE: dict[tuple, DepthPredictor] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def _predictor(weights, device: str, precision: str) -> DepthPredictor:
+    key = (str(weights) if weights is not None else None, str(device), precision)
+    with _CACHE_LOCK:
+        if key not in _CACHE:
+            _CACHE[key] = load_model(weights, device=device, precision=precision)
+        return _CACHE[key]
+
+
+def _is_pil(item: Any) -> bool:
+    return type(item).__module__.startswith("PIL.") and hasattr(item, "mode")
+
+
+def as_rgb(item: Any, name: str = "<input>") -> np.ndarray:
+    """Array, PIL image or path -> validated ``H x W x 3 uint8`` RGB."""
+    if isinstance(item, (str, os.PathLike)):
+        return io.read_rgb(item)
+    if _is_pil(item):
+        return io.rgb_from_pil(item)
+    if isinstance(item, np.ndarray):
+        return check_rgb(item, name)
+    raise InputError(f"{name}: expected a numpy array, PIL image or path, got {type(item).__name__}")
+
+
+def as_sparse(item: Any, name: str = "<input>") -> np.ndarray:
+    """Array (metres), PIL 16-bit image (KITTI encoding), ``.png``/``.npy`` path -> ``H x W`` metres."""
+    if isinstance(item, (str, os.PathLike)):
+        path = Path(item)
+        return io.read_npy_depth(path) if path.suffix.lower() == ".npy" else io.read_kitti_depth(path)
+    if _is_pil(item):
+        if not item.mode.startswith("I"):
+            raise InputError(f"{name}: PIL image mode {item.mode!r} is not 16-bit depth (expected 'I;16')")
+        return check_sparse(np.asarray(item).astype(np.float32) / io.KITTI_DEPTH_SCALE, name)
+    if isinstance(item, np.ndarray):
+        return check_sparse(item, name)
+    raise InputError(f"{name}: expected a numpy array, PIL image or path, got {type(item).__name__}")
+
+
+def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "fp32"):
+    """Monocular metric depth from RGB: SG then DG.
+
+    Args:
+        inputs: ``H x W x 3 uint8`` RGB array (or float in [0, 1]), a PIL image, an image path,
+            or a list of these.
+        weights: manifest name or checkpoint path; None = the manifest's default.
+        device: ``auto``, ``cpu``, ``cuda`` or ``mps``.
+        batch_size: images of equal size run together in batches of this many.
+        precision: ``fp32`` (default), ``bf16``, ``fp16`` (GPU) or ``auto``.
+
+    Returns:
+        ``H x W float32`` metres in (0, max_depth_m] (a list for a list input).
+
+    Raises:
+        InputError: an input is unreadable or has the wrong shape / values.
+        WeightsError: the weights are missing or fail verification.
+    """
+    single = not isinstance(inputs, (list, tuple))
+    items = [inputs] if single else list(inputs)
+    arrays = [as_rgb(item, f"input {i}") for i, item in enumerate(items)]
+    out = _predictor(weights, device, precision).estimate(arrays, batch_size)
+    return out[0] if single else out
+
+
+def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "fp32"):
+    """Dense depth from sparse LiDAR depth: DG alone (no RGB needed).
+
+    Args:
+        inputs: ``H x W float32`` metres with 0 = no measurement, a 16-bit PIL image or a
+            KITTI depth PNG / ``.npy`` path (value / 256 = metres), or a list of these.
+        weights, device, batch_size, precision: as for :func:`estimate`.
+
+    Returns:
+        ``H x W float32`` metres in (0, max_depth_m] (a list for a list input).
+
+    Raises:
+        InputError: NaN / inf / negative values, wrong shape, 8-bit or colour "depth" files.
+        WeightsError: the weights are missing or fail verification.
+    """
+    single = not isinstance(inputs, (list, tuple))
+    items = [inputs] if single else list(inputs)
+    arrays = [as_sparse(item, f"input {i}") for i, item in enumerate(items)]
+    out = _predictor(weights, device, precision).complete(arrays, batch_size)
+    return out[0] if single else out

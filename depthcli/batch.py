@@ -1,0 +1,315 @@
+"""Folder processing for the CLI: find inputs, plan outputs, run them through the model.
+
+Kept free of click and rich so it can be tested and reused; the CLI passes callbacks for
+progress. Reading (decode) and writing (encode) run in worker threads and overlap the model.
+
+Guarantees:
+
+* every output is written atomically (see :func:`depthcli.io.atomic_write`), never over an
+  existing file unless ``overwrite`` is set;
+* a bad input is reported by name and the rest of the batch goes on;
+* two inputs that would map to the same output file are detected before any work starts.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import threading
+from collections import OrderedDict, deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+
+from . import io
+from .errors import DepthmtError, InputError
+
+FORMATS = ("png16", "npy", "color")
+_GLOB_CHARS = set("*?[")
+
+
+class UsageError(DepthmtError):
+    """The command line cannot be acted on (missing input, unusable output folder, collisions)."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One input file and where its outputs go (``rel``: path relative to the output folder)."""
+
+    src: Path
+    rel: Path
+
+
+@dataclass
+class Plan:
+    jobs: list[Job]
+    outputs: dict[Path, dict[str, Path]]  # src -> {format: output path}
+    ignored: int  # non-image files passed over in folders
+
+
+@dataclass
+class Report:
+    written: list[Path] = field(default_factory=list)
+    skipped: list[Path] = field(default_factory=list)
+    failed: list[tuple[Path, str]] = field(default_factory=list)
+    ignored: int = 0
+
+
+# ----------------------------------------------------------------------------- discovery
+
+
+def _walk(folder: Path, recursive: bool, exclude: set[Path]) -> Iterable[Path]:
+    """Files under ``folder`` in sorted order; follows symlinks but never loops."""
+    seen: set[tuple[int, int]] = set()
+    stack = [folder]
+    while stack:
+        current = stack.pop()
+        try:
+            stat = current.stat()
+        except OSError:
+            continue
+        key = (stat.st_dev, stat.st_ino)
+        if key in seen:  # a symlink loop, or the same folder reached twice
+            continue
+        seen.add(key)
+        try:
+            entries = sorted(os.scandir(current), key=lambda e: e.name)
+        except OSError:
+            continue
+        subdirs = []
+        for entry in entries:
+            if entry.name.startswith("."):
+                continue  # hidden files, including our own temporary files
+            path = Path(entry.path)
+            try:
+                is_dir = entry.is_dir()
+            except OSError:
+                continue
+            if is_dir:
+                if recursive and path.resolve() not in exclude:
+                    subdirs.append(path)
+            else:
+                yield path
+        stack.extend(reversed(subdirs))
+
+
+def discover(inputs: Sequence[str], extensions: Sequence[str], recursive: bool,
+             exclude: Path | None = None) -> tuple[list[Job], int]:
+    """Expand INPUT arguments (files, folders, globs) into jobs.
+
+    A folder's files keep their path relative to that folder; a file or glob match keeps its
+    name. Files in folders without one of ``extensions`` are passed over and counted.
+
+    Returns:
+        ``(jobs, ignored)``.
+
+    Raises:
+        UsageError: an input matches nothing.
+    """
+    excluded = {exclude.resolve()} if exclude is not None else set()
+    jobs: list[Job] = []
+    ignored = 0
+    for raw in inputs:
+        path = Path(raw).expanduser()
+        if path.is_dir():
+            root = path
+            for file in _walk(root, recursive, excluded):
+                if file.suffix.lower() in extensions:
+                    jobs.append(Job(file, file.relative_to(root)))
+                else:
+                    ignored += 1
+        elif path.exists():
+            jobs.append(Job(path, Path(path.name)))
+        elif _GLOB_CHARS & set(raw):
+            matches = sorted(glob.glob(os.path.expanduser(raw), recursive=recursive))
+            files = [Path(m) for m in matches if Path(m).is_file()]
+            if not files:
+                raise UsageError(f"{raw}: the pattern matches no files")
+            jobs.extend(Job(f, Path(f.name)) for f in files)
+        else:
+            raise UsageError(f"{raw}: no such file or folder")
+    return jobs, ignored
+
+
+def output_paths(rel: Path, out_dir: Path, formats: Sequence[str]) -> dict[str, Path]:
+    """Output file of each format for an input at ``rel``: ``.png``, ``.npy``, ``_color.png``."""
+    base = out_dir / rel
+    paths = {}
+    for fmt in formats:
+        if fmt == "png16":
+            paths[fmt] = base.with_suffix(".png")
+        elif fmt == "npy":
+            paths[fmt] = base.with_suffix(".npy")
+        elif fmt == "color":
+            paths[fmt] = base.with_name(base.stem + "_color.png")
+        else:
+            raise UsageError(f"unknown output format '{fmt}'; use one of {', '.join(FORMATS)}")
+    return paths
+
+
+def check_output_dir(out_dir: Path) -> None:
+    """Create ``out_dir`` if needed and check that files can be created in it."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"{out_dir}: output path exists and is not a folder; pass -o with a folder")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{out_dir}: cannot create the output folder ({exc.strerror or exc})") from None
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise UsageError(f"{out_dir}: output folder is not writable; choose another with -o")
+
+
+def plan(inputs: Sequence[str], extensions: Sequence[str], out_dir: Path, formats: Sequence[str],
+         recursive: bool) -> Plan:
+    """Discover inputs and map each to its outputs; refuse collisions before any work starts."""
+    jobs, ignored = discover(inputs, extensions, recursive, exclude=out_dir)
+    outputs: dict[Path, dict[str, Path]] = {}
+    owner: dict[Path, Path] = {}
+    input_files = {job.src.resolve() for job in jobs}
+    unique: list[Job] = []
+    for job in jobs:
+        if job.src in outputs:
+            continue  # the same file named twice (e.g. a folder and a glob)
+        paths = output_paths(job.rel, out_dir, formats)
+        for out in paths.values():
+            key = out.resolve()
+            if key in owner:
+                raise UsageError(
+                    f"{job.src} and {owner[key]} would both be written to {out}; "
+                    "run them separately or give them different -o folders"
+                )
+            if key in input_files:
+                raise UsageError(f"{out} would overwrite the input {out}; choose another -o folder")
+            owner[key] = job.src
+        outputs[job.src] = paths
+        unique.append(job)
+    return Plan(unique, outputs, ignored)
+
+
+# ----------------------------------------------------------------------------- running
+
+
+Encoder = Callable[[np.ndarray], bytes]
+
+
+def make_encoders(formats: Sequence[str], max_depth_m: float, png_compression: int) -> dict[str, Encoder]:
+    table: dict[str, Encoder] = {
+        "png16": lambda d: io.encode_kitti_depth(d, png_compression),
+        "npy": io.encode_npy,
+        "color": lambda d: io.encode_rgb_png(io.colorize_depth(d, max_depth_m), png_compression),
+    }
+    return {fmt: table[fmt] for fmt in formats}
+
+
+def run(
+    plan: Plan,
+    read: Callable[[Path], np.ndarray],
+    predict: Callable[[list[np.ndarray]], list[np.ndarray]],
+    encoders: dict[str, Encoder],
+    batch_size: int,
+    overwrite: bool = False,
+    on_done: Callable[[Path, str], None] | None = None,
+    workers: int | None = None,
+) -> Report:
+    """Process every job: decode (threads) -> batches of equal size -> model -> encode (threads).
+
+    Args:
+        read: file -> validated array; raises :class:`InputError` for bad files.
+        predict: list of equal-size arrays -> list of ``H x W`` metre maps.
+        on_done: called once per input with its status (``written|skipped|failed``).
+    """
+    report = Report(ignored=plan.ignored)
+    lock = threading.Lock()
+
+    def done(src: Path, status: str, message: str = "") -> None:
+        with lock:
+            if status == "written":
+                report.written.append(src)
+            elif status == "skipped":
+                report.skipped.append(src)
+            else:
+                report.failed.append((src, message))
+        if on_done:
+            on_done(src, status)
+
+    todo: list[Job] = []
+    for job in plan.jobs:
+        outs = plan.outputs[job.src]
+        if not overwrite and all(p.exists() for p in outs.values()):
+            done(job.src, "skipped")
+        else:
+            todo.append(job)
+    if not todo:
+        return report
+
+    workers = workers or max(2, min(4, os.cpu_count() or 2))
+    lookahead = max(2 * batch_size, 8)
+
+    def load(job: Job):
+        try:
+            return read(job.src), None
+        except InputError as exc:
+            return None, str(exc)
+        except MemoryError:
+            return None, f"{job.src}: not enough memory to decode this image"
+
+    def write(job: Job, depth_m: np.ndarray) -> None:
+        try:
+            wrote_any = False
+            for fmt, encode in encoders.items():
+                out = plan.outputs[job.src][fmt]
+                if out.exists() and not overwrite:
+                    continue
+                out.parent.mkdir(parents=True, exist_ok=True)
+                wrote_any |= io.atomic_write(out, encode(depth_m), overwrite)
+            done(job.src, "written" if wrote_any else "skipped")
+        except OSError as exc:
+            done(job.src, "failed", f"{job.src}: cannot write output ({exc.strerror or exc})")
+
+    with ThreadPoolExecutor(workers, thread_name_prefix="depthmt-io") as pool:
+        pending_reads: deque[tuple[Job, Future]] = deque()
+        writes: list[Future] = []
+        buckets: OrderedDict[tuple, list[tuple[Job, np.ndarray]]] = OrderedDict()
+        queue = iter(todo)
+
+        def flush(key) -> None:
+            batch = buckets.pop(key)
+            try:
+                outs = predict([array for _, array in batch])
+            except (RuntimeError, MemoryError) as exc:  # e.g. out of memory on a huge image
+                for job, _ in batch:
+                    done(job.src, "failed", f"{job.src}: the model failed on this image ({str(exc).splitlines()[0][:160]})")
+                return
+            for (job, _), depth_m in zip(batch, outs):
+                writes.append(pool.submit(write, job, depth_m))
+
+        def refill() -> None:
+            while len(pending_reads) < lookahead:
+                job = next(queue, None)
+                if job is None:
+                    return
+                pending_reads.append((job, pool.submit(load, job)))
+
+        refill()
+        while pending_reads:
+            job, future = pending_reads.popleft()
+            refill()
+            array, error = future.result()
+            if error is not None:
+                done(job.src, "failed", error)
+                continue
+            key = array.shape
+            buckets.setdefault(key, []).append((job, array))
+            if len(buckets[key]) >= batch_size:
+                flush(key)
+            # keep memory bounded when sizes vary a lot: flush the oldest partial batch
+            if sum(len(b) for b in buckets.values()) > lookahead:
+                flush(next(iter(buckets)))
+        for key in list(buckets):
+            flush(key)
+        for future in writes:
+            future.result()
+    return report

@@ -1,0 +1,48 @@
+"""Shared CLI plumbing: the stderr console and turning expected errors into one line + exit code."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from typing import NoReturn
+
+import click
+from rich.console import Console
+from rich.text import Text
+
+from ..errors import DepthmtError, InputError, WeightsError
+
+EXIT_OK, EXIT_SOME_FAILED, EXIT_USAGE, EXIT_WEIGHTS = 0, 1, 2, 3
+
+console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+def error_line(message: str) -> None:
+    """Print one ``error: ...`` line on stderr (message printed verbatim, no markup)."""
+    console.print(Text.assemble(("error: ", "bold red"), message))
+
+
+def fail(message: str, code: int) -> NoReturn:
+    error_line(message)
+    sys.exit(code)
+
+
+def handle_errors(fn):
+    """Run a command body, mapping the package's expected errors to one line and an exit code."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        from ..batch import UsageError
+
+        try:
+            return fn(*args, **kwargs)
+        except WeightsError as exc:
+            fail(str(exc), EXIT_WEIGHTS)
+        except (UsageError, InputError) as exc:
+            fail(str(exc), EXIT_USAGE)
+        except DepthmtError as exc:
+            fail(str(exc), EXIT_USAGE)
+        except KeyboardInterrupt:
+            fail("interrupted; outputs written so far are complete, rerun to continue", 130)
+
+    return wrapper

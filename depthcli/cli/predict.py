@@ -1,0 +1,133 @@
+"""``depthmt estimate`` and ``depthmt complete``: folders of files in, depth maps out."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+import click
+from rich.text import Text
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from .common import EXIT_OK, EXIT_SOME_FAILED, console, error_line, handle_errors
+
+DEFAULT_OUTPUT = "depthmt-out"
+
+
+def _options(fn):
+    options = [
+        click.argument("inputs", nargs=-1, required=True, metavar="INPUT..."),
+        click.option("-o", "--output", type=click.Path(path_type=Path), default=DEFAULT_OUTPUT, show_default=True,
+                     help="Output folder; each input folder's structure is mirrored inside it."),
+        click.option("--format", "formats", type=click.Choice(["png16", "npy", "color"]), multiple=True,
+                     help="Output format, repeatable: png16 (KITTI 16-bit PNG, default), npy (float32 metres), "
+                          "color (visualisation PNG)."),
+        click.option("-r", "--recursive", is_flag=True, help="Descend into sub-folders (and let ** globs recurse)."),
+        click.option("--weights", default=None, metavar="NAME|PATH", help="Manifest name or checkpoint path [default: the manifest's default]."),
+        click.option("--device", default="auto", show_default=True, metavar="auto|cpu|cuda|mps", help="Where the model runs."),
+        click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="fp32", show_default=True,
+                     help="Compute precision; auto = bf16 where the hardware has it natively."),
+        click.option("-b", "--batch-size", type=click.IntRange(min=1), default=4, show_default=True,
+                     help="Images of equal size run through the model together."),
+        click.option("--overwrite", is_flag=True, help="Replace existing outputs (default: skip them, so reruns resume)."),
+        click.option("--png-compression", type=click.IntRange(0, 9), default=1, show_default=True,
+                     help="zlib level of written PNGs (0 = fastest, 9 = smallest)."),
+        click.option("-q", "--quiet", is_flag=True, help="No progress bar or summary; errors are still printed."),
+    ]
+    for option in reversed(options):
+        fn = option(fn)
+    return fn
+
+
+def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
+         overwrite, png_compression, quiet) -> int:
+    from .. import batch, io
+    from ..api import as_rgb, as_sparse
+
+    formats = list(dict.fromkeys(formats or ("png16",)))
+    extensions = io.RGB_EXTENSIONS if task == "estimate" else io.DEPTH_EXTENSIONS
+    the_plan = batch.plan(inputs, extensions, output, formats, recursive)
+    if not the_plan.jobs:
+        raise batch.UsageError(
+            f"no input files found in {' '.join(inputs)} (looked for {', '.join(extensions)}"
+            f"{'' if recursive else '; use -r to search sub-folders'})"
+        )
+    batch.check_output_dir(output)
+
+    pending = [j for j in the_plan.jobs if overwrite or not all(p.exists() for p in the_plan.outputs[j.src].values())]
+    predictor = None
+    if pending:  # load (and verify) the weights only when there is work to do
+        from ..inference import load_model
+
+        predictor = load_model(weights, device=device, precision=precision)
+        if task == "complete" and not predictor.can_complete:
+            raise batch.UsageError("these weights are a single-network model; they cannot complete depth")
+
+    if task == "estimate":
+        read = as_rgb
+        predict = (lambda arrays: predictor.estimate(arrays, batch_size)) if predictor else None
+    else:
+        read = as_sparse
+        predict = (lambda arrays: predictor.complete(arrays, batch_size)) if predictor else None
+
+    max_depth_m = predictor.config.max_depth_m if predictor else 80.0
+    encoders = batch.make_encoders(formats, max_depth_m, png_compression)
+
+    # format warnings (e.g. an 8-bit depth map stored as 16-bit) go to the console, one line each
+    warnings.simplefilter("always", io.DepthFormatWarning)
+    warnings.showwarning = lambda message, *args, **kwargs: console.print(
+        Text.assemble(("warning: ", "yellow"), str(message)))
+
+    start = time.perf_counter()
+    progress = Progress(
+        TextColumn(f"[bold]{task}[/]"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), console=console, disable=quiet,
+        transient=False,
+    )
+    with progress:
+        bar = progress.add_task(task, total=len(the_plan.jobs), rate="")
+        processed = [0]
+
+        def on_done(src: Path, status: str) -> None:
+            if status != "skipped":
+                processed[0] += 1
+            elapsed = time.perf_counter() - start
+            rate = f"{processed[0] / elapsed:.1f} img/s" if processed[0] and elapsed > 0 else ""
+            progress.update(bar, advance=1, rate=rate)
+
+        report = batch.run(the_plan, read, predict, encoders, batch_size, overwrite, on_done)
+
+    for src, message in report.failed:
+        error_line(message if str(src) in message else f"{src}: {message}")
+    if not quiet:
+        elapsed = time.perf_counter() - start
+        parts = [f"{len(report.written)} written", f"{len(report.skipped)} skipped (outputs exist; --overwrite to redo)"
+                 if report.skipped else "0 skipped", f"{len(report.failed)} failed"]
+        if report.ignored:
+            parts.append(f"{report.ignored} non-image files passed over")
+        console.print(f"{task}: " + ", ".join(parts) + f" in {elapsed:.1f} s -> {output}", markup=False)
+    return EXIT_SOME_FAILED if report.failed else EXIT_OK
+
+
+@click.command("estimate")
+@_options
+@handle_errors
+def estimate_cmd(**kwargs) -> None:
+    """Estimate metric depth from RGB images (PNG, JPEG, BMP, TIFF).
+
+    INPUT is a file, a folder or a glob. Writes KITTI 16-bit depth PNGs (metres * 256) by
+    default, under --output, mirroring each input folder's structure.
+    """
+    raise SystemExit(_run("estimate", **kwargs))
+
+
+@click.command("complete")
+@_options
+@handle_errors
+def complete_cmd(**kwargs) -> None:
+    """Complete sparse LiDAR depth (KITTI 16-bit PNGs, value / 256 = metres, 0 = none).
+
+    INPUT is a file, a folder or a glob of velodyne_raw-style PNGs; no RGB is needed.
+    """
+    raise SystemExit(_run("complete", **kwargs))

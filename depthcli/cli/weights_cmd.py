@@ -1,0 +1,102 @@
+"""``depthmt weights list|verify|trust``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.table import Table
+
+from .common import EXIT_OK, EXIT_SOME_FAILED, console, error_line, handle_errors
+
+
+def _size(n: int | None) -> str:
+    return "-" if n is None else f"{n / 1e6:.1f} MB"
+
+
+def _metrics(metrics: dict) -> str:
+    parts = []
+    for task, values in metrics.items():
+        if isinstance(values, dict):
+            shown = ", ".join(f"{k} {v:.3g}" if isinstance(v, (int, float)) else f"{k} {v}" for k, v in list(values.items())[:4])
+            parts.append(f"{task}: {shown}")
+    return "; ".join(parts) or "-"
+
+
+@click.group("weights")
+def weights_group() -> None:
+    """Weights registered in weights_manifest.json (and $DEPTHMT_HOME/weights_manifest.json)."""
+
+
+@weights_group.command("list")
+@handle_errors
+def list_cmd() -> None:
+    """Name, size, whether the file is present (and where), and measured metrics."""
+    from ..weights import Manifest, home_dir, locate
+
+    manifest = Manifest.load()
+    table = Table(title=f"depthmt weights (home: {home_dir()})", title_justify="left")
+    for column in ("name", "size", "status", "trained on", "metrics"):
+        table.add_column(column, overflow="fold")
+    for name, entry in manifest.entries.items():
+        label = f"{name} (default)" if name == manifest.default else name
+        if entry.file is None:
+            status = "architecture only"
+        else:
+            where = locate(entry)
+            status = f"present: {where}" if where else ("downloadable" if entry.urls else "missing")
+        table.add_row(label, _size(entry.size), status, entry.trained_on, _metrics(entry.metrics))
+    Console(width=160 if not sys.stdout.isatty() else None).print(table)
+    if manifest.default is None:
+        console.print("no default weights are registered yet; train with `depthmt train`", markup=False)
+
+
+@weights_group.command("verify")
+@click.argument("names", nargs=-1)
+@handle_errors
+def verify_cmd(names) -> None:
+    """Check present weights files (all, or NAMES) against their manifest sha256."""
+    from ..errors import WeightsError
+    from ..weights import Manifest, locate, verify_file
+
+    manifest = Manifest.load()
+    unknown = [n for n in names if n not in manifest.entries]
+    if unknown:
+        raise WeightsError(f"unknown weights: {', '.join(unknown)} (known: {', '.join(manifest.entries)})")
+    bad = 0
+    for name in names or list(manifest.entries):
+        entry = manifest.entries[name]
+        if entry.file is None:
+            click.echo(f"{name}: architecture only, nothing to verify")
+            continue
+        where = locate(entry)
+        if where is None:
+            click.echo(f"{name}: not present ({entry.file})")
+            bad += bool(names)
+            continue
+        try:
+            verify_file(where, entry.sha256, entry.size)
+            click.echo(f"{name}: OK  {where}  sha256 {entry.sha256}")
+        except WeightsError as exc:
+            error_line(f"{name}: {exc}")
+            bad += 1
+    raise SystemExit(EXIT_SOME_FAILED if bad else EXIT_OK)
+
+
+@weights_group.command("trust")
+@click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@handle_errors
+def trust_cmd(path: Path) -> None:
+    """Record PATH's sha256 in PATH.sha256 so it can be used with --weights PATH.
+
+    The file is first read safely (tensors and plain data only, nothing executed) to check
+    that it is a depthmt checkpoint.
+    """
+    from ..weights import read_checkpoint, sha256_file, write_sidecar
+
+    read_checkpoint(path, None)
+    digest = sha256_file(path)
+    write_sidecar(path, digest)
+    click.echo(f"{path}: sha256 {digest} recorded in {path.name}.sha256")

@@ -1,0 +1,83 @@
+"""Model configuration: a frozen dataclass that fully describes SG, DG and the discriminators.
+
+The same code builds a tiny network for tests, the small default and the paper-size model;
+only these numbers change. Configs are saved as plain JSON dicts inside checkpoints and
+manifest entries, so inference rebuilds the exact model from them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+#: KITTI evaluation caps depth at 80 m; the networks' output range is (min_depth_m, max_depth_m].
+DEFAULT_MAX_DEPTH_M = 80.0
+DEFAULT_MIN_DEPTH_M = 1e-3
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Width and depth of the sparse generator (SG), dense generator (DG) and discriminators.
+
+    Attributes:
+        base_width: channels of the first encoder layer; layer i has
+            ``min(base_width * 2**i, max_width)`` channels.
+        max_width: cap on the channel count of any level.
+        num_levels: number of stride-2 encoder levels; the network stride is ``2**num_levels``.
+        disc_width: channels of the discriminators' first layer.
+        disc_layers: number of stride-2 layers in each discriminator.
+        max_depth_m: upper bound of every depth output, in metres.
+        min_depth_m: lower bound of the dense outputs, in metres (outputs are > 0).
+        arch: ``"full"`` (SG -> DG, the paper's model) or ``"single"`` (the paper's SN
+            ablation: one SG-shaped network that regresses dense depth from RGB).
+    """
+
+    base_width: int = 16
+    max_width: int = 128
+    num_levels: int = 5
+    disc_width: int = 32
+    disc_layers: int = 4
+    max_depth_m: float = DEFAULT_MAX_DEPTH_M
+    min_depth_m: float = DEFAULT_MIN_DEPTH_M
+    arch: str = "full"
+
+    def __post_init__(self) -> None:
+        if self.base_width < 1 or self.max_width < self.base_width:
+            raise ValueError(f"base_width={self.base_width} / max_width={self.max_width} are invalid")
+        if not 1 <= self.num_levels <= 8:
+            raise ValueError(f"num_levels must be in 1..8, got {self.num_levels}")
+        if not 0 < self.min_depth_m < self.max_depth_m:
+            raise ValueError("need 0 < min_depth_m < max_depth_m")
+        if self.arch not in ("full", "single"):
+            raise ValueError(f"arch must be 'full' or 'single', got {self.arch!r}")
+
+    @property
+    def stride(self) -> int:
+        """Input height and width are padded to a multiple of this."""
+        return 2**self.num_levels
+
+    def widths(self) -> list[int]:
+        """Channel count of encoder layers 0..num_levels-1 (layer i works at 1/2**(i+1) scale)."""
+        return [min(self.base_width * 2**i, self.max_width) for i in range(self.num_levels)]
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ModelConfig":
+        """Build from a dict, refusing unknown keys (a typo must not be silently ignored)."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown model config keys: {', '.join(unknown)}")
+        return cls(**data)
+
+
+#: Named configurations. ``tiny`` exists for tests; ``small`` is the shipped default's size;
+#: ``paper`` follows the widths of the paper's pix2pix-style generators.
+PRESETS: dict[str, ModelConfig] = {
+    "tiny": ModelConfig(base_width=4, max_width=16, num_levels=3, disc_width=4, disc_layers=2),
+    "small": ModelConfig(base_width=16, max_width=128, num_levels=5, disc_width=32, disc_layers=4),
+    "paper": ModelConfig(base_width=64, max_width=512, num_levels=5, disc_width=64, disc_layers=4),
+}

@@ -1,0 +1,170 @@
+"""The inference wrapper: owns device, precision, batching and padding to the network stride.
+
+The model stays a pure ``nn.Module``; this module prepares it for fast inference once at load
+(BatchNorm folded into the convolutions, channels_last memory layout, the chosen precision)
+and runs it under ``torch.inference_mode``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import defaultdict
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from .config import ModelConfig
+from .errors import DepthmtError
+from .models import ConvBNAct, DepthModel
+from .transforms import crop_to, depth_to_tensor, pad_to_stride, rgb_to_tensor, tensor_to_depth
+from .weights import ProgressFn, ResolvedWeights, load_resolved
+
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def pick_device(device: str | torch.device | None = "auto") -> torch.device:
+    """``auto`` -> CUDA if available, else Apple MPS, else CPU. Refuses unavailable devices."""
+    name = str(device or "auto")
+    if name == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
+            return torch.device("mps")
+        return torch.device("cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise DepthmtError(f"device '{name}' requested but CUDA is not available here; use --device cpu")
+    if name == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise DepthmtError("device 'mps' requested but Apple MPS is not available here; use --device cpu")
+    try:
+        return torch.device(name)
+    except RuntimeError:
+        raise DepthmtError(f"unknown device '{name}'; use auto, cpu, cuda, cuda:N or mps") from None
+
+
+def cpu_has_native_bf16() -> bool:
+    """True when the CPU has bf16 matrix instructions (AVX512-BF16 or AMX-BF16)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return " avx512_bf16" in flags or " amx_bf16" in flags
+
+
+def pick_precision(precision: str, device: torch.device) -> torch.dtype:
+    """Resolve ``auto|fp32|bf16|fp16`` for a device. fp16 is refused on CPU."""
+    if precision not in PRECISIONS:
+        raise DepthmtError(f"unknown precision '{precision}'; use one of {', '.join(PRECISIONS)}")
+    if precision == "fp16" and device.type == "cpu":
+        raise DepthmtError("fp16 is not supported on CPU (slow and inaccurate there); use --precision bf16 or fp32")
+    if precision == "auto":
+        if device.type == "cuda":
+            return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float32
+        if device.type == "cpu" and cpu_has_native_bf16():
+            return torch.bfloat16
+        return torch.float32
+    return _DTYPES[precision]
+
+
+def fold_batchnorm(model: nn.Module) -> nn.Module:
+    """Fold every eval-mode BatchNorm of a :class:`ConvBNAct` into its convolution (in place)."""
+    for module in model.modules():
+        if isinstance(module, ConvBNAct) and isinstance(module[1], nn.BatchNorm2d):
+            module[0] = torch.nn.utils.fusion.fuse_conv_bn_eval(module[0], module[1])
+            module[1] = nn.Identity()
+    return model
+
+
+class DepthPredictor:
+    """A loaded model ready for numpy in, numpy out.
+
+    Args:
+        model: a :class:`DepthModel` (its weights are not modified; a prepared copy is kept).
+        device: ``auto``, ``cpu``, ``cuda[:N]`` or ``mps``.
+        precision: ``auto`` (bf16 where the hardware has it natively, else fp32), ``fp32``,
+            ``bf16`` or ``fp16`` (GPU only).
+    """
+
+    def __init__(self, model: DepthModel, device: str | torch.device = "auto", precision: str = "fp32",
+                 source: ResolvedWeights | None = None):
+        self.device = pick_device(device)
+        self.dtype = pick_precision(precision, self.device)
+        self.config: ModelConfig = model.config
+        self.source = source
+        prepared = fold_batchnorm(_copy_eval(model))
+        self.model = prepared.to(self.device, dtype=self.dtype, memory_format=torch.channels_last)
+
+    @property
+    def can_complete(self) -> bool:
+        return self.model.can_complete
+
+    def _run(self, fn, batch: torch.Tensor, pad_mode: str) -> list[np.ndarray]:
+        padded, size = pad_to_stride(batch, self.config.stride, pad_mode)
+        padded = padded.to(self.device, dtype=self.dtype, non_blocking=True)
+        padded = padded.contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            out = crop_to(fn(padded), size)
+        return tensor_to_depth(out)
+
+    def _batched(self, items: Sequence[np.ndarray], batch_size: int, to_tensor, fn, pad_mode: str) -> list[np.ndarray]:
+        if batch_size < 1:
+            raise DepthmtError(f"batch_size must be >= 1, got {batch_size}")
+        by_size: dict[tuple[int, int], list[int]] = defaultdict(list)
+        for index, item in enumerate(items):
+            by_size[item.shape[:2]].append(index)
+        results: list[np.ndarray | None] = [None] * len(items)
+        for indices in by_size.values():
+            for start in range(0, len(indices), batch_size):
+                chunk = indices[start : start + batch_size]
+                outs = self._run(fn, to_tensor([items[i] for i in chunk]), pad_mode)
+                for i, out in zip(chunk, outs):
+                    results[i] = out
+        return results  # type: ignore[return-value]
+
+    def estimate(self, rgbs: Sequence[np.ndarray], batch_size: int = 4) -> list[np.ndarray]:
+        """Monocular depth. ``rgbs``: validated ``H x W x 3 uint8`` RGB arrays (sizes may differ).
+
+        Returns:
+            One ``H x W float32`` metre map per input, each in (0, max_depth_m].
+        """
+        return self._batched(rgbs, batch_size, rgb_to_tensor, self.model.estimate, "replicate")
+
+    def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4) -> list[np.ndarray]:
+        """Depth completion. ``sparses``: validated ``H x W float32`` metres, 0 = no measurement."""
+        if not self.can_complete:
+            raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
+        return self._batched(sparses, batch_size, depth_to_tensor, self.model.complete, "zeros")
+
+
+def _copy_eval(model: DepthModel) -> DepthModel:
+    copy = DepthModel(model.config)
+    copy.load_state_dict(model.state_dict())
+    return copy.eval()
+
+
+def build_model(config: ModelConfig, state: dict, where: str = "checkpoint") -> DepthModel:
+    """Rebuild a :class:`DepthModel` from a config and a state dict (strict: every key must match)."""
+    model = DepthModel(config)
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else "mismatch"
+        raise DepthmtError(f"{where}: weights do not match their config ({first})") from None
+    return model.eval()
+
+
+def load_model(weights: str | os.PathLike | None = None, device: str = "auto", precision: str = "fp32",
+               progress: ProgressFn | None = None) -> DepthPredictor:
+    """Resolve and verify weights (manifest name, path or the default), and load them.
+
+    Returns:
+        A :class:`DepthPredictor` with ``estimate`` and ``complete``.
+
+    Raises:
+        WeightsError: the weights are missing, fail their sha256, or are unsafe.
+    """
+    config, state, resolved = load_resolved(weights, progress=progress)
+    return DepthPredictor(build_model(config, state, str(resolved.path)), device, precision, resolved)

@@ -1,0 +1,343 @@
+"""Disk <-> numpy. The only module that touches OpenCV and Pillow.
+
+Conventions (see the README's "Formats" section):
+
+* RGB images are ``H x W x 3 uint8`` in **RGB** order (not OpenCV's BGR).
+* Depth maps are ``H x W float32`` in **metres**; ``0`` means "no measurement / invalid".
+* KITTI depth PNGs are single-channel uint16, ``metres = value / 256``, 0 = invalid.
+* Virtual KITTI depth PNGs are single-channel uint16 centimetres, 65535 = sky / no hit.
+
+Every writer is atomic: bytes go to a temporary file in the target folder which is then
+renamed into place, so a killed process never leaves a partial output, and an existing
+file is only replaced when the caller asks for it.
+"""
+
+from __future__ import annotations
+
+import io as _io
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+cv2.setNumThreads(1)  # decoding runs in our own worker threads; nested pools only contend
+try:  # keep libpng/libjpeg chatter off the user's terminal; we report errors ourselves
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+except AttributeError:  # pragma: no cover - very old OpenCV builds
+    pass
+
+KITTI_DEPTH_SCALE = 256.0  #: KITTI depth PNG value per metre
+VKITTI_DEPTH_SCALE = 100.0  #: Virtual KITTI depth PNG value per metre (centimetres)
+VKITTI_SKY = 65535  #: Virtual KITTI "sky / no hit" value
+UINT16_MAX = 65535
+KITTI_MAX_DEPTH_M = UINT16_MAX / KITTI_DEPTH_SCALE  #: 255.996 m, the largest encodable depth
+
+RGB_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+DEPTH_EXTENSIONS = (".png",)
+
+#: zlib level for depth PNGs. 1 is about twice as fast as OpenCV's default 3 for a few
+#: per cent larger files, and the output is the same valid KITTI PNG.
+DEFAULT_PNG_COMPRESSION = 1
+
+
+class DepthFormatWarning(UserWarning):
+    """A depth file is readable but looks wrong (e.g. an 8-bit map stored as 16-bit)."""
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def _read_bytes(path: Path) -> bytes:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, expected an image file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if not data:
+        raise InputError(f"{path}: empty file (0 bytes); re-export or re-download it")
+    return data
+
+
+def _check_complete(path: Path, data: bytes) -> None:
+    """Refuse truncated PNG/JPEG files that decoders would otherwise half-decode silently."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        if b"IEND" not in data[-64:]:
+            raise InputError(f"{path}: truncated PNG (no IEND chunk); the file was cut short, re-copy it")
+    elif data[:3] == b"\xff\xd8\xff":
+        if b"\xff\xd9" not in data[-4096:]:
+            raise InputError(f"{path}: truncated JPEG (no end-of-image marker); the file was cut short, re-copy it")
+
+
+def _decode(path: Path, data: bytes, flags: int) -> np.ndarray:
+    _check_complete(path, data)
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
+    if image is None or image.size == 0:
+        raise InputError(f"{path}: not a readable image (corrupt, or not PNG/JPEG/BMP/TIFF)")
+    return image
+
+
+def read_image_file(path: str | os.PathLike) -> np.ndarray:
+    """Decode any image file without conversion (OpenCV channel order, original bit depth)."""
+    path = Path(path)
+    return _decode(path, _read_bytes(path), cv2.IMREAD_UNCHANGED)
+
+
+def _to_uint8(image: np.ndarray) -> np.ndarray:
+    if image.dtype == np.uint8:
+        return image
+    if image.dtype == np.uint16:
+        return ((image.astype(np.float32) + 128.0) / 257.0).astype(np.uint8)
+    if image.dtype in (np.float32, np.float64):
+        finite = np.nan_to_num(image.astype(np.float32), nan=0.0, posinf=1.0, neginf=0.0)
+        scale = 255.0 if finite.max(initial=0.0) <= 1.0 else 1.0
+        return np.clip(finite * scale + 0.5, 0, 255).astype(np.uint8)
+    raise InputError(f"unsupported pixel type {image.dtype}")
+
+
+def rgb_from_decoded(image: np.ndarray, name: str = "<array>") -> np.ndarray:
+    """OpenCV-decoded image (gray, BGR or BGRA, any bit depth) -> ``H x W x 3 uint8`` RGB."""
+    try:
+        image = _to_uint8(image)
+    except InputError as exc:
+        raise InputError(f"{name}: {exc}") from None
+    if image.ndim == 2:
+        return np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim == 3 and image.shape[2] == 1:
+        return np.repeat(image, 3, axis=2)
+    if image.ndim == 3 and image.shape[2] == 2:  # gray + alpha
+        return np.repeat(image[:, :, :1], 3, axis=2)
+    if image.ndim == 3 and image.shape[2] == 3:
+        return np.ascontiguousarray(image[:, :, ::-1])
+    if image.ndim == 3 and image.shape[2] == 4:
+        return np.ascontiguousarray(image[:, :, 2::-1])
+    raise InputError(f"{name}: unsupported image shape {image.shape}")
+
+
+def read_rgb(path: str | os.PathLike) -> np.ndarray:
+    """Read a PNG/JPEG/BMP/TIFF colour image as ``H x W x 3 uint8`` RGB.
+
+    Grayscale is repeated to three channels, alpha is dropped, 16-bit colour is scaled to 8 bits.
+
+    Raises:
+        InputError: the file is missing, empty, truncated or not a decodable image.
+    """
+    path = Path(path)
+    return rgb_from_decoded(read_image_file(path), str(path))
+
+
+def rgb_from_pil(image) -> np.ndarray:
+    """A ``PIL.Image`` -> ``H x W x 3 uint8`` RGB (any mode; alpha dropped)."""
+    if image.mode in ("I;16", "I;16B", "I;16L", "I"):
+        array = np.asarray(image).astype(np.uint16 if image.mode.startswith("I;16") else np.int64)
+        array = np.clip(array, 0, UINT16_MAX).astype(np.uint16)
+        return rgb_from_decoded(array, "<PIL image>")
+    return np.asarray(image.convert("RGB"), dtype=np.uint8).copy()
+
+
+def _decode_depth_png(path: Path, what: str) -> np.ndarray:
+    raw = _decode(path, _read_bytes(path), cv2.IMREAD_UNCHANGED)
+    if raw.ndim == 3:
+        raise InputError(
+            f"{path}: {raw.shape[2]}-channel image given as {what}; expected a single-channel "
+            "16-bit depth PNG (a colourised visualisation cannot be read back as depth)"
+        )
+    if raw.dtype == np.uint8:
+        raise InputError(
+            f"{path}: 8-bit image given as {what}; expected a single-channel 16-bit PNG "
+            "(an 8-bit map has lost the metric depth)"
+        )
+    if raw.dtype != np.uint16:
+        raise InputError(f"{path}: {raw.dtype} image given as {what}; expected a 16-bit PNG")
+    peak = int(raw.max(initial=0))
+    if 0 < peak <= 255:
+        warnings.warn(
+            f"{path}: 16-bit depth PNG whose largest value is {peak}; "
+            "this looks like an 8-bit depth map saved as 16-bit",
+            DepthFormatWarning,
+            stacklevel=3,
+        )
+    return raw
+
+
+def read_kitti_depth(path: str | os.PathLike) -> np.ndarray:
+    """Read a KITTI depth PNG (velodyne_raw, groundtruth, or our output).
+
+    Returns:
+        ``H x W float32`` metres, 0 where there is no measurement.
+
+    Raises:
+        InputError: unreadable file, or an 8-bit / multi-channel image.
+    """
+    path = Path(path)
+    raw = _decode_depth_png(path, "KITTI depth")
+    return raw.astype(np.float32) / np.float32(KITTI_DEPTH_SCALE)
+
+
+def read_vkitti_depth(path: str | os.PathLike, sky_m: float = 0.0) -> np.ndarray:
+    """Read a Virtual KITTI (1.3.1 or 2) centimetre depth PNG.
+
+    Args:
+        sky_m: value given to sky / no-hit pixels (65535 in the file); 0 marks them invalid.
+
+    Returns:
+        ``H x W float32`` metres.
+    """
+    path = Path(path)
+    raw = _decode_depth_png(path, "Virtual KITTI depth")
+    depth_m = raw.astype(np.float32) / np.float32(VKITTI_DEPTH_SCALE)
+    depth_m[raw == VKITTI_SKY] = sky_m
+    return depth_m
+
+
+def read_npy_depth(path: str | os.PathLike) -> np.ndarray:
+    """Read a ``.npy`` depth map written by :func:`write_npy` (float arrays only, no pickle)."""
+    path = Path(path)
+    data = _read_bytes(path)
+    try:
+        array = np.load(_io.BytesIO(data), allow_pickle=False)
+    except ValueError as exc:
+        raise InputError(f"{path}: not a numpy array file ({exc})") from None
+    if array.ndim != 2 or not np.issubdtype(array.dtype, np.floating):
+        raise InputError(f"{path}: expected an H x W float array, found {array.dtype} {array.shape}")
+    return array.astype(np.float32, copy=False)
+
+
+# ----------------------------------------------------------------------------- encoding
+
+
+def encode_kitti_depth(depth_m: np.ndarray, compression: int = DEFAULT_PNG_COMPRESSION) -> bytes:
+    """``H x W`` metres -> KITTI depth PNG bytes: ``uint16(clip(round(d * 256), 0, 65535))``.
+
+    Non-finite and non-positive values are written as 0 (invalid); values beyond
+    255.996 m are capped at the largest encodable depth.
+    """
+    depth_m = np.asarray(depth_m, dtype=np.float32)
+    if depth_m.ndim != 2:
+        raise InputError(f"depth must be H x W, got shape {depth_m.shape}")
+    clean = np.nan_to_num(depth_m, nan=0.0, posinf=KITTI_MAX_DEPTH_M, neginf=0.0)
+    value = np.clip(np.rint(clean * KITTI_DEPTH_SCALE), 0, UINT16_MAX).astype(np.uint16)
+    ok, buf = cv2.imencode(".png", value, [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    if not ok:  # pragma: no cover - OpenCV only fails here on absurd sizes
+        raise InputError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def encode_vkitti_depth(depth_m: np.ndarray, sky: np.ndarray | None = None, compression: int = 1) -> bytes:
+    """``H x W`` metres -> Virtual KITTI centimetre PNG bytes; ``sky`` pixels get 65535."""
+    depth_m = np.asarray(depth_m, dtype=np.float32)
+    value = np.clip(np.rint(np.nan_to_num(depth_m) * VKITTI_DEPTH_SCALE), 0, UINT16_MAX - 1).astype(np.uint16)
+    if sky is not None:
+        value[sky] = VKITTI_SKY
+    ok, buf = cv2.imencode(".png", value, [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    return buf.tobytes()
+
+
+def encode_npy(depth_m: np.ndarray) -> bytes:
+    """``H x W`` metres -> ``.npy`` bytes holding float32."""
+    out = _io.BytesIO()
+    np.save(out, np.asarray(depth_m, dtype=np.float32), allow_pickle=False)
+    return out.getvalue()
+
+
+def colorize_depth(depth_m: np.ndarray, max_depth_m: float = 80.0) -> np.ndarray:
+    """``H x W`` metres -> ``H x W x 3 uint8`` RGB visualisation (near = warm, far = cold).
+
+    Inverse depth is mapped through the turbo colour map, which spreads the near range where
+    most detail is; invalid (<= 0) pixels are black.
+    """
+    depth_m = np.asarray(depth_m, dtype=np.float32)
+    valid = np.isfinite(depth_m) & (depth_m > 0)
+    min_depth_m = 1.0
+    inv = np.zeros_like(depth_m)
+    inv[valid] = 1.0 / np.clip(depth_m[valid], min_depth_m, max_depth_m)
+    lo, hi = 1.0 / max_depth_m, 1.0 / min_depth_m
+    level = np.clip((inv - lo) / (hi - lo), 0.0, 1.0)
+    level = np.sqrt(level)  # perceptually spreads mid-range distances
+    index = np.rint(level * 255).astype(np.uint8)
+    bgr = cv2.applyColorMap(index, cv2.COLORMAP_TURBO)
+    bgr[~valid] = 0
+    return np.ascontiguousarray(bgr[:, :, ::-1])
+
+
+def encode_rgb_png(rgb: np.ndarray, compression: int = DEFAULT_PNG_COMPRESSION) -> bytes:
+    """``H x W x 3 uint8`` RGB -> PNG bytes."""
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    return buf.tobytes()
+
+
+def encode_rgb_jpeg(rgb: np.ndarray, quality: int = 95) -> bytes:
+    """``H x W x 3 uint8`` RGB -> JPEG bytes."""
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    return buf.tobytes()
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def atomic_write(path: str | os.PathLike, data: bytes, overwrite: bool = False) -> bool:
+    """Write ``data`` to ``path`` atomically.
+
+    The bytes go to a temporary file in the same folder, which is then renamed into place
+    (``overwrite=True``) or hard-linked there only if ``path`` does not exist yet
+    (``overwrite=False``), so two processes never clobber each other's files and a killed
+    process leaves at most a hidden ``.*.tmp`` file, never a partial output.
+
+    Returns:
+        True when written; False when ``path`` existed and ``overwrite`` is False.
+    """
+    path = Path(path)
+    if not overwrite and path.exists():
+        return False
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        if overwrite:
+            os.replace(tmp_name, path)
+            return True
+        try:
+            os.link(tmp_name, path)
+        except FileExistsError:
+            return False
+        except OSError:  # filesystems without hard links: best effort no-clobber
+            if path.exists():
+                return False
+            os.replace(tmp_name, path)
+        return True
+    finally:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+
+
+def write_kitti_depth(path, depth_m: np.ndarray, overwrite: bool = False,
+                      compression: int = DEFAULT_PNG_COMPRESSION) -> bool:
+    """Write ``H x W`` metres as a KITTI 16-bit depth PNG (atomic). See :func:`encode_kitti_depth`."""
+    return atomic_write(path, encode_kitti_depth(depth_m, compression), overwrite)
+
+
+def write_npy(path, depth_m: np.ndarray, overwrite: bool = False) -> bool:
+    """Write ``H x W`` metres as a float32 ``.npy`` file (atomic)."""
+    return atomic_write(path, encode_npy(depth_m), overwrite)
+
+
+def write_color(path, depth_m: np.ndarray, max_depth_m: float = 80.0, overwrite: bool = False,
+                compression: int = DEFAULT_PNG_COMPRESSION) -> bool:
+    """Write a colourised visualisation PNG of ``H x W`` metres (atomic)."""
+    return atomic_write(path, encode_rgb_png(colorize_depth(depth_m, max_depth_m), compression), overwrite)
+
+
+def write_rgb(path, rgb: np.ndarray, overwrite: bool = False) -> bool:
+    """Write ``H x W x 3 uint8`` RGB as PNG or JPEG by the file's extension (atomic)."""
+    path = Path(path)
+    data = encode_rgb_jpeg(rgb) if path.suffix.lower() in (".jpg", ".jpeg") else encode_rgb_png(rgb)
+    return atomic_write(path, data, overwrite)

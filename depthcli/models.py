@@ -1,0 +1,190 @@
+"""The networks, as pure ``nn.Module``s: no file access, no device choice, no inference mode.
+
+Names follow the paper (Atapour-Abarghouei & Breckon, 3DV 2019, section 3):
+
+* **SG**, the *sparse generator*: RGB image -> sparse depth ``y_s`` (pixels a LiDAR would not
+  measure are pushed towards 0). Encoder/decoder; every layer is conv + BatchNorm +
+  LeakyReLU(0.2); a skip connection joins every pair of corresponding encoder/decoder layers.
+* **DG**, the *dense generator*: sparse depth -> dense depth ``y_d``. Same shape as SG, but each
+  encoder layer is a residual block. Its only input is one sparse-depth channel (0 = no
+  measurement), so it completes LiDAR scans on its own, with no RGB.
+* **D_S / D_R**, conditional DCGAN-style discriminators that see (RGB, depth) pairs; used only
+  by training.
+
+Tensors: RGB is ``B x 3 x H x W`` float in [0, 1]; depth is ``B x 1 x H x W`` metres. H and W
+must be multiples of ``config.stride`` (the inference wrapper pads and crops).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .config import ModelConfig
+
+LEAKY_SLOPE = 0.2
+
+
+class ConvBNAct(nn.Sequential):
+    """3x3 (or k x k) convolution + BatchNorm + LeakyReLU(0.2)."""
+
+    def __init__(self, in_ch: int, out_ch: int, stride: int = 1, kernel: int = 3, act: bool = True):
+        super().__init__(
+            nn.Conv2d(in_ch, out_ch, kernel, stride=stride, padding=kernel // 2, bias=False),
+            nn.BatchNorm2d(out_ch),
+            nn.LeakyReLU(LEAKY_SLOPE, inplace=True) if act else nn.Identity(),
+        )
+
+
+class ResidualBlock(nn.Module):
+    """Two conv + BatchNorm layers with an identity (or 1x1 projection) shortcut."""
+
+    def __init__(self, in_ch: int, out_ch: int, stride: int = 1):
+        super().__init__()
+        self.body = nn.Sequential(
+            ConvBNAct(in_ch, out_ch, stride=stride),
+            ConvBNAct(out_ch, out_ch, act=False),
+        )
+        self.shortcut = (
+            nn.Identity() if stride == 1 and in_ch == out_ch else ConvBNAct(in_ch, out_ch, stride, kernel=1, act=False)
+        )
+        self.act = nn.LeakyReLU(LEAKY_SLOPE, inplace=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(self.body(x) + self.shortcut(x))
+
+
+class DepthHead(nn.Module):
+    """Last layer: features -> one depth channel bounded in (min_depth_m, max_depth_m)."""
+
+    def __init__(self, in_ch: int, min_depth_m: float, max_depth_m: float):
+        super().__init__()
+        self.conv = nn.Conv2d(in_ch, 1, 3, padding=1)
+        self.min_depth_m = min_depth_m
+        self.max_depth_m = max_depth_m
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        unit = torch.sigmoid(self.conv(x).float())
+        return self.min_depth_m + (self.max_depth_m - self.min_depth_m) * unit
+
+
+class UNet(nn.Module):
+    """Encoder/decoder with a skip connection between every pair of corresponding layers.
+
+    Encoder layer i works at 1/2**(i+1) of the input resolution (each one halves it, as in
+    pix2pix). The decoder upsamples bilinearly (no checkerboard artefacts), concatenates the
+    encoder features of the same resolution and fuses them with conv + BatchNorm +
+    LeakyReLU. The full-resolution head sees the upsampled features and the network input
+    itself, so fine input detail (e.g. individual LiDAR returns) reaches the output.
+
+    Args:
+        in_ch: input channels.
+        residual: encoder layers are residual blocks (DG) instead of single conv layers (SG).
+    """
+
+    def __init__(self, in_ch: int, config: ModelConfig, residual: bool):
+        super().__init__()
+        widths = config.widths()
+        block = ResidualBlock if residual else ConvBNAct
+        ins = [in_ch] + widths[:-1]
+        self.down = nn.ModuleList(block(ins[i], widths[i], stride=2) for i in range(config.num_levels))
+        self.up = nn.ModuleList(
+            ConvBNAct(widths[i + 1] + widths[i], widths[i]) for i in reversed(range(config.num_levels - 1))
+        )
+        self.upsample = nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False)
+        self.head = DepthHead(widths[0] + in_ch, config.min_depth_m, config.max_depth_m)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        skips = []
+        y = x
+        for layer in self.down:
+            y = layer(y)
+            skips.append(y)
+        y = skips.pop()
+        for layer in self.up:
+            y = layer(torch.cat([self.upsample(y), skips.pop()], dim=1))
+        return self.head(torch.cat([self.upsample(y), x], dim=1))
+
+
+class SparseGenerator(UNet):
+    """SG: ``B x 3 x H x W`` RGB in [0, 1] -> ``B x 1 x H x W`` sparse depth in metres."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__(3, config, residual=False)
+
+    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+        return super().forward(rgb * 2.0 - 1.0)
+
+
+class DenseGenerator(UNet):
+    """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__(1, config, residual=True)
+        self.max_depth_m = config.max_depth_m
+
+    def forward(self, sparse: torch.Tensor) -> torch.Tensor:
+        # the depth heads answer in fp32; under reduced precision DG computes in its own dtype
+        sparse = sparse.to(self.head.conv.weight.dtype)
+        return super().forward(sparse / self.max_depth_m)
+
+
+class DepthModel(nn.Module):
+    """The paper's model G: ``estimate = DG(SG(rgb))``, ``complete = DG(sparse)``.
+
+    With ``config.arch == "single"`` (the paper's SN ablation) there is no DG: one
+    SG-shaped network regresses dense depth directly and ``complete`` is unavailable.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        self.sg = SparseGenerator(config)
+        self.dg = DenseGenerator(config) if config.arch == "full" else None
+
+    @property
+    def can_complete(self) -> bool:
+        return self.dg is not None
+
+    def forward(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Training forward: ``(SG(rgb), G(rgb))``, both ``B x 1 x H x W`` metres."""
+        sparse = self.sg(rgb)
+        dense = self.dg(sparse) if self.dg is not None else sparse
+        return sparse, dense
+
+    def estimate(self, rgb: torch.Tensor) -> torch.Tensor:
+        """Monocular depth: ``B x 3 x H x W`` RGB in [0, 1] -> ``B x 1 x H x W`` metres."""
+        sparse = self.sg(rgb)
+        return self.dg(sparse) if self.dg is not None else sparse
+
+    def complete(self, sparse: torch.Tensor) -> torch.Tensor:
+        """Depth completion: ``B x 1 x H x W`` sparse metres (0 = none) -> dense metres."""
+        if self.dg is None:
+            raise RuntimeError("a single-network ('single' arch) model has no dense generator to complete with")
+        return self.dg(sparse)
+
+
+class Discriminator(nn.Module):
+    """Conditional DCGAN-style discriminator D(x, y): (RGB, depth) -> patch logits.
+
+    Stride-2 4x4 convolutions; every layer but the first has BatchNorm; LeakyReLU(0.2)
+    throughout (Radford et al.). Output ``B x 1 x h x w`` raw logits (real > 0).
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        layers: list[nn.Module] = [
+            nn.Conv2d(4, config.disc_width, 4, stride=2, padding=1),
+            nn.LeakyReLU(LEAKY_SLOPE, inplace=True),
+        ]
+        width = config.disc_width
+        for _ in range(config.disc_layers - 1):
+            out = min(width * 2, 8 * config.disc_width)
+            layers.append(ConvBNAct(width, out, stride=2, kernel=4))
+            width = out
+        layers.append(nn.Conv2d(width, 1, 3, padding=1))
+        self.net = nn.Sequential(*layers)
+        self.max_depth_m = config.max_depth_m
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([rgb * 2.0 - 1.0, depth / self.max_depth_m * 2.0 - 1.0], dim=1))

@@ -1,0 +1,460 @@
+"""Weights as data: the manifest, resolving a name to a verified file, and checkpoint files.
+
+The only module that reads or writes checkpoint files or hashes them.
+
+A checkpoint is a plain dict saved with ``torch.save`` and loaded with
+``torch.load(weights_only=True)`` (no pickled Python objects are ever executed)::
+
+    {"format": "depthmt-checkpoint", "format_version": 1,
+     "config": {...ModelConfig fields...},       # the model rebuilds itself from this
+     "model": {name: tensor},                    # DepthModel state dict
+     "step": int, "optimizers": {...}, "meta": {...}}   # training state, optional
+
+Resolving ``weights`` (a manifest name or a path), in order:
+
+1. an explicit path to a file;
+2. ``$DEPTHMT_HOME/<file>`` (default ``$XDG_CACHE_HOME/depthmt``, i.e. ``~/.cache/depthmt``);
+3. ``<package>/checkpoints/<file>``, files shipped inside the installed package;
+4. download from the entry's ``urls`` into ``$DEPTHMT_HOME`` (temporary file, sha256 check,
+   atomic rename).
+
+Every file is checked against its sha256 before use: from the manifest entry, or for an
+explicit path from its ``<file>.sha256`` side file (written by :func:`save_checkpoint`) or a
+manifest entry with the same file name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io as _io
+import json
+import os
+import pickle
+import re
+import tempfile
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .config import ModelConfig
+from .errors import ManifestError, WeightsError
+from .io import atomic_write
+
+CHECKPOINT_FORMAT = "depthmt-checkpoint"
+CHECKPOINT_VERSION = 1
+MANIFEST_VERSION = 1
+MANIFEST_NAME = "weights_manifest.json"
+PACKAGE_DIR = Path(__file__).resolve().parent
+PACKAGE_MANIFEST = PACKAGE_DIR / MANIFEST_NAME
+PACKAGE_CHECKPOINTS = PACKAGE_DIR / "checkpoints"
+_SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
+_CHUNK = 1 << 20
+
+ProgressFn = Callable[[int, int | None], None]
+
+
+def home_dir() -> Path:
+    """``$DEPTHMT_HOME``, else the user cache dir (``$XDG_CACHE_HOME/depthmt``)."""
+    env = os.environ.get("DEPTHMT_HOME")
+    if env:
+        return Path(env).expanduser()
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache) / "depthmt"
+
+
+# ----------------------------------------------------------------------------- hashing
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file, read in 1 MiB chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for chunk in iter(lambda: handle.read(_CHUNK), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def verify_file(path: Path, sha256: str, size: int | None = None) -> None:
+    """Raise :class:`WeightsError` unless ``path`` has the given size and sha256."""
+    try:
+        actual_size = path.stat().st_size
+    except OSError as exc:
+        raise WeightsError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if size is not None and actual_size != size:
+        raise WeightsError(
+            f"{path}: is {actual_size} bytes but {size} were expected (truncated or a different file); "
+            "delete it and download or copy it again"
+        )
+    actual = sha256_file(path)
+    if actual != sha256:
+        raise WeightsError(
+            f"{path}: sha256 mismatch: expected {sha256}, got {actual}; the file is corrupt or was "
+            "replaced: delete it and download or copy it again"
+        )
+
+
+def sidecar_path(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def read_sidecar(path: Path) -> str | None:
+    """The sha256 recorded next to ``path`` in ``<path>.sha256`` (sha256sum format), if any."""
+    side = sidecar_path(path)
+    try:
+        token = side.read_text().split()[0].lower()
+    except (OSError, IndexError, UnicodeDecodeError):
+        return None
+    return token if _SHA256_RE.match(token) else None
+
+
+def write_sidecar(path: Path, sha256: str) -> None:
+    atomic_write(sidecar_path(path), f"{sha256}  {path.name}\n".encode(), overwrite=True)
+
+
+# ----------------------------------------------------------------------------- manifest
+
+
+@dataclass(frozen=True)
+class WeightsEntry:
+    """One named entry of ``weights_manifest.json``.
+
+    ``file`` is None for an architecture-only entry (documents a config, no weights exist).
+    """
+
+    name: str
+    file: str | None
+    sha256: str | None
+    size: int | None
+    urls: tuple[str, ...]
+    config: ModelConfig
+    trained_on: str
+    metrics: dict[str, Any]
+    license: str
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+_REQUIRED_FIELDS = ("file", "sha256", "size", "urls", "config", "trained_on", "metrics", "license")
+
+
+def _parse_entry(name: str, raw: Any, where: str) -> WeightsEntry:
+    def bad(what: str) -> ManifestError:
+        return ManifestError(f"{where}: entry '{name}': {what}")
+
+    if not isinstance(raw, dict):
+        raise bad("must be a JSON object")
+    for key in _REQUIRED_FIELDS:
+        if key not in raw:
+            raise bad(f"missing field '{key}'")
+    file = raw["file"]
+    if file is not None:
+        if not isinstance(file, str) or not file or file != os.path.basename(file) or file in (".", ".."):
+            raise bad(f"field 'file' must be a plain file name inside the weights folder, got {file!r}")
+        if not isinstance(raw["sha256"], str) or not _SHA256_RE.match(raw["sha256"]):
+            raise bad("field 'sha256' must be the full 64-character lowercase hex sha256 of the file")
+        if not isinstance(raw["size"], int) or raw["size"] <= 0:
+            raise bad("field 'size' must be the file size in bytes")
+    if not isinstance(raw["urls"], list) or not all(isinstance(u, str) for u in raw["urls"]):
+        raise bad("field 'urls' must be a list of strings (may be empty)")
+    if not isinstance(raw["config"], dict):
+        raise bad("field 'config' must be an object of model config fields")
+    try:
+        config = ModelConfig.from_dict(raw["config"])
+    except (TypeError, ValueError) as exc:
+        raise bad(f"field 'config': {exc}") from None
+    if not isinstance(raw["metrics"], dict):
+        raise bad("field 'metrics' must be an object")
+    for key in ("trained_on", "license"):
+        if not isinstance(raw[key], str):
+            raise bad(f"field '{key}' must be a string")
+    extra = {k: v for k, v in raw.items() if k not in _REQUIRED_FIELDS}
+    return WeightsEntry(
+        name=name,
+        file=file,
+        sha256=raw["sha256"] if file is not None else None,
+        size=raw["size"] if file is not None else None,
+        urls=tuple(raw["urls"]),
+        config=config,
+        trained_on=raw["trained_on"],
+        metrics=raw["metrics"],
+        license=raw["license"],
+        extra=extra,
+    )
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """Parsed manifest: named entries and the ``default`` alias."""
+
+    default: str | None
+    entries: dict[str, WeightsEntry]
+    sources: tuple[Path, ...]
+
+    @classmethod
+    def parse(cls, text: str, where: str = MANIFEST_NAME) -> "Manifest":
+        """Parse and validate manifest JSON text. Raises :class:`ManifestError` naming the field."""
+        try:
+            raw = json.loads(text)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ManifestError(f"{where}: not valid JSON ({exc})") from None
+        if not isinstance(raw, dict):
+            raise ManifestError(f"{where}: must be a JSON object")
+        for key in ("format_version", "default", "weights"):
+            if key not in raw:
+                raise ManifestError(f"{where}: missing field '{key}'")
+        if raw["format_version"] != MANIFEST_VERSION:
+            raise ManifestError(
+                f"{where}: format_version {raw['format_version']!r} is not supported (this depthmt reads "
+                f"{MANIFEST_VERSION}); upgrade depthmt"
+            )
+        if not isinstance(raw["weights"], dict):
+            raise ManifestError(f"{where}: field 'weights' must be an object of named entries")
+        entries = {name: _parse_entry(name, value, where) for name, value in raw["weights"].items()}
+        default = raw["default"]
+        if default is not None and (not isinstance(default, str) or default not in entries):
+            raise ManifestError(f"{where}: field 'default' names {default!r}, which is not an entry")
+        return cls(default=default, entries=entries, sources=(Path(where),))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike | None = None) -> "Manifest":
+        """The package manifest, merged with ``$DEPTHMT_HOME/weights_manifest.json`` if present.
+
+        Entries of the user manifest (e.g. weights a user trained and registered) are added
+        to, and override, the package's; its ``default``, when set, wins.
+        """
+        if path is not None:
+            return cls._read(Path(path))
+        manifest = cls._read(PACKAGE_MANIFEST)
+        user = home_dir() / MANIFEST_NAME
+        if user.is_file():
+            extra = cls._read(user)
+            manifest = Manifest(
+                default=extra.default or manifest.default,
+                entries={**manifest.entries, **extra.entries},
+                sources=manifest.sources + extra.sources,
+            )
+        return manifest
+
+    @classmethod
+    def _read(cls, path: Path) -> "Manifest":
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ManifestError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+        return cls.parse(text, str(path))
+
+
+# ----------------------------------------------------------------------------- resolving
+
+
+@dataclass(frozen=True)
+class ResolvedWeights:
+    """A verified weights file."""
+
+    path: Path
+    sha256: str
+    entry: WeightsEntry | None
+
+
+def _looks_like_path(weights: str) -> bool:
+    return os.sep in weights or "/" in weights or weights.endswith((".pt", ".pth")) or Path(weights).exists()
+
+
+def locate(entry: WeightsEntry) -> Path | None:
+    """Where ``entry``'s file is present locally (home first, then the package), or None."""
+    if entry.file is None:
+        return None
+    for folder in (home_dir(), PACKAGE_CHECKPOINTS):
+        candidate = folder / entry.file
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def resolve(
+    weights: str | os.PathLike | None = None,
+    manifest: Manifest | None = None,
+    progress: ProgressFn | None = None,
+    allow_download: bool = True,
+) -> ResolvedWeights:
+    """Turn a manifest name, a path or None (the default) into a verified local file.
+
+    Raises:
+        WeightsError: unknown name, missing file (with where it was expected and how to get
+            it), checksum mismatch, or no known checksum for an explicit path.
+    """
+    manifest = manifest or Manifest.load()
+    if weights is None:
+        if manifest.default is None:
+            raise WeightsError(
+                "no default weights are registered in weights_manifest.json yet: train a model with "
+                "`depthmt train` and pass it with --weights PATH (or weights=PATH in Python)"
+            )
+        weights = manifest.default
+    weights = str(weights)
+
+    if weights not in manifest.entries and _looks_like_path(weights):
+        return _resolve_path(Path(weights).expanduser(), manifest)
+
+    entry = manifest.entries.get(weights)
+    if entry is None:
+        known = ", ".join(sorted(manifest.entries)) or "none"
+        raise WeightsError(f"unknown weights '{weights}': not a file and not in the manifest (known: {known})")
+    if entry.file is None:
+        raise WeightsError(
+            f"weights '{entry.name}' document an architecture only; no trained file exists. Train it with "
+            f"`depthmt train --config-preset {entry.name} ...` and pass the result with --weights PATH"
+        )
+    local = locate(entry)
+    if local is not None:
+        verify_file(local, entry.sha256, entry.size)
+        return ResolvedWeights(local, entry.sha256, entry)
+    if allow_download and entry.urls:
+        target = home_dir() / entry.file
+        download(entry.urls, target, entry.sha256, entry.size, progress)
+        return ResolvedWeights(target, entry.sha256, entry)
+    how = "download it from " + " or ".join(entry.urls) if entry.urls else "train it with `depthmt train`"
+    raise WeightsError(
+        f"weights '{entry.name}' not found: expected {entry.file} in {home_dir()} ($DEPTHMT_HOME) or in "
+        f"{PACKAGE_CHECKPOINTS}; {how} and place it in {home_dir()}"
+    )
+
+
+def _resolve_path(path: Path, manifest: Manifest) -> ResolvedWeights:
+    if not path.is_file():
+        raise WeightsError(f"{path}: weights file not found")
+    expected = read_sidecar(path)
+    entry = None
+    if expected is None:
+        entry = next((e for e in manifest.entries.values() if e.file == path.name), None)
+        expected = entry.sha256 if entry is not None else None
+    if expected is None:
+        raise WeightsError(
+            f"{path}: no sha256 known for this file (no {path.name}.sha256 beside it and no manifest entry); "
+            f"if you trust it, record its hash with `depthmt weights trust {path}`"
+        )
+    verify_file(path, expected, entry.size if entry else None)
+    return ResolvedWeights(path, expected, entry)
+
+
+def download(urls: tuple[str, ...] | list[str], target: Path, sha256: str, size: int | None,
+             progress: ProgressFn | None = None, timeout_s: float = 30.0) -> None:
+    """Download to a temporary file beside ``target``, verify, then rename into place.
+
+    An interrupted or failed download leaves no file behind; the next attempt starts clean.
+    """
+    target.parent.mkdir(parents=True, exist_ok=True)
+    errors = []
+    for url in urls:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+        try:
+            digest = hashlib.sha256()
+            done = 0
+            with os.fdopen(fd, "wb") as out, urllib.request.urlopen(url, timeout=timeout_s) as response:
+                total = response.length if response.length is not None else size
+                for chunk in iter(lambda: response.read(_CHUNK), b""):
+                    out.write(chunk)
+                    digest.update(chunk)
+                    done += len(chunk)
+                    if progress:
+                        progress(done, total)
+            if size is not None and done != size:
+                raise WeightsError(f"{url}: download ended after {done} of {size} bytes")
+            if digest.hexdigest() != sha256:
+                raise WeightsError(f"{url}: sha256 mismatch: expected {sha256}, got {digest.hexdigest()}")
+            os.replace(tmp, target)
+            return
+        except (OSError, WeightsError) as exc:
+            errors.append(f"{url}: {exc}" if not isinstance(exc, WeightsError) else str(exc))
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    raise WeightsError(f"could not download {target.name}: " + "; ".join(errors))
+
+
+# ----------------------------------------------------------------------------- checkpoints
+
+
+def save_checkpoint(path: str | os.PathLike, config: ModelConfig, model_state: dict, *,
+                    step: int | None = None, optimizers: dict | None = None,
+                    meta: dict | None = None, **training_state: Any) -> str:
+    """Write a checkpoint atomically (temp file + rename) and its ``.sha256`` side file.
+
+    Returns:
+        The file's sha256.
+    """
+    path = Path(path)
+    payload: dict[str, Any] = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_VERSION,
+        "config": config.to_dict(),
+        "model": {k: v.detach().cpu() for k, v in model_state.items()},
+    }
+    if step is not None:
+        payload["step"] = int(step)
+    if optimizers is not None:
+        payload["optimizers"] = optimizers
+    if meta is not None:
+        payload["meta"] = meta
+    payload.update(training_state)
+    import torch
+
+    buffer = _io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    atomic_write(path, data, overwrite=True)
+    sha256 = hashlib.sha256(data).hexdigest()
+    write_sidecar(path, sha256)
+    return sha256
+
+
+def read_checkpoint(path: str | os.PathLike, sha256: str | None) -> dict[str, Any]:
+    """Read a checkpoint with ``torch.load(weights_only=True)``, after checking its sha256.
+
+    Args:
+        sha256: expected hash; None only for files this process wrote itself (e.g. resuming
+            from its own run folder, whose side file is checked by the caller).
+
+    Raises:
+        WeightsError: hash mismatch, pickled Python objects, or not a depthmt checkpoint.
+    """
+    import torch
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise WeightsError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if sha256 is not None and hashlib.sha256(data).hexdigest() != sha256:
+        raise WeightsError(
+            f"{path}: sha256 mismatch: expected {sha256}, got {hashlib.sha256(data).hexdigest()}; "
+            "the file is corrupt or was replaced"
+        )
+    try:
+        payload = torch.load(_io.BytesIO(data), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise WeightsError(
+            f"{path}: refused: the file holds pickled Python objects, which could run code; "
+            "depthmt checkpoints hold tensors and plain data only (nothing in it was executed)"
+        ) from None
+    except Exception as exc:  # truncated zip, not a torch file, ...
+        raise WeightsError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc)[:120]})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise WeightsError(f"{path}: not a depthmt checkpoint (no 'format': '{CHECKPOINT_FORMAT}' key)")
+    if payload.get("format_version") != CHECKPOINT_VERSION:
+        raise WeightsError(f"{path}: checkpoint format_version {payload.get('format_version')!r} is not supported")
+    if not isinstance(payload.get("config"), dict) or not isinstance(payload.get("model"), dict):
+        raise WeightsError(f"{path}: checkpoint lacks its 'config' or 'model' section")
+    return payload
+
+
+def load_resolved(weights: str | os.PathLike | None = None, progress: ProgressFn | None = None
+                  ) -> tuple[ModelConfig, dict, ResolvedWeights]:
+    """Resolve, verify and read weights: ``(config, model state dict, where from)``."""
+    resolved = resolve(weights, progress=progress)
+    payload = read_checkpoint(resolved.path, resolved.sha256)
+    try:
+        config = ModelConfig.from_dict(payload["config"])
+    except (TypeError, ValueError) as exc:
+        raise WeightsError(f"{resolved.path}: bad model config in checkpoint: {exc}") from None
+    return config, payload["model"], resolved
