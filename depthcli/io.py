@@ -341,3 +341,77 @@ def write_rgb(path, rgb: np.ndarray, overwrite: bool = False) -> bool:
     path = Path(path)
     data = encode_rgb_jpeg(rgb) if path.suffix.lower() in (".jpg", ".jpeg") else encode_rgb_png(rgb)
     return atomic_write(path, data, overwrite)
+
+
+# ----------------------------------------------------------------------------- KITTI raw files
+# (added for `depthmt train` / `depthmt eval`: velodyne scans, calibration, nearest-neighbour fill)
+
+VELODYNE_FIELDS = 4  #: float32 values per velodyne point: x forward, y left, z up (metres), reflectance
+
+
+def read_velodyne_points(path: str | os.PathLike) -> np.ndarray:
+    """Read a KITTI raw velodyne scan (``velodyne_points/data/<frame>.bin``).
+
+    Returns:
+        ``N x 4 float32``: x forward, y left, z up (metres), reflectance.
+
+    Raises:
+        InputError: missing file, or a size that is not a whole number of float32 x 4 points.
+    """
+    path = Path(path)
+    data = _read_bytes(path)
+    if len(data) % (4 * VELODYNE_FIELDS):
+        raise InputError(f"{path}: {len(data)} bytes is not a whole number of float32 x 4 velodyne points")
+    return np.frombuffer(data, dtype=np.float32).reshape(-1, VELODYNE_FIELDS).copy()
+
+
+def read_calib_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read a KITTI ``key: v1 v2 ...`` calibration text file (e.g. ``calib_cam_to_cam.txt``).
+
+    Returns:
+        key -> 1-D float64 array; lines whose values are not numbers (``calib_time``) are skipped.
+
+    Raises:
+        InputError: missing or unreadable file, or no numeric entries at all.
+    """
+    path = Path(path)
+    text = _read_bytes(path).decode("utf-8", errors="replace")
+    out: dict[str, np.ndarray] = {}
+    for line in text.splitlines():
+        key, sep, values = line.partition(":")
+        if not sep:
+            continue
+        try:
+            out[key.strip()] = np.array([float(v) for v in values.split()], dtype=np.float64)
+        except ValueError:
+            continue
+    if not out:
+        raise InputError(f"{path}: no 'key: numbers' lines found; expected a KITTI calibration file")
+    return out
+
+
+def read_text_lines(path: str | os.PathLike) -> list[str]:
+    """Read a text file (split list, intrinsics) as stripped, non-empty lines."""
+    path = Path(path)
+    text = _read_bytes(path).decode("utf-8", errors="replace")
+    return [line.strip() for line in text.splitlines() if line.strip()]
+
+
+def nearest_valid_index(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For every pixel, the (row, col) of the nearest pixel where ``valid`` is True (L2 distance).
+
+    Args:
+        valid: ``H x W bool``, at least one True.
+
+    Returns:
+        Two ``H x W int`` arrays ``(rows, cols)``; ``image[rows, cols]`` is a nearest-neighbour fill.
+    """
+    valid = np.asarray(valid, dtype=bool)
+    if not valid.any():
+        raise InputError("nearest-neighbour fill needs at least one valid pixel")
+    # distance to the nearest zero pixel; each zero pixel gets its own label
+    _, labels = cv2.distanceTransformWithLabels(
+        (~valid).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    rows, cols = np.nonzero(valid)  # labels 1..K are numbered in row-major scan order of the zero pixels
+    return rows[labels - 1], cols[labels - 1]
