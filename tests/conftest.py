@@ -1,0 +1,69 @@
+"""Shared fixtures: a tiny model checkpoint and an isolated $DEPTHMT_HOME for every test."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def isolated_home(tmp_path_factory, monkeypatch) -> Path:
+    """Never touch the user's cache: each test gets its own empty $DEPTHMT_HOME."""
+    home = tmp_path_factory.mktemp("depthmt_home")
+    monkeypatch.setenv("DEPTHMT_HOME", str(home))
+    return home
+
+
+@pytest.fixture(scope="session")
+def tiny_config():
+    from depthcli.config import PRESETS
+
+    return PRESETS["tiny"]
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tiny_config):
+    import torch
+
+    from depthcli.models import DepthModel
+
+    torch.manual_seed(0)
+    model = DepthModel(tiny_config)
+    # give BatchNorm non-trivial statistics so that folding it is actually exercised
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.running_mean.uniform_(-0.5, 0.5)
+                module.running_var.uniform_(0.5, 2.0)
+                module.weight.uniform_(0.5, 1.5)
+                module.bias.uniform_(-0.2, 0.2)
+    return model.eval()
+
+
+@pytest.fixture(scope="session")
+def tiny_weights(tmp_path_factory, tiny_model, tiny_config) -> Path:
+    """A checkpoint file with its .sha256 side file, as `depthmt train` writes them."""
+    from depthcli.weights import save_checkpoint
+
+    path = tmp_path_factory.mktemp("weights") / "tiny.pt"
+    save_checkpoint(path, tiny_config, tiny_model.state_dict(), meta={"note": "test"})
+    return path
+
+
+def write_rgb_png(path: Path, height: int, width: int, seed: int = 0) -> np.ndarray:
+    rgb = np.random.default_rng(seed).integers(0, 256, (height, width, 3), dtype=np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), rgb[:, :, ::-1])
+    return rgb
+
+
+def write_sparse_png(path: Path, height: int, width: int, seed: int = 0, density: float = 0.05) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    value = (rng.uniform(2, 60, (height, width)) * 256).astype(np.uint16)
+    value[rng.uniform(size=(height, width)) > density] = 0
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), value)
+    return value.astype(np.float32) / 256

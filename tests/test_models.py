@@ -1,0 +1,99 @@
+"""Shapes, bounds, batching and the SG -> DG composition."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from depthcli.config import PRESETS, ModelConfig
+from depthcli.inference import DepthPredictor, fold_batchnorm
+from depthcli.models import DepthModel, Discriminator
+
+
+@pytest.fixture(scope="module")
+def predictor(tiny_model):
+    return DepthPredictor(tiny_model, "cpu", "fp32")
+
+
+@pytest.mark.parametrize("size", [(375, 1242), (33, 47), (1, 1), (64, 64)])
+def test_any_size_comes_back_the_same_size_and_bounded(predictor, size):
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (*size, 3), dtype=np.uint8)
+    sparse = np.where(rng.uniform(size=size) < 0.05, rng.uniform(1, 70, size), 0).astype(np.float32)
+    for out in (predictor.estimate([rgb])[0], predictor.complete([sparse])[0]):
+        assert out.shape == size and out.dtype == np.float32
+        assert np.all(out > 0) and np.all(out <= predictor.config.max_depth_m)
+
+
+def test_batch_equals_one_by_one(predictor):
+    rng = np.random.default_rng(1)
+    images = [rng.integers(0, 256, (40, 56, 3), dtype=np.uint8) for _ in range(3)]
+    images.append(rng.integers(0, 256, (30, 20, 3), dtype=np.uint8))  # a different size in the mix
+    together = predictor.estimate(images, batch_size=4)
+    alone = [predictor.estimate([im], batch_size=1)[0] for im in images]
+    for a, b in zip(together, alone):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_estimate_is_dg_of_sg_and_folding_keeps_outputs(predictor, tiny_model):
+    rgb = np.random.default_rng(2).integers(0, 256, (32, 64, 3), dtype=np.uint8)
+    x = torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255
+    with torch.no_grad():
+        expected = tiny_model.dg(tiny_model.sg(x))[0, 0].numpy()
+        sparse = tiny_model.sg(x)
+        completed = tiny_model.dg(sparse)[0, 0].numpy()
+    np.testing.assert_allclose(predictor.estimate([rgb])[0], expected, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(predictor.complete([sparse[0, 0].numpy()])[0], completed, rtol=1e-4, atol=1e-4)
+    folded = fold_batchnorm(DepthPredictor(tiny_model, "cpu").model)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+
+
+def test_complete_needs_no_rgb_and_uses_its_input(predictor):
+    empty = np.zeros((32, 32), np.float32)
+    near = empty.copy()
+    near[16:, :] = 3.0
+    a, b = predictor.complete([empty, near])
+    assert not np.allclose(a, b)
+
+
+def test_gradients_reach_sg_through_dg(tiny_config):
+    model = DepthModel(tiny_config).train()
+    sparse, dense = model(torch.rand(2, 3, 32, 32))
+    assert sparse.shape == dense.shape == (2, 1, 32, 32)
+    dense.mean().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.sg.parameters() if p.requires_grad)
+
+
+def test_discriminator_sees_rgb_and_depth(tiny_config):
+    logits = Discriminator(tiny_config)(torch.rand(2, 3, 32, 64), torch.rand(2, 1, 32, 64) * 80)
+    assert logits.shape[:2] == (2, 1) and logits.shape[2] < 32
+
+
+def test_single_arch_is_the_sn_ablation(tiny_config):
+    model = DepthModel(ModelConfig(**{**tiny_config.to_dict(), "arch": "single"}))
+    assert model.dg is None and not model.can_complete
+    with pytest.raises(RuntimeError):
+        model.complete(torch.zeros(1, 1, 8, 8))
+
+
+def test_config_round_trip_and_refuses_unknown_keys():
+    config = PRESETS["small"]
+    assert ModelConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(ValueError, match="unknown"):
+        ModelConfig.from_dict({**config.to_dict(), "base_widht": 3})
+    assert PRESETS["paper"].stride == 32
+
+
+def test_bf16_is_close_to_fp32(tiny_model):
+    rgb = np.random.default_rng(3).integers(0, 256, (64, 96, 3), dtype=np.uint8)
+    fp32 = DepthPredictor(tiny_model, "cpu", "fp32").estimate([rgb])[0]
+    bf16 = DepthPredictor(tiny_model, "cpu", "bf16").estimate([rgb])[0]
+    assert np.median(np.abs(bf16 - fp32) / fp32) < 0.01
+
+
+def test_fp16_is_refused_on_cpu(tiny_model):
+    from depthcli.errors import DepthmtError
+
+    with pytest.raises(DepthmtError, match="fp16"):
+        DepthPredictor(tiny_model, "cpu", "fp16")
