@@ -1,0 +1,66 @@
+"""The paper's loss terms (section 3), as pure functions of tensors.
+
+Normalisation (so that the paper's weights 150 / 100 / 10 / 1 keep comparable meaning at any
+depth range): depth differences are divided by ``max_depth_m`` (80 m), so an L1 term of 0.01
+means a mean error of 0.8 m. The SG term is a mean over **all** pixels (SG must also learn to
+output ~0 where the scan has no return, paper eq. 1); the DG term is a mean over the valid
+pixels ``M`` only (eq. 4). The adversarial terms are the usual binary cross-entropy means.
+
+Shapes: depth ``B x 1 x H x W`` metres, RGB ``B x 3 x H x W`` in [0, 1], masks ``B x 1 x H x W``
+bool, per-sample weights ``B`` float.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def l1_all(pred_m: torch.Tensor, target_m: torch.Tensor, max_depth_m: float) -> torch.Tensor:
+    """Mean over every pixel of ``|pred - target| / max_depth_m`` (paper eq. 1, SG)."""
+    return (pred_m - target_m).abs().mean() / max_depth_m
+
+
+def l1_masked(pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor, max_depth_m: float) -> torch.Tensor:
+    """Mean over pixels where ``valid`` of ``|pred - target| / max_depth_m`` (paper eq. 4, DG).
+
+    Pixels outside ``valid`` (zeros of a real ground truth) contribute nothing, not even to the
+    denominator. Returns 0 (with a gradient path) when nothing is valid.
+    """
+    weight = valid.to(pred_m.dtype)
+    return ((pred_m - target_m).abs() * weight).sum() / (weight.sum().clamp_min(1.0) * max_depth_m)
+
+
+def edge_weights(rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Edge-aware weights ``exp(-mean_c |d rgb|)`` along x (``B x 1 x H x W-1``) and y (``B x 1 x H-1 x W``).
+
+    The weight falls where the image has an edge, so depth may change there (the paper prints
+    the exponent without its minus sign; edge-aware smoothing needs it).
+    """
+    grad_x = (rgb[:, :, :, 1:] - rgb[:, :, :, :-1]).abs().mean(1, keepdim=True)
+    grad_y = (rgb[:, :, 1:, :] - rgb[:, :, :-1, :]).abs().mean(1, keepdim=True)
+    return torch.exp(-grad_x), torch.exp(-grad_y)
+
+
+def smoothness(depth_m: torch.Tensor, rgb: torch.Tensor, max_depth_m: float) -> torch.Tensor:
+    """Edge-aware smoothness ``|d G(x)| exp(-|d x|)`` summed over both axes (paper eq. 6).
+
+    Depth gradients are taken on ``depth / max_depth_m`` and averaged over pixels.
+    """
+    depth = depth_m / max_depth_m
+    weight_x, weight_y = edge_weights(rgb)
+    dx = (depth[:, :, :, 1:] - depth[:, :, :, :-1]).abs()
+    dy = (depth[:, :, 1:, :] - depth[:, :, :-1, :]).abs()
+    return (dx * weight_x).mean() + (dy * weight_y).mean()
+
+
+def weighted_bce(logits: torch.Tensor, is_real: bool, sample_weight: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy of patch logits ``B x 1 x h x w`` against real/fake, averaged over the
+    samples with ``sample_weight`` 1 (e.g. only the synthetic ones for D_S). 0 if there are none.
+
+    Every sample still passes through the discriminator (weight 0 for the other domain), so
+    every process of a distributed run uses the same parameters in every step.
+    """
+    target = torch.full_like(logits, 1.0 if is_real else 0.0)
+    per_sample = F.binary_cross_entropy_with_logits(logits, target, reduction="none").flatten(1).mean(1)
+    return (per_sample * sample_weight).sum() / sample_weight.sum().clamp_min(1.0)
