@@ -40,10 +40,10 @@ def _is_pil(item: Any) -> bool:
     return type(item).__module__.startswith("PIL.") and hasattr(item, "mode")
 
 
-def as_rgb(item: Any, name: str = "<input>") -> np.ndarray:
+def as_rgb(item: Any, name: str = "<input>", max_pixels: int | None = None) -> np.ndarray:
     """Array, PIL image or path -> validated ``H x W x 3 uint8`` RGB."""
     if isinstance(item, (str, os.PathLike)):
-        return io.read_rgb(item)
+        return io.read_rgb(item, max_pixels)
     if _is_pil(item):
         return io.rgb_from_pil(item)
     if isinstance(item, np.ndarray):
@@ -51,11 +51,13 @@ def as_rgb(item: Any, name: str = "<input>") -> np.ndarray:
     raise InputError(f"{name}: expected a numpy array, PIL image or path, got {type(item).__name__}")
 
 
-def as_sparse(item: Any, name: str = "<input>") -> np.ndarray:
+def as_sparse(item: Any, name: str = "<input>", max_pixels: int | None = None) -> np.ndarray:
     """Array (metres), PIL 16-bit image (KITTI encoding), ``.png``/``.npy`` path -> ``H x W`` metres."""
     if isinstance(item, (str, os.PathLike)):
         path = Path(item)
-        return io.read_npy_depth(path) if path.suffix.lower() == ".npy" else io.read_kitti_depth(path)
+        if path.suffix.lower() == ".npy":
+            return check_sparse(io.read_npy_depth(path), str(path))
+        return io.read_kitti_depth(path, max_pixels)
     if _is_pil(item):
         if not item.mode.startswith("I"):
             raise InputError(f"{name}: PIL image mode {item.mode!r} is not 16-bit depth (expected 'I;16')")

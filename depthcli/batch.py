@@ -61,6 +61,11 @@ class Report:
 # ----------------------------------------------------------------------------- discovery
 
 
+def _real(path: Path) -> Path:
+    """Canonical path; unlike ``Path.resolve`` it never raises on symlink loops."""
+    return Path(os.path.realpath(path))
+
+
 def _walk(folder: Path, recursive: bool, exclude: set[Path]) -> Iterable[Path]:
     """Files under ``folder`` in sorted order; follows symlinks but never loops."""
     seen: set[tuple[int, int]] = set()
@@ -86,10 +91,10 @@ def _walk(folder: Path, recursive: bool, exclude: set[Path]) -> Iterable[Path]:
             path = Path(entry.path)
             try:
                 is_dir = entry.is_dir()
-            except OSError:
-                continue
+            except OSError:  # e.g. a symlink to itself: let reading report it by name
+                is_dir = False
             if is_dir:
-                if recursive and path.resolve() not in exclude:
+                if recursive and _real(path) not in exclude:
                     subdirs.append(path)
             else:
                 yield path
@@ -109,7 +114,7 @@ def discover(inputs: Sequence[str], extensions: Sequence[str], recursive: bool,
     Raises:
         UsageError: an input matches nothing.
     """
-    excluded = {exclude.resolve()} if exclude is not None else set()
+    excluded = {_real(exclude)} if exclude is not None else set()
     jobs: list[Job] = []
     ignored = 0
     for raw in inputs:
@@ -168,14 +173,14 @@ def plan(inputs: Sequence[str], extensions: Sequence[str], out_dir: Path, format
     jobs, ignored = discover(inputs, extensions, recursive, exclude=out_dir)
     outputs: dict[Path, dict[str, Path]] = {}
     owner: dict[Path, Path] = {}
-    input_files = {job.src.resolve() for job in jobs}
+    input_files = {_real(job.src) for job in jobs}
     unique: list[Job] = []
     for job in jobs:
         if job.src in outputs:
             continue  # the same file named twice (e.g. a folder and a glob)
         paths = output_paths(job.rel, out_dir, formats)
         for out in paths.values():
-            key = out.resolve()
+            key = _real(out)
             if key in owner:
                 raise UsageError(
                     f"{job.src} and {owner[key]} would both be written to {out}; "
@@ -244,6 +249,8 @@ def run(
             todo.append(job)
     if not todo:
         return report
+    for folder in {p.parent for job in todo for p in plan.outputs[job.src].values()}:
+        io.remove_stale_temps(folder)  # left by a killed earlier run on this host
 
     workers = workers or max(2, min(4, os.cpu_count() or 2))
     lookahead = max(2 * batch_size, 8)

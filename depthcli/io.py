@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io as _io
 import os
+import socket
 import tempfile
 import warnings
 from pathlib import Path
@@ -76,9 +77,36 @@ def _check_complete(path: Path, data: bytes) -> None:
             raise InputError(f"{path}: truncated JPEG (no end-of-image marker); the file was cut short, re-copy it")
 
 
-def _decode(path: Path, data: bytes, flags: int) -> np.ndarray:
+def image_size(path: str | os.PathLike) -> tuple[int, int] | None:
+    """``(width, height)`` from the file header without decoding the pixels; None if unknown."""
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # PIL's decompression-bomb warning: we judge size ourselves
+            with Image.open(path) as image:
+                return image.size
+    except Exception:  # unreadable header: the decoder reports the real problem
+        return None
+
+
+def _check_pixels(path: Path, max_pixels: int | None) -> None:
+    if max_pixels is None:
+        return
+    size = image_size(path)
+    if size is not None and size[0] * size[1] > max_pixels:
+        raise InputError(
+            f"{path}: {size[0]} x {size[1]} = {size[0] * size[1] / 1e6:.1f} MP is more than the "
+            f"{max_pixels / 1e6:.1f} MP limit; downscale it or raise --max-pixels"
+        )
+
+
+def _decode(path: Path | str, data: bytes, flags: int) -> np.ndarray:
     _check_complete(path, data)
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
+    try:
+        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
+    except cv2.error:
+        image = None
     if image is None or image.size == 0:
         raise InputError(f"{path}: not a readable image (corrupt, or not PNG/JPEG/BMP/TIFF)")
     return image
@@ -88,6 +116,13 @@ def read_image_file(path: str | os.PathLike) -> np.ndarray:
     """Decode any image file without conversion (OpenCV channel order, original bit depth)."""
     path = Path(path)
     return _decode(path, _read_bytes(path), cv2.IMREAD_UNCHANGED)
+
+
+def decode_rgb(data: bytes, name: str = "<bytes>") -> np.ndarray:
+    """Encoded image bytes -> ``H x W x 3 uint8`` RGB. Raises :class:`InputError` only."""
+    if not data:
+        raise InputError(f"{name}: empty file (0 bytes); re-export or re-download it")
+    return rgb_from_decoded(_decode(name, data, cv2.IMREAD_UNCHANGED), name)
 
 
 def _to_uint8(image: np.ndarray) -> np.ndarray:
@@ -121,15 +156,20 @@ def rgb_from_decoded(image: np.ndarray, name: str = "<array>") -> np.ndarray:
     raise InputError(f"{name}: unsupported image shape {image.shape}")
 
 
-def read_rgb(path: str | os.PathLike) -> np.ndarray:
+def read_rgb(path: str | os.PathLike, max_pixels: int | None = None) -> np.ndarray:
     """Read a PNG/JPEG/BMP/TIFF colour image as ``H x W x 3 uint8`` RGB.
 
     Grayscale is repeated to three channels, alpha is dropped, 16-bit colour is scaled to 8 bits.
 
+    Args:
+        max_pixels: refuse images with more pixels than this (checked from the header,
+            before decoding); None = no limit.
+
     Raises:
-        InputError: the file is missing, empty, truncated or not a decodable image.
+        InputError: the file is missing, empty, truncated, too large or not a decodable image.
     """
     path = Path(path)
+    _check_pixels(path, max_pixels)
     return rgb_from_decoded(read_image_file(path), str(path))
 
 
@@ -142,8 +182,12 @@ def rgb_from_pil(image) -> np.ndarray:
     return np.asarray(image.convert("RGB"), dtype=np.uint8).copy()
 
 
-def _decode_depth_png(path: Path, what: str) -> np.ndarray:
-    raw = _decode(path, _read_bytes(path), cv2.IMREAD_UNCHANGED)
+def _decode_depth_png(path: Path | str, what: str, data: bytes | None = None) -> np.ndarray:
+    if data is None:
+        data = _read_bytes(Path(path))
+    elif not data:
+        raise InputError(f"{path}: empty file (0 bytes)")
+    raw = _decode(path, data, cv2.IMREAD_UNCHANGED)
     if raw.ndim == 3:
         raise InputError(
             f"{path}: {raw.shape[2]}-channel image given as {what}; expected a single-channel "
@@ -167,17 +211,24 @@ def _decode_depth_png(path: Path, what: str) -> np.ndarray:
     return raw
 
 
-def read_kitti_depth(path: str | os.PathLike) -> np.ndarray:
+def read_kitti_depth(path: str | os.PathLike, max_pixels: int | None = None) -> np.ndarray:
     """Read a KITTI depth PNG (velodyne_raw, groundtruth, or our output).
 
     Returns:
         ``H x W float32`` metres, 0 where there is no measurement.
 
     Raises:
-        InputError: unreadable file, or an 8-bit / multi-channel image.
+        InputError: unreadable file, too large, or an 8-bit / multi-channel image.
     """
     path = Path(path)
+    _check_pixels(path, max_pixels)
     raw = _decode_depth_png(path, "KITTI depth")
+    return raw.astype(np.float32) / np.float32(KITTI_DEPTH_SCALE)
+
+
+def decode_kitti_depth(data: bytes, name: str = "<bytes>") -> np.ndarray:
+    """KITTI depth PNG bytes -> ``H x W float32`` metres. Raises :class:`InputError` only."""
+    raw = _decode_depth_png(name, "KITTI depth", data)
     return raw.astype(np.float32) / np.float32(KITTI_DEPTH_SCALE)
 
 
@@ -296,7 +347,7 @@ def atomic_write(path: str | os.PathLike, data: bytes, overwrite: bool = False) 
     path = Path(path)
     if not overwrite and path.exists():
         return False
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.{_tmp_tag()}.", suffix=_TMP_SUFFIX, dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
@@ -317,6 +368,57 @@ def atomic_write(path: str | os.PathLike, data: bytes, overwrite: bool = False) 
             os.unlink(tmp_name)
         except FileNotFoundError:
             pass
+
+
+_TMP_SUFFIX = ".tmp"
+
+
+def _tmp_tag() -> str:
+    """Host and process id in temporary names, so stale files of dead processes can be found."""
+    return f"depthmt-{socket.gethostname().replace('.', '_')}-{os.getpid()}"
+
+
+def remove_stale_temps(folder: str | os.PathLike) -> int:
+    """Delete temporary files that a killed depthmt process on this host left in ``folder``.
+
+    Only files named by :func:`atomic_write` whose owning process no longer runs are removed,
+    so a concurrent run's files in progress are never touched.
+
+    Returns:
+        The number of files removed.
+    """
+    host = socket.gethostname().replace(".", "_")
+    removed = 0
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return 0
+    for entry in entries:
+        name = entry.name
+        if not (name.startswith(".") and name.endswith(_TMP_SUFFIX) and f".depthmt-{host}-" in name):
+            continue
+        try:
+            pid = int(name.split(f".depthmt-{host}-", 1)[1].split(".", 1)[0])
+        except (IndexError, ValueError):
+            continue
+        if pid == os.getpid() or _pid_alive(pid):
+            continue
+        try:
+            os.unlink(entry.path)
+            removed += 1
+        except OSError:
+            pass
+    return removed
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def write_kitti_depth(path, depth_m: np.ndarray, overwrite: bool = False,

@@ -13,6 +13,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from .common import EXIT_OK, EXIT_SOME_FAILED, console, error_line, handle_errors
 
 DEFAULT_OUTPUT = "depthmt-out"
+#: 50 MP: far beyond driving cameras (KITTI is 0.47 MP) yet safe for the small model's memory
+DEFAULT_MAX_PIXELS = 50_000_000
 
 
 def _options(fn):
@@ -33,6 +35,8 @@ def _options(fn):
         click.option("--overwrite", is_flag=True, help="Replace existing outputs (default: skip them, so reruns resume)."),
         click.option("--png-compression", type=click.IntRange(0, 9), default=1, show_default=True,
                      help="zlib level of written PNGs (0 = fastest, 9 = smallest)."),
+        click.option("--max-pixels", type=click.IntRange(min=1), default=DEFAULT_MAX_PIXELS, show_default=True,
+                     help="Refuse (as failed, with a message) images larger than this many pixels."),
         click.option("-q", "--quiet", is_flag=True, help="No progress bar or summary; errors are still printed."),
     ]
     for option in reversed(options):
@@ -41,7 +45,7 @@ def _options(fn):
 
 
 def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
-         overwrite, png_compression, quiet) -> int:
+         overwrite, png_compression, max_pixels, quiet) -> int:
     from .. import batch, io
     from ..api import as_rgb, as_sparse
 
@@ -65,10 +69,12 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
             raise batch.UsageError("these weights are a single-network model; they cannot complete depth")
 
     if task == "estimate":
-        read = as_rgb
+        def read(path):
+            return as_rgb(path, max_pixels=max_pixels)
         predict = (lambda arrays: predictor.estimate(arrays, batch_size)) if predictor else None
     else:
-        read = as_sparse
+        def read(path):
+            return as_sparse(path, max_pixels=max_pixels)
         predict = (lambda arrays: predictor.complete(arrays, batch_size)) if predictor else None
 
     max_depth_m = predictor.config.max_depth_m if predictor else 80.0
