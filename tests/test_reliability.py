@@ -202,13 +202,13 @@ def _make_folder(root: Path, count: int, size=(96, 160)) -> None:
 
 def test_sigkill_mid_run_leaves_no_partial_file_and_rerun_completes(tmp_path, tiny_weights):
     root, out = tmp_path / "in", tmp_path / "out"
-    total = 400
-    _make_folder(root, total)
+    total = 200
+    _make_folder(root, total, size=(64, 96))
     proc = subprocess.Popen(_cli("estimate", root, "-o", out, "--weights", tiny_weights, "-b", "1", "-q"),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while time.time() < deadline and proc.poll() is None:
-        if out.is_dir() and len(list(out.glob("*.png"))) >= 20:
+        if out.is_dir() and len(list(out.glob("*.png"))) >= 10:
             break
         time.sleep(0.005)
     proc.send_signal(signal.SIGKILL)
@@ -216,7 +216,7 @@ def test_sigkill_mid_run_leaves_no_partial_file_and_rerun_completes(tmp_path, ti
     done = sorted(out.glob("*.png"))
     assert 0 < len(done) < total, "the run was not interrupted midway; make the folder larger"
     for path in done:
-        assert _valid_depth_png(path, (96, 160)), path.name
+        assert _valid_depth_png(path, (64, 96)), path.name
     rerun = subprocess.run(_cli("estimate", root, "-o", out, "--weights", tiny_weights), capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr
     assert f"{total - len(done)} written" in rerun.stderr and f"{len(done)} skipped" in rerun.stderr
