@@ -8,6 +8,7 @@ and runs it under ``torch.inference_mode``.
 from __future__ import annotations
 
 import os
+import warnings
 from collections import defaultdict
 from pathlib import Path
 from typing import Sequence
@@ -84,18 +85,35 @@ class DepthPredictor:
     Args:
         model: a :class:`DepthModel` (its weights are not modified; a prepared copy is kept).
         device: ``auto``, ``cpu``, ``cuda[:N]`` or ``mps``.
-        precision: ``auto`` (bf16 where the hardware has it natively, else fp32), ``fp32``,
-            ``bf16`` or ``fp16`` (GPU only).
+        precision: ``auto`` (default: bf16 where the hardware has it natively, else fp32),
+            ``fp32``, ``bf16`` or ``fp16`` (GPU only).
+        compile: run the networks through ``torch.compile``; if compiling fails, warn once and
+            run eagerly (same results).
+
+    On CPU the predictor uses every core the process may run on, unless ``OMP_NUM_THREADS``
+    is set (see :func:`use_all_cores`), and flushes denormal floats to zero (process-wide).
     """
 
-    def __init__(self, model: DepthModel, device: str | torch.device = "auto", precision: str = "fp32",
-                 source: ResolvedWeights | None = None):
+    def __init__(self, model: DepthModel, device: str | torch.device = "auto", precision: str = "auto",
+                 source: ResolvedWeights | None = None, compile: bool = False):
         self.device = pick_device(device)
         self.dtype = pick_precision(precision, self.device)
         self.config: ModelConfig = model.config
         self.source = source
+        if self.device.type == "cpu":
+            use_all_cores()
+            # denormal floats take a slow microcode path on x86 (worst in bf16 element-wise
+            # ops); depth maps never need values below 1e-38.
+            torch.set_flush_denormal(True)
         prepared = fold_batchnorm(_copy_eval(model))
         self.model = prepared.to(self.device, dtype=self.dtype, memory_format=torch.channels_last)
+        self._estimate = self.model.estimate
+        self._complete = self.model.complete if self.model.can_complete else None
+        self.compiled = bool(compile)
+        if compile:
+            self._estimate = _CompiledOrEager(self.model.estimate, self)
+            if self._complete is not None:
+                self._complete = _CompiledOrEager(self.model.complete, self)
 
     @property
     def can_complete(self) -> bool:
@@ -130,13 +148,64 @@ class DepthPredictor:
         Returns:
             One ``H x W float32`` metre map per input, each in (0, max_depth_m].
         """
-        return self._batched(rgbs, batch_size, rgb_to_tensor, self.model.estimate, "replicate")
+        return self._batched(rgbs, batch_size, rgb_to_tensor, self._estimate, "replicate")
 
     def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4) -> list[np.ndarray]:
         """Depth completion. ``sparses``: validated ``H x W float32`` metres, 0 = no measurement."""
         if not self.can_complete:
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
-        return self._batched(sparses, batch_size, depth_to_tensor, self.model.complete, "zeros")
+        return self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
+
+
+def use_all_cores() -> int:
+    """Let torch use every core this process may run on, unless ``OMP_NUM_THREADS`` is set.
+
+    torch's default already follows the core count on most machines, but not inside some
+    containers and cgroups; setting it once keeps a predictor from running on one core.
+
+    Returns:
+        The number of intra-op threads now in use.
+    """
+    if not os.environ.get("OMP_NUM_THREADS"):
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not Linux
+            cores = os.cpu_count() or 1
+        if torch.get_num_threads() != cores:
+            torch.set_num_threads(cores)
+    return torch.get_num_threads()
+
+
+class _CompiledOrEager:
+    """``torch.compile(fn)``, falling back to ``fn`` with one warning if compiling fails.
+
+    Compilation happens lazily at the first call (and again for new input sizes), so the
+    fallback has to sit at call time, not at construction.
+    """
+
+    def __init__(self, fn, owner: "DepthPredictor"):
+        self.eager = fn
+        self.owner = owner
+        try:
+            self.fn = torch.compile(fn, dynamic=None)
+        except Exception as exc:  # e.g. unsupported Python version
+            self._fall_back(exc)
+
+    def _fall_back(self, exc: Exception) -> None:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        warnings.warn(f"torch.compile failed, running without it ({type(exc).__name__}: {first})",
+                      RuntimeWarning, stacklevel=3)
+        self.fn = self.eager
+        self.owner.compiled = False
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        if self.fn is self.eager:
+            return self.eager(x)
+        try:
+            return self.fn(x)
+        except Exception as exc:  # inductor / C++ compiler errors surface here
+            self._fall_back(exc)
+            return self.eager(x)
 
 
 def _copy_eval(model: DepthModel) -> DepthModel:
@@ -156,9 +225,11 @@ def build_model(config: ModelConfig, state: dict, where: str = "checkpoint") -> 
     return model.eval()
 
 
-def load_model(weights: str | os.PathLike | None = None, device: str = "auto", precision: str = "fp32",
-               progress: ProgressFn | None = None) -> DepthPredictor:
+def load_model(weights: str | os.PathLike | None = None, device: str = "auto", precision: str = "auto",
+               progress: ProgressFn | None = None, compile: bool = False) -> DepthPredictor:
     """Resolve and verify weights (manifest name, path or the default), and load them.
+
+    ``precision`` and ``compile`` are as for :class:`DepthPredictor`.
 
     Returns:
         A :class:`DepthPredictor` with ``estimate`` and ``complete``.
@@ -167,4 +238,4 @@ def load_model(weights: str | os.PathLike | None = None, device: str = "auto", p
         WeightsError: the weights are missing, fail their sha256, or are unsafe.
     """
     config, state, resolved = load_resolved(weights, progress=progress)
-    return DepthPredictor(build_model(config, state, str(resolved.path)), device, precision, resolved)
+    return DepthPredictor(build_model(config, state, str(resolved.path)), device, precision, resolved, compile)
