@@ -20,6 +20,7 @@ COMMANDS = {
     "estimate": ("depthcli.cli.predict", "estimate_cmd", "Monocular depth: RGB images -> metric depth maps (SG -> DG)."),
     "complete": ("depthcli.cli.predict", "complete_cmd", "Depth completion: sparse LiDAR PNGs -> dense depth (DG)."),
     "weights": ("depthcli.cli.weights_cmd", "weights_group", "List, verify and trust weights files."),
+    "synth": ("depthcli.cli.synth_cmd", "synth_cmd", "Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR."),
 }
 
 

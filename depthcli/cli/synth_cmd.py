@@ -1,0 +1,89 @@
+"""``depthmt synth``: write synthetic KITTI / Virtual KITTI 2 driving data with a simulated LiDAR."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from .common import EXIT_USAGE, console, fail, handle_errors
+
+#: what the statistics mean, and the ranges real KITTI data shows (SPEC section 2, issue 3)
+_STAT_ROWS = (
+    ("velodyne_coverage_pct", "velodyne_raw coverage of crop pixels, %", "3.5-5.5"),
+    ("visible_scan_lines", "visible scan lines (lasers with >= 20 points in the crop)", "~64"),
+    ("empty_top_fraction", "empty top rows of the crop (fraction)", "0.25-0.35"),
+    ("gt_coverage_pct", "annotated ground truth coverage, %", "12-25"),
+    ("median_velodyne_depth_m", "median valid velodyne_raw depth, m", "8-25"),
+    ("median_gt_depth_m", "median valid ground-truth depth, m", ""),
+    ("frames_per_s", "frames / s (all passes and writing)", ">= 3 at 1242x375"),
+)
+
+
+def _size(ctx, param, value: str) -> tuple:
+    try:
+        width, height = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is not WIDTHxHEIGHT, e.g. 1242x375") from None
+    return width, height
+
+
+@click.command("synth")
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--scenes", type=click.IntRange(min=1), default=2, show_default=True, help="Scenes (drives) per domain.")
+@click.option("--frames", type=click.IntRange(min=1), default=20, show_default=True, help="Frames per scene (~1 m apart).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Same seed, same files.")
+@click.option("--layout", type=click.Choice(["kitti", "vkitti", "both"]), default="both", show_default=True,
+              help="kitti: KITTI depth completion + raw trees (camera look, LiDAR, annotated GT); "
+                   "vkitti: Virtual KITTI 2 tree (clean render, dense depth).")
+@click.option("--size", default="1242x375", show_default=True, callback=_size, metavar="WxH",
+              help="Image size; intrinsics are scaled from KITTI's 1242x375 (crops too).")
+@click.option("--variations", default="clone,morning,sunset,overcast,fog,rain", show_default=True,
+              help="Comma-separated Virtual KITTI variations to render.")
+@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
+              help="Worker processes; the output does not depend on it.")
+@click.option("--preview/--no-preview", default=True, show_default=True,
+              help="Write OUT/preview.png: RGB, LiDAR overlay and dense depth of one frame.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar or summary table.")
+@handle_errors
+def synth_cmd(out, scenes, frames, seed, layout, size, variations, workers, preview, quiet) -> None:
+    """Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR into OUT.
+
+    \b
+    OUT/kitti/data_depth_velodyne/{train,val}/<drive>/proj_depth/velodyne_raw/image_02/*.png
+    OUT/kitti/data_depth_annotated/{train,val}/<drive>/proj_depth/groundtruth/image_02/*.png
+    OUT/kitti/depth_selection/val_selection_cropped/{image,velodyne_raw,groundtruth_depth,intrinsics}/
+    OUT/kitti_raw/<date>/<drive>/{image_02/data,velodyne_points/data}/ + calib_*.txt
+    OUT/vkitti/SceneNN/<variation>/frames/{rgb,depth}/Camera_0/ + intrinsic.txt, extrinsic.txt
+    OUT/stats.json, OUT/preview.png
+    """
+    from ..synth import generate
+
+    names = tuple(v.strip() for v in variations.split(",") if v.strip())
+    progress = Progress(TextColumn("[bold]synth[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                        console=console, disable=quiet)
+    with progress:
+        bar = progress.add_task("synth", total=None)
+
+        def report(done: int, total: int) -> None:
+            progress.update(bar, completed=done, total=total)
+
+        try:
+            stats = generate(out, scenes, frames, seed=seed, layout=layout, size=size, workers=workers,
+                             variations=names, progress=report, preview=preview)
+        except ValueError as exc:
+            fail(str(exc), EXIT_USAGE)
+    if quiet:
+        return
+    table = Table(title=f"depthmt synth: {stats['kitti_frames']} KITTI + {stats['vkitti_frames']} vKITTI frames "
+                        f"at {size[0]}x{size[1]} in {stats['wall_s']} s ({workers} workers)")
+    table.add_column("statistic")
+    table.add_column("measured", justify="right")
+    table.add_column("real KITTI", justify="right")
+    for key, label, target in _STAT_ROWS:
+        value = stats.get(key)
+        table.add_row(label, "n/a" if value is None else str(value), target)
+    console.print(table)
+    console.print(f"crop {stats['crop'][0]}x{stats['crop'][1]}; statistics -> {Path(out) / 'stats.json'}", markup=False)

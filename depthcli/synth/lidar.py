@@ -1,0 +1,127 @@
+"""A Velodyne HDL-64E model and its projection into the camera (KITTI ``velodyne_raw``).
+
+The 64 lasers sit in two blocks like the real sensor: 32 upper lasers from +2.0 to about -8.3
+degrees (1/3 degree apart) and 32 lower lasers from about -8.8 to -24.9 degrees (1/2 degree
+apart), each with a small fixed calibration offset. Beams are cast from the LiDAR's own position,
+so points the camera cannot see (behind a pole, under a car) still land in the image, as in real
+velodyne_raw. Only the azimuth window that can reach the camera's field of view is cast.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import raycast
+from .rig import Camera, RigPose
+
+N_BEAMS = 64
+UPPER_TOP_DEG, UPPER_BOTTOM_DEG = 2.0, -8.33
+LOWER_TOP_DEG, LOWER_BOTTOM_DEG = -8.83, -24.9
+#: azimuth step, degrees. The HDL-64E datasheet gives 0.08 deg at 5 Hz; KITTI spun it at 10 Hz,
+#: which doubles the step (~0.17 deg, about 2000 points per laser per turn, ~120k points per scan).
+AZIMUTH_STEP_DEG = 0.08 * 10 / 5
+AZIMUTH_WINDOW_DEG = 47.0  #: half-width of the cast window around the forward axis (camera hFOV is ~40.3)
+RANGE_NOISE_M = 0.025  #: 1-sigma range noise
+DROPOUT = 0.03  #: probability that a return is lost on ordinary surfaces
+MAX_RANGE_M = 120.0
+MIN_RANGE_M = 0.9
+BEAM_OFFSET_DEG = 0.04  #: 1-sigma fixed per-laser elevation calibration offset
+
+
+@dataclass(frozen=True)
+class Lidar:
+    """Beam geometry: ``elevations_rad`` (64,) sorted descending and the azimuth grid (radians)."""
+
+    elevations_rad: np.ndarray
+    azimuths_rad: np.ndarray
+
+    @property
+    def azimuth_step_rad(self) -> float:
+        return float(self.azimuths_rad[1] - self.azimuths_rad[0])
+
+    def dirs_velo(self) -> np.ndarray:
+        """``64 x A x 3`` unit directions in the velodyne frame (so ray ``t`` is range in metres)."""
+        el = self.elevations_rad[:, None]
+        az = self.azimuths_rad[None, :]
+        return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
+
+
+def make_lidar(rng: np.random.Generator, azimuth_step_deg: float = AZIMUTH_STEP_DEG) -> Lidar:
+    """An HDL-64E with per-laser calibration offsets drawn from ``rng``."""
+    upper = np.linspace(UPPER_TOP_DEG, UPPER_BOTTOM_DEG, N_BEAMS // 2)
+    lower = np.linspace(LOWER_TOP_DEG, LOWER_BOTTOM_DEG, N_BEAMS // 2)
+    elevations = np.concatenate([upper, lower]) + rng.normal(0, BEAM_OFFSET_DEG, N_BEAMS)
+    elevations = np.sort(elevations)[::-1]
+    n_az = int(round(2 * AZIMUTH_WINDOW_DEG / azimuth_step_deg)) + 1
+    azimuths = np.deg2rad(-AZIMUTH_WINDOW_DEG + azimuth_step_deg * np.arange(n_az))
+    return Lidar(np.deg2rad(elevations), azimuths)
+
+
+@dataclass
+class Scan:
+    """One sweep: ``points_velo`` (N x 3 float32 metres, velodyne frame), ``reflectance`` (N,) in
+    [0, 1], ``beam`` (N,) laser index 0 (top) .. 63, ``prim`` (N,) primitive hit."""
+
+    points_velo: np.ndarray
+    reflectance: np.ndarray
+    beam: np.ndarray
+    prim: np.ndarray
+
+
+def scan(lidar: Lidar, pose: RigPose, geometry, material_of, dropout_of, rng: np.random.Generator) -> Scan:
+    """Cast all beams from the LiDAR at ``pose``; add range noise and dropouts.
+
+    Args:
+        material_of: ``prim (N,) -> reflectance (N,)`` in [0, 1].
+        dropout_of: ``prim (N,) -> dropout probability (N,)``.
+    """
+    dirs_v = lidar.dirs_velo()
+    dirs_w = (dirs_v @ pose.R.T).astype(np.float32)
+    bounds = raycast.spherical_bounds(pose.origin, pose.R.T, lidar.elevations_rad, float(lidar.azimuths_rad[0]),
+                                      lidar.azimuth_step_rad, len(lidar.azimuths_rad), MAX_RANGE_M)
+    hits = raycast.cast(pose.origin, dirs_w, geometry, bounds, max_ground_t=MAX_RANGE_M)
+    range_m = hits.t
+    beam = np.broadcast_to(np.arange(N_BEAMS)[:, None], range_m.shape)
+    ok = np.isfinite(range_m) & (range_m > MIN_RANGE_M) & (range_m < MAX_RANGE_M)
+    prim = hits.prim[ok]
+    keep = rng.random(prim.shape) >= dropout_of(prim)
+    r = range_m[ok][keep] + rng.normal(0, RANGE_NOISE_M, int(keep.sum())).astype(np.float32)
+    d = dirs_v[ok][keep]
+    points = (d * r[:, None]).astype(np.float32)
+    reflect = np.clip(material_of(prim[keep]) + rng.normal(0, 0.03, len(r)), 0, 1).astype(np.float32)
+    return Scan(points, reflect, beam[ok][keep].astype(np.int16), prim[keep])
+
+
+def project(points_velo: np.ndarray, camera: Camera) -> tuple:
+    """Project velodyne points into image_02 as KITTI does (nearest point wins per pixel).
+
+    ``p = P_rect_02 @ R_rect_00 @ [R|T] @ x``; points with depth <= 0 or outside the image are
+    dropped; pixel = ``round(u), round(v)`` with 0-based pixel centres.
+
+    Returns:
+        ``(depth_m H x W float32 (0 = none), index H x W int64 (-1 = none))``, the camera z
+        depth of the nearest point per pixel and that point's row in ``points_velo``.
+    """
+    a, b = camera.velo_to_cam
+    p_cam = points_velo.astype(np.float64) @ a.T + b
+    k = camera.K
+    z = p_cam[:, 2]
+    front = z > 0.1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.rint(k[0, 0] * p_cam[:, 0] / z + k[0, 2])
+        v = np.rint(k[1, 1] * p_cam[:, 1] / z + k[1, 2])
+    inside = front & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+    idx = np.nonzero(inside)[0]
+    pix = v[idx].astype(np.int64) * camera.width + u[idx].astype(np.int64)
+    order = np.lexsort((z[idx], pix))  # by pixel, nearest first
+    pix_sorted = pix[order]
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = pix_sorted[1:] != pix_sorted[:-1]
+    chosen = idx[order[first]]
+    depth = np.zeros(camera.height * camera.width, dtype=np.float32)
+    index = np.full(camera.height * camera.width, -1, dtype=np.int64)
+    depth[pix_sorted[first]] = z[chosen]
+    index[pix_sorted[first]] = chosen
+    return depth.reshape(camera.height, camera.width), index.reshape(camera.height, camera.width)

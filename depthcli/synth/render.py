@@ -1,0 +1,477 @@
+"""Shading, procedural textures, lighting variations and the "real camera" look.
+
+Rendering is deferred: the ray caster gives each pixel a primitive and a distance; this module
+turns those into a linear-RGB albedo from procedural textures (tiled value noise, window grids,
+paving, lane markings), shades it with a sun (Lambertian, with cast shadows) plus ambient light,
+adds sky and weather, and encodes to sRGB ``uint8``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import raycast
+from .scene import (CAR_BODY, CAR_CABIN, FACADE, FOLIAGE, HEDGE, NOISE_TILE, POLE, SIDEWALK, SIGN,
+                    SIDEWALK_HEIGHT_M, TRUNK, WALL, Scene)
+
+VARIATIONS = ("clone", "morning", "sunset", "overcast", "fog", "rain")
+SHADOW_MAX_M = 45.0  #: shadow rays are followed this far towards the sun
+DASH_PERIOD_M, DASH_LENGTH_M, LINE_HALF_WIDTH_M = 9.0, 3.0, 0.07
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """One weather / time-of-day preset (linear RGB).
+
+    Attributes:
+        sun_elevation_deg: height of the sun; sun_colour: irradiance (0 = no direct light).
+        ambient: sky irradiance; sky_zenith / sky_horizon: sky colours.
+        fog_m: fog e-folding distance in metres (inf = none); fog_colour; wet: rain look.
+    """
+
+    sun_elevation_deg: float
+    sun_colour: tuple
+    ambient: tuple
+    sky_zenith: tuple
+    sky_horizon: tuple
+    fog_m: float = np.inf
+    fog_colour: tuple = (0.7, 0.7, 0.72)
+    wet: bool = False
+    clouds: float = 0.3
+
+
+LIGHTING = {
+    "clone": Lighting(48, (1.05, 1.0, 0.92), (0.36, 0.40, 0.48), (0.22, 0.40, 0.80), (0.70, 0.80, 0.92)),
+    "morning": Lighting(16, (1.0, 0.85, 0.62), (0.34, 0.36, 0.42), (0.35, 0.50, 0.80), (0.95, 0.85, 0.70)),
+    "sunset": Lighting(6, (1.0, 0.55, 0.28), (0.26, 0.22, 0.30), (0.25, 0.28, 0.55), (1.0, 0.55, 0.30)),
+    "overcast": Lighting(40, (0.0, 0.0, 0.0), (0.78, 0.78, 0.80), (0.62, 0.64, 0.68), (0.80, 0.80, 0.82), clouds=0.6),
+    "fog": Lighting(40, (0.0, 0.0, 0.0), (0.74, 0.74, 0.76), (0.72, 0.72, 0.74), (0.78, 0.78, 0.80), fog_m=35.0,
+                    fog_colour=(0.76, 0.76, 0.78), clouds=0.0),
+    "rain": Lighting(40, (0.0, 0.0, 0.0), (0.55, 0.56, 0.60), (0.42, 0.44, 0.48), (0.60, 0.61, 0.64), fog_m=160.0,
+                     fog_colour=(0.58, 0.59, 0.62), wet=True, clouds=0.8),
+}
+
+
+def sun_direction(elevation_deg: float, azimuth_rad: float) -> np.ndarray:
+    """Unit world vector towards the sun."""
+    el = np.deg2rad(elevation_deg)
+    return np.array([np.cos(el) * np.cos(azimuth_rad), np.cos(el) * np.sin(azimuth_rad), np.sin(el)])
+
+
+class Surface:
+    """Per-pixel geometry of the visible points (flattened over hit pixels).
+
+    Attributes:
+        index: ``(N,)`` flat pixel indices; p: ``(N, 3)`` world points; n: ``(N, 3)`` unit normals;
+        prim: ``(N,)`` primitive ids; material: ``(N,)`` material codes (-1 = ground);
+        uv: ``(N, 2)`` surface texture coordinates in metres; depth_m: ``(N,)`` distance along the ray.
+    """
+
+    def __init__(self, scene: Scene, geometry, hits: raycast.Hits, origin: np.ndarray, dirs: np.ndarray):
+        flat_prim = hits.prim.ravel()
+        self.index = np.nonzero(flat_prim != raycast.SKY_ID)[0]
+        self.prim = flat_prim[self.index]
+        t = hits.t.ravel()[self.index]
+        d = dirs.reshape(-1, 3)[self.index]
+        self.depth_m = t
+        self.view = -d / np.linalg.norm(d, axis=1, keepdims=True)
+        self.p = (origin[None, :] + t[:, None] * d).astype(np.float32)
+        n = np.zeros_like(self.p)
+        n[:, 2] = 1.0
+        self.material = np.full(len(self.prim), -1, dtype=np.int16)
+        objects = self.prim >= 0
+        self.material[objects] = scene.material[self.prim[objects]]
+        n_box, n_cyl = len(geometry.box_lo), len(geometry.cyl)
+        # boxes: the face is the slab whose plane the point lies closest to
+        sel = np.nonzero((self.prim >= 0) & (self.prim < n_box))[0]
+        if len(sel):
+            lo, hi = geometry.box_lo[self.prim[sel]], geometry.box_hi[self.prim[sel]]
+            p = self.p[sel]
+            d_lo, d_hi = np.abs(p - lo), np.abs(p - hi)
+            dist = np.minimum(d_lo, d_hi)
+            axis = np.argmin(dist, axis=1)
+            sign = np.where(d_lo[np.arange(len(sel)), axis] < d_hi[np.arange(len(sel)), axis], -1.0, 1.0)
+            nb = np.zeros((len(sel), 3), dtype=np.float32)
+            nb[np.arange(len(sel)), axis] = sign
+            n[sel] = nb
+        sel = np.nonzero((self.prim >= n_box) & (self.prim < n_box + n_cyl))[0]
+        if len(sel):
+            c = geometry.cyl[self.prim[sel] - n_box]
+            radial = self.p[sel, :2] - c[:, :2]
+            n[sel, :2] = radial / np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-6)
+            n[sel, 2] = 0.0
+        sel = np.nonzero(self.prim >= n_box + n_cyl)[0]
+        if len(sel):
+            k = self.prim[sel] - n_box - n_cyl
+            g = (self.p[sel] - geometry.ell_c[k]) / geometry.ell_r[k] ** 2
+            n[sel] = g / np.linalg.norm(g, axis=1, keepdims=True)
+        self.n = n
+        # texture coordinates: the two world axes across the surface
+        ax = np.argmax(np.abs(n), axis=1)
+        u = np.where(ax == 0, self.p[:, 1], self.p[:, 0])
+        v = np.where(ax == 2, self.p[:, 1], self.p[:, 2])
+        self.uv = np.stack([u, v], axis=1)
+        self.normal_axis = ax
+
+
+def _tex(noise: np.ndarray, u: np.ndarray, v: np.ndarray, texels_per_m: float) -> np.ndarray:
+    """Nearest-texel lookup of the tiled noise at metric coordinates; values in [0, 1]."""
+    iu = np.floor(u * texels_per_m).astype(np.int64) & (NOISE_TILE - 1)
+    iv = np.floor(v * texels_per_m).astype(np.int64) & (NOISE_TILE - 1)
+    return noise[iv, iu]
+
+
+def _cell_hash(a: np.ndarray, b: np.ndarray, seed: float) -> np.ndarray:
+    """Deterministic pseudo-random value in [0, 1) per integer cell (a, b)."""
+    x = np.sin(a * 12.9898 + b * 78.233 + seed * 37.719) * 43758.5453
+    return x - np.floor(x)
+
+
+def albedo(scene: Scene, s: Surface) -> np.ndarray:
+    """``(N, 3)`` linear albedo of the visible points from the materials' procedural textures."""
+    noise = scene.noise
+    out = np.zeros((len(s.prim), 3), dtype=np.float32)
+    base = np.zeros_like(out)
+    objects = s.prim >= 0
+    base[objects] = scene.colour[s.prim[objects]]
+    u, v = s.uv[:, 0], s.uv[:, 1]
+    fine = _tex(noise, u, v, 37.0)
+    coarse = _tex(noise, u * 0.9 + 17.0, v * 0.9, 2.1)
+
+    # ground: asphalt on the road and side streets, grass / dirt elsewhere, painted lines
+    g = np.nonzero(s.material == -1)[0]
+    if len(g):
+        x, y = s.p[g, 0], s.p[g, 1]
+        on_road = np.abs(y) < scene.road_half_width_m
+        in_side = np.zeros(len(g), dtype=bool)
+        for a, c in scene.side_streets:
+            in_side |= (x >= a) & (x < c)
+        road = on_road | in_side
+        asphalt = (0.16 + 0.05 * coarse[g] + 0.06 * fine[g])[:, None] * np.array([1.0, 1.0, 1.02])
+        grass_n = _tex(noise, x * 1.3, y * 1.3 + 5.0, 5.0)
+        grass = (0.55 + 0.6 * grass_n)[:, None] * np.array([0.16, 0.22, 0.08]) + (0.05 * fine[g])[:, None]
+        dirt = np.array([0.30, 0.25, 0.18]) * (0.7 + 0.4 * fine[g])[:, None]
+        ground = np.where(road[:, None], asphalt, np.where((coarse[g] > 0.62)[:, None], dirt, grass))
+        if scene.lane_markings:
+            dash = (np.abs(y) < LINE_HALF_WIDTH_M) & (np.mod(x, DASH_PERIOD_M) < DASH_LENGTH_M) & on_road
+            paint = dash
+            if scene.lane_markings == 2:
+                edge = np.abs(np.abs(y) - (scene.road_half_width_m - 0.35)) < LINE_HALF_WIDTH_M
+                paint |= edge & ~in_side
+            worn = 0.55 + 0.35 * fine[g]
+            ground[paint] = (np.array([0.75, 0.75, 0.72]) * worn[paint, None])
+        out[g] = ground * scene.ground_tint
+
+    def sel(material):
+        return np.nonzero(s.material == material)[0]
+
+    k = sel(SIDEWALK)
+    if len(k):
+        top = s.normal_axis[k] == 2
+        tile = 0.45
+        gu, gv = np.mod(s.p[k, 0], tile) / tile, np.mod(s.p[k, 1], tile) / tile
+        joint = (gu < 0.05) | (gv < 0.05)
+        shade = 0.85 + 0.25 * fine[k] + 0.15 * (coarse[k] - 0.5)
+        shade = np.where(top & joint, shade * 0.7, shade)
+        shade = np.where(~top, 0.95 + 0.1 * fine[k], shade)  # kerb stones
+        out[k] = base[k] * shade[:, None]
+
+    k = sel(FACADE)
+    if len(k):
+        spacing, floor_h, style, phase = (scene.param[s.prim[k], i] for i in range(4))
+        uu, vv = u[k] + phase, v[k]
+        fu, fv = np.mod(uu, spacing) / spacing, np.mod(vv, floor_h) / floor_h
+        cell_u, cell_v = np.floor(uu / spacing), np.floor(vv / floor_h)
+        side = s.normal_axis[k] != 2
+        ground_floor = vv < floor_h
+        window = side & (fu > 0.22) & (fu < 0.78) & (fv > 0.28) & (fv < 0.82) & (vv > 0.5)
+        shop = side & ground_floor & (style == 1) & (fu > 0.06) & (fu < 0.94) & (fv > 0.12) & (fv < 0.85)
+        window |= shop
+        frame = side & ~window & (fu > 0.18) & (fu < 0.82) & (fv > 0.24) & (fv < 0.86) & (vv > 0.5)
+        plaster = base[k] * (0.82 + 0.2 * fine[k] + 0.25 * (coarse[k] - 0.5))[:, None]
+        brick = (style == 2) & side
+        if brick.any():
+            row = np.floor(vv / 0.075)
+            bu = np.mod(uu + 0.12 * np.mod(row, 2), 0.24) / 0.24
+            mortar = (bu < 0.06) | (np.mod(vv, 0.075) / 0.075 < 0.12)
+            plaster[brick & mortar] *= 1.35
+        glass_level = 0.04 + 0.10 * _cell_hash(cell_u, cell_v, phase) + 0.08 * fv
+        glass = np.stack([glass_level * 0.9, glass_level, glass_level * 1.15], axis=1)
+        colour = np.where(window[:, None], glass, np.where(frame[:, None], plaster * 0.55, plaster))
+        roof = ~side
+        colour[roof] = (0.18 + 0.1 * fine[k][roof])[:, None]
+        out[k] = colour
+
+    k = sel(CAR_BODY)
+    if len(k):
+        prim = s.prim[k]
+        lo, hi = scene.geometry.box_lo[prim], scene.geometry.box_hi[prim]
+        p = s.p[k]
+        along = (p[:, 0] - lo[:, 0]) / (hi[:, 0] - lo[:, 0])  # 0 = rear, 1 = front, along X
+        height = p[:, 2] - lo[:, 2]
+        colour = base[k] * (0.95 + 0.08 * fine[k])[:, None]
+        wheel = (height < 0.42) & ((np.abs(along - 0.18) < 0.1) | (np.abs(along - 0.82) < 0.1)) & (s.normal_axis[k] == 1)
+        sill = height < 0.12
+        lamp = (s.normal_axis[k] == 0) & (height > 0.38) & (height < 0.55) & \
+            (np.abs(np.abs(p[:, 1] - (lo[:, 1] + hi[:, 1]) / 2) - 0.6) < 0.18)
+        colour[wheel | sill] = 0.03
+        colour[lamp] = np.array([0.7, 0.15, 0.1])
+        out[k] = colour
+
+    k = sel(CAR_CABIN)
+    if len(k):
+        roof = s.normal_axis[k] == 2
+        glass = np.array([0.05, 0.06, 0.07]) * (0.8 + 0.5 * coarse[k])[:, None]
+        out[k] = np.where(roof[:, None], base[k], glass)
+
+    for material, grain in ((POLE, 0.1), (SIGN, 0.05), (WALL, 0.25)):
+        k = sel(material)
+        if len(k):
+            out[k] = base[k] * (1 - grain / 2 + grain * fine[k])[:, None]
+    k = sel(SIGN)
+    if len(k):
+        back = s.n[k, 0] > 0  # signs face the oncoming ego car (-X)
+        out[k[back]] = 0.4
+    k = sel(TRUNK)
+    if len(k):
+        bark = _tex(noise, np.arctan2(s.n[k, 1], s.n[k, 0]) * 3.0, s.p[k, 2] * 0.4, 30.0)
+        out[k] = base[k] * (0.6 + 0.7 * bark)[:, None]
+    for material in (FOLIAGE, HEDGE):
+        k = sel(material)
+        if len(k):
+            p = s.p[k]
+            leaf = _tex(noise, p[:, 0] * 1.7 + p[:, 2], p[:, 1] * 1.7 - p[:, 2], 14.0)
+            leaf2 = _tex(noise, p[:, 1] * 3.1 + 11, p[:, 2] * 3.1 + p[:, 0], 20.0)
+            out[k] = base[k] * (0.35 + 0.9 * leaf * leaf2 + 0.3 * leaf)[:, None]
+    return out
+
+
+def sky_colour(dirs_flat: np.ndarray, lighting: Lighting, noise: np.ndarray, sun: np.ndarray) -> np.ndarray:
+    """``(M, 3)`` linear sky radiance for world ray directions ``(M, 3)``."""
+    d = dirs_flat / np.linalg.norm(dirs_flat, axis=1, keepdims=True)
+    elev = np.clip(d[:, 2], 0.0, 1.0)
+    mix = np.clip(elev * 3.0, 0, 1)[:, None] ** 0.7
+    colour = (1 - mix) * np.array(lighting.sky_horizon) + mix * np.array(lighting.sky_zenith)
+    if lighting.clouds > 0:
+        scale = 1.0 / np.maximum(d[:, 2], 0.03)
+        cloud = _tex(noise, d[:, 0] * scale * 3.0, d[:, 1] * scale * 3.0, 6.0)
+        cover = np.clip((cloud - (1 - lighting.clouds)) * 2.5, 0, 1)[:, None] * np.clip(elev * 8, 0, 1)[:, None]
+        colour = (1 - cover) * colour + cover * np.array([0.9, 0.9, 0.92]) * max(lighting.ambient)
+    if max(lighting.sun_colour) > 0:
+        glow = np.clip(d @ sun, 0, 1) ** 64
+        colour = colour + glow[:, None] * np.array(lighting.sun_colour) * 0.6
+    return colour.astype(np.float32)
+
+
+def cast_shadows(surface: Surface, geometry, material: np.ndarray, sun: np.ndarray, camera_bounds,
+                 shape: tuple) -> np.ndarray:
+    """``(N,)`` bool: visible point lies in the shadow of a box, cylinder or ellipsoid.
+
+    Shadow rays start at each visible point and go towards the sun. Each primitive is tested only
+    on the screen rectangle of its shadow volume (the primitive swept towards the ground along
+    the sun direction, at most ``SHADOW_MAX_M``); kerbs (sidewalk slabs) cast none.
+    """
+    h, w = shape
+    n_pts = len(surface.prim)
+    if n_pts == 0 or sun[2] <= 0:
+        return np.zeros(n_pts, dtype=bool)
+    start = surface.p + surface.n * np.float32(0.02)  # off the surface, against self-shadowing
+    grid = np.full((3, h * w), np.nan, dtype=np.float32)
+    grid[:, surface.index] = start.T
+    px, py, pz = (grid[k].reshape(h, w) for k in range(3))
+    prim_grid = np.full(h * w, -1, dtype=np.int32)
+    prim_grid[surface.index] = surface.prim
+    prim_grid = prim_grid.reshape(h, w)
+    shadow = np.zeros((h, w), dtype=bool)
+    inv = 1.0 / np.where(np.abs(sun) < 1e-9, 1e-9, sun)
+    sun32 = sun.astype(np.float32)
+
+    def block_of(lo, hi):
+        sweep = min(SHADOW_MAX_M, max(hi[2], 0.0) / sun[2])
+        lo2 = np.minimum(lo, lo - sweep * sun)
+        hi2 = np.maximum(hi, hi - sweep * sun)
+        lo2[2] = min(lo2[2], 0.0)
+        block = camera_bounds(lo2, hi2)
+        return None if block is None else (slice(block[0], block[1]), slice(block[2], block[3]))
+
+    for k in range(len(geometry.box_lo)):
+        if material[k] == SIDEWALK:
+            continue
+        lo, hi = geometry.box_lo[k], geometry.box_hi[k]
+        sl = block_of(lo, hi)
+        if sl is None:
+            continue
+        tmin = np.zeros(shadow[sl].shape, dtype=np.float32)
+        tmax = np.full_like(tmin, np.inf)
+        for axis, pa in enumerate((px, py, pz)):
+            t1 = (np.float32(lo[axis]) - pa[sl]) * np.float32(inv[axis])
+            t2 = (np.float32(hi[axis]) - pa[sl]) * np.float32(inv[axis])
+            np.maximum(tmin, np.minimum(t1, t2), out=tmin)
+            np.minimum(tmax, np.maximum(t1, t2), out=tmax)
+        shadow[sl] |= (tmax >= tmin) & (prim_grid[sl] != k)
+    n_box = len(geometry.box_lo)
+    for k in range(len(geometry.cyl)):
+        cx, cy, radius, z0, z1 = geometry.cyl[k]
+        sl = block_of(np.array([cx - radius, cy - radius, z0]), np.array([cx + radius, cy + radius, z1]))
+        if sl is None:
+            continue
+        ox, oy = px[sl] - np.float32(cx), py[sl] - np.float32(cy)
+        a = sun32[0] ** 2 + sun32[1] ** 2
+        b = sun32[0] * ox + sun32[1] * oy
+        c = ox * ox + oy * oy - np.float32(radius * radius)
+        disc = b * b - a * c
+        with np.errstate(invalid="ignore"):
+            root = np.sqrt(disc)
+            t_out = (-b + root) / a
+            t_in = np.maximum((-b - root) / a, 0)
+        z_in = pz[sl] + t_in * sun32[2]
+        shadow[sl] |= (disc > 0) & (t_out > 0) & (z_in <= z1) & (prim_grid[sl] != n_box + k)
+    n_cyl = len(geometry.cyl)
+    for k in range(len(geometry.ell_c)):
+        centre, radii = geometry.ell_c[k], geometry.ell_r[k]
+        sl = block_of(centre - radii, centre + radii)
+        if sl is None:
+            continue
+        o = [(pa[sl] - np.float32(centre[i])) / np.float32(radii[i]) for i, pa in enumerate((px, py, pz))]
+        sd = (sun / radii).astype(np.float32)
+        a = sd @ sd
+        b = o[0] * sd[0] + o[1] * sd[1] + o[2] * sd[2]
+        c = o[0] * o[0] + o[1] * o[1] + o[2] * o[2] - 1.0
+        disc = b * b - a * c
+        with np.errstate(invalid="ignore"):
+            t_out = (-b + np.sqrt(disc)) / a
+        shadow[sl] |= (disc > 0) & (t_out > 0) & (prim_grid[sl] != n_box + n_cyl + k)
+    return shadow.ravel()[surface.index]
+
+
+def shade(scene: Scene, surface: Surface, albedo_rgb: np.ndarray, shadow: np.ndarray, lighting: Lighting,
+          sun: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` linear radiance: ``albedo * (ambient * ao + sun * max(n.l, 0) * lit)`` + sheen."""
+    n = surface.n
+    ambient = np.array(lighting.ambient, dtype=np.float32)
+    # cheap ambient occlusion: vertical faces get less sky, points near the ground less still
+    ao = 0.75 + 0.25 * np.clip(n[:, 2], 0, 1)
+    ao = ao * (0.7 + 0.3 * np.clip(surface.p[:, 2] / 1.5, 0, 1)) ** (1.0 - np.clip(n[:, 2], 0, 1))
+    lambert = np.clip(n @ sun, 0, 1) * (~shadow)
+    radiance = albedo_rgb * (ambient[None, :] * ao[:, None] + np.array(lighting.sun_colour)[None, :] * lambert[:, None])
+    glossy = (surface.material == CAR_BODY) | (surface.material == CAR_CABIN)
+    if lighting.wet:
+        glossy = glossy | (surface.material == -1) | ((surface.material == SIDEWALK) & (surface.normal_axis == 2))
+        radiance[surface.material == -1] *= 0.65
+    # a sky-coloured reflection that grows at grazing angles (Schlick), for paint, glass and wet roads
+    cos_v = np.clip(np.einsum("ij,ij->i", n, surface.view), 0, 1)
+    fresnel = 0.04 + 0.96 * (1 - cos_v) ** 5
+    sheen = np.where(glossy, fresnel * (0.6 if lighting.wet else 0.35), 0.0)
+    radiance = radiance * (1 - sheen[:, None]) + sheen[:, None] * np.array(lighting.sky_horizon)
+    return radiance.astype(np.float32)
+
+
+def render(scene: Scene, surface: Surface, albedo_rgb: np.ndarray, shadow: np.ndarray, dirs: np.ndarray,
+           lighting: Lighting, sun: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Compose one ``H x W x 3`` float32 linear-RGB image (before tone mapping)."""
+    h, w = dirs.shape[:2]
+    image = np.empty((h * w, 3), dtype=np.float32)
+    flat_dirs = dirs.reshape(-1, 3)
+    sky = np.ones(h * w, dtype=bool)
+    sky[surface.index] = False
+    image[sky] = sky_colour(flat_dirs[sky], lighting, scene.noise, sun)
+    radiance = shade(scene, surface, albedo_rgb, shadow, lighting, sun)
+    if np.isfinite(lighting.fog_m):
+        dist = surface.depth_m * np.linalg.norm(flat_dirs[surface.index], axis=1)
+        keep = np.exp(-dist / lighting.fog_m)[:, None]
+        radiance = radiance * keep + (1 - keep) * np.array(lighting.fog_colour)
+        image[sky] = image[sky] * 0.3 + 0.7 * np.array(lighting.fog_colour)
+    image[surface.index] = radiance
+    image = image.reshape(h, w, 3)
+    if lighting.wet:
+        image = _rain_streaks(image, rng)
+    return image
+
+
+def _rain_streaks(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    h, w = image.shape[:2]
+    n_drops = int(h * w / 900)
+    length = max(3, h // 40)
+    rows = rng.integers(0, h - length, n_drops)
+    cols = rng.integers(0, w, n_drops)
+    out = image.copy()
+    for i in range(length):
+        c = np.clip(cols + i // 3, 0, w - 1)
+        out[rows + i, c] = out[rows + i, c] * 0.75 + 0.25 * 0.85
+    return out
+
+
+def to_srgb_uint8(linear: np.ndarray, exposure: float = 1.0) -> np.ndarray:
+    """Linear RGB -> ``H x W x 3 uint8`` sRGB (simple filmic shoulder, then gamma 2.2)."""
+    x = np.clip(linear * exposure, 0, None)
+    x = x / (1 + 0.25 * x)  # soft shoulder so bright sky does not clip hard
+    return np.clip(np.power(x * 1.25, 1 / 2.2) * 255 + 0.5, 0, 255).astype(np.uint8)
+
+
+# ----------------------------------------------------------------------------- "real camera" look
+
+
+_DCT8 = np.array([[np.sqrt((1 if k == 0 else 2) / 8) * np.cos((2 * n + 1) * k * np.pi / 16) for n in range(8)]
+                  for k in range(8)], dtype=np.float32)
+_JPEG_LUMA_Q = np.array([
+    [16, 11, 10, 16, 24, 40, 51, 61], [12, 12, 14, 19, 26, 58, 60, 55], [14, 13, 16, 24, 40, 57, 69, 56],
+    [14, 17, 22, 29, 51, 87, 80, 62], [18, 22, 37, 56, 68, 109, 103, 77], [24, 35, 55, 64, 81, 104, 113, 92],
+    [49, 64, 78, 87, 103, 121, 120, 101], [72, 92, 95, 98, 112, 100, 103, 99]], dtype=np.float32)
+
+
+def _blockwise_quantise(channel: np.ndarray, q: np.ndarray) -> np.ndarray:
+    h, w = channel.shape
+    ph, pw = (-h) % 8, (-w) % 8
+    x = np.pad(channel, ((0, ph), (0, pw)), mode="edge")
+    hb, wb = x.shape[0] // 8, x.shape[1] // 8
+    blocks = x.reshape(hb, 8, wb, 8).transpose(0, 2, 1, 3) - 128.0
+    coeff = _DCT8 @ blocks @ _DCT8.T
+    coeff = np.round(coeff / q) * q
+    back = _DCT8.T @ coeff @ _DCT8 + 128.0
+    return back.transpose(0, 2, 1, 3).reshape(x.shape)[:h, :w]
+
+
+def jpeg_like(rgb: np.ndarray, quality: int) -> np.ndarray:
+    """JPEG-style artefacts in numpy: YCbCr, 4:2:0 chroma, 8x8 DCT quantisation (``H x W x 3 uint8``)."""
+    scale = (5000 / quality if quality < 50 else 200 - 2 * quality) / 100
+    q_luma = np.clip(np.floor(_JPEG_LUMA_Q * scale + 0.5), 1, 255)
+    q_chroma = np.clip(q_luma * 1.6, 1, 255)
+    x = rgb.astype(np.float32)
+    y = 0.299 * x[..., 0] + 0.587 * x[..., 1] + 0.114 * x[..., 2]
+    cb = 128 - 0.168736 * x[..., 0] - 0.331264 * x[..., 1] + 0.5 * x[..., 2]
+    cr = 128 + 0.5 * x[..., 0] - 0.418688 * x[..., 1] - 0.081312 * x[..., 2]
+    y = _blockwise_quantise(y, q_luma)
+    h, w = y.shape
+    out_c = []
+    for c in (cb, cr):
+        small = c[: h - h % 2, : w - w % 2].reshape(h // 2, 2, w // 2, 2).mean(axis=(1, 3))
+        small = _blockwise_quantise(small, q_chroma)
+        up = np.repeat(np.repeat(small, 2, axis=0), 2, axis=1)
+        full = np.pad(up, ((0, h - up.shape[0]), (0, w - up.shape[1])), mode="edge")
+        out_c.append(full)
+    cb, cr = out_c
+    r = y + 1.402 * (cr - 128)
+    g = y - 0.344136 * (cb - 128) - 0.714136 * (cr - 128)
+    b = y + 1.772 * (cb - 128)
+    return np.clip(np.stack([r, g, b], axis=-1) + 0.5, 0, 255).astype(np.uint8)
+
+
+def camera_look(linear: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The "real" domain's sensor: white balance / exposure shift, vignetting, slight blur,
+    signal-dependent noise and JPEG-like compression. ``H x W x 3`` linear in, uint8 sRGB out."""
+    h, w = linear.shape[:2]
+    gains = np.array([1.06, 1.0, 0.90]) * (1 + rng.normal(0, 0.03, 3))
+    exposure = 2 ** rng.normal(-0.1, 0.15)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (w / 2)) ** 2
+    vignette = 1 - 0.35 * r2
+    x = linear * (gains * exposure).astype(np.float32) * vignette[..., None]
+    # separable [1 2 1] / 4 blur (optical softness, about 0.7 px sigma)
+    x = 0.5 * x + 0.25 * (np.roll(x, 1, axis=1) + np.roll(x, -1, axis=1))
+    x = 0.5 * x + 0.25 * (np.roll(x, 1, axis=0) + np.roll(x, -1, axis=0))
+    x = x + rng.normal(0, 1, x.shape).astype(np.float32) * np.sqrt(0.0004 * np.clip(x, 0, None) + 0.00002)
+    # a little lower contrast and different tone curve than the clean renderer
+    srgb = to_srgb_uint8(x * 0.95 + 0.01)
+    return jpeg_like(srgb, quality=int(rng.integers(60, 80)))

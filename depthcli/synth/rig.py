@@ -1,0 +1,172 @@
+"""The sensor rig: KITTI's colour camera (image_02) and Velodyne HDL-64E on one car body.
+
+Frames:
+* world: X forward along the road, Y left, Z up (metres).
+* velodyne / rig: x forward, y left, z up, origin at the LiDAR, 1.73 m above the road.
+* camera (rectified image_02): x right, y down, z forward.
+
+The velodyne -> camera chain is KITTI's own (2011_09_26 calibration):
+``p_cam = P_rect_02 @ R_rect_00 @ [R | T] @ p_velo`` (homogeneous), which puts the camera
+about 0.27 m ahead of and 0.08 m below the LiDAR. The same matrices are written to
+``calib_cam_to_cam.txt`` / ``calib_velo_to_cam.txt``, so the Eigen-split projection code
+reproduces our ``velodyne_raw`` from our ``.bin`` files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+KITTI_WIDTH, KITTI_HEIGHT = 1242, 375  #: full KITTI colour image, pixels
+KITTI_FX, KITTI_FY, KITTI_CX, KITTI_CY = 721.5377, 721.5377, 609.5593, 172.854  #: SPEC section 7
+CROP_WIDTH, CROP_HEIGHT = 1216, 352  #: val_selection_cropped size at the full resolution
+LIDAR_HEIGHT_M = 1.73  #: Velodyne above the road
+
+# KITTI 2011_09_26 calibration (public calib files of the raw dataset)
+VELO_TO_CAM_R = np.array([[7.533745e-03, -9.999714e-01, -6.166020e-04],
+                          [1.480249e-02, 7.280733e-04, -9.998902e-01],
+                          [9.998621e-01, 7.523790e-03, 1.480755e-02]])
+VELO_TO_CAM_T = np.array([-4.069766e-03, -7.631618e-02, -2.717806e-01])
+R_RECT_00 = np.array([[9.999239e-01, 9.837760e-03, -7.445048e-03],
+                      [-9.869795e-03, 9.999421e-01, -4.278459e-03],
+                      [7.402527e-03, 4.351614e-03, 9.999631e-01]])
+#: translation column of P_rect_02 / P_rect_03 at full resolution (pixels * metres, metres)
+P_RECT_02_COL = np.array([4.485728e+01, 2.163791e-01, 2.745884e-03])
+P_RECT_03_COL = np.array([-3.395242e+02, 2.199936e+00, 2.729905e-03])
+
+
+def rotation_xyz(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """``3 x 3`` rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (radians) in a z-up frame."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole image_02 at ``width x height`` pixels; KITTI's intrinsics scaled to that size.
+
+    Pixel (r, c) looks along the ray that projects to ``u = c, v = r`` (0-based pixel centres).
+    """
+
+    width: int
+    height: int
+
+    @property
+    def sx(self) -> float:
+        return self.width / KITTI_WIDTH
+
+    @property
+    def sy(self) -> float:
+        return self.height / KITTI_HEIGHT
+
+    @property
+    def K(self) -> np.ndarray:
+        """``3 x 3`` intrinsics, pixels."""
+        return np.array([[KITTI_FX * self.sx, 0, KITTI_CX * self.sx], [0, KITTI_FY * self.sy, KITTI_CY * self.sy], [0, 0, 1]])
+
+    def P_rect(self, col: np.ndarray) -> np.ndarray:
+        """``3 x 4`` rectified projection with KITTI's translation column rescaled to this size."""
+        k_full = np.array([[KITTI_FX, 0, KITTI_CX], [0, KITTI_FY, KITTI_CY], [0, 0, 1]])
+        t_m = np.linalg.solve(k_full, col)  # metres, in the rectified frame
+        return np.concatenate([self.K, (self.K @ t_m)[:, None]], axis=1)
+
+    @property
+    def P_rect_02(self) -> np.ndarray:
+        return self.P_rect(P_RECT_02_COL)
+
+    @property
+    def crop(self) -> tuple:
+        """``(top, left, crop_h, crop_w)`` of the val_selection_cropped bottom-centre crop at this size."""
+        crop_w = min(self.width, int(round(CROP_WIDTH * self.sx)))
+        crop_h = min(self.height, int(round(CROP_HEIGHT * self.sy)))
+        return self.height - crop_h, (self.width - crop_w) // 2, crop_h, crop_w
+
+    # velodyne -> camera-2 coordinates: p_cam = A @ p_velo + b
+    @property
+    def velo_to_cam(self) -> tuple:
+        """``(A 3x3, b 3)`` with ``p_cam2 = A @ p_velo + b`` in metres (camera-2 frame, not pixels)."""
+        t_m = np.linalg.solve(self.K, self.P_rect_02[:, 3])
+        return R_RECT_00 @ VELO_TO_CAM_R, R_RECT_00 @ VELO_TO_CAM_T + t_m
+
+    @property
+    def centre_in_velo(self) -> np.ndarray:
+        """``(3,)`` camera-2 centre in velodyne coordinates, metres."""
+        a, b = self.velo_to_cam
+        return np.linalg.solve(a, -b)
+
+    def pixel_dirs_cam(self) -> np.ndarray:
+        """``H x W x 3`` float64 camera-frame directions with z = 1 (so ray ``t`` is z-depth)."""
+        k = self.K
+        cols = (np.arange(self.width) - k[0, 2]) / k[0, 0]
+        rows = (np.arange(self.height) - k[1, 2]) / k[1, 1]
+        d = np.empty((self.height, self.width, 3))
+        d[..., 0] = cols[None, :]
+        d[..., 1] = rows[:, None]
+        d[..., 2] = 1.0
+        return d
+
+
+@dataclass(frozen=True)
+class RigPose:
+    """The rig (velodyne frame) in the world at one frame: ``p_world = R @ p_velo + origin``."""
+
+    R: np.ndarray
+    origin: np.ndarray
+
+    def velo_to_world(self, p_velo: np.ndarray) -> np.ndarray:
+        return p_velo @ self.R.T + self.origin
+
+    def world_to_velo(self, p_world: np.ndarray) -> np.ndarray:
+        return (p_world - self.origin) @ self.R
+
+
+def rig_pose(scene, frame: int) -> RigPose:
+    """Rig pose of ``scene`` at ``frame`` (ego trajectory plus small pitch / roll / yaw)."""
+    ground = scene.ego_position(frame)
+    R = rotation_xyz(scene.roll_rad[frame], scene.pitch_rad[frame], scene.yaw_rad[frame])
+    return RigPose(R=R, origin=ground + np.array([0.0, 0.0, LIDAR_HEIGHT_M]))
+
+
+def camera_world(camera: Camera, pose: RigPose) -> tuple:
+    """``(origin (3,), world_to_cam 3x3, dirs H x W x 3 float32)`` of the camera at ``pose``."""
+    a, _ = camera.velo_to_cam
+    cam_to_world = pose.R @ np.linalg.inv(a)  # rotation part; a is a rotation up to rounding
+    origin = pose.velo_to_world(camera.centre_in_velo)
+    dirs = (camera.pixel_dirs_cam() @ cam_to_world.T).astype(np.float32)
+    return origin, np.linalg.inv(cam_to_world), dirs
+
+
+def kitti_calib_texts(camera: Camera) -> tuple:
+    """``(calib_cam_to_cam.txt, calib_velo_to_cam.txt)`` contents in KITTI's ``key: values`` format."""
+    def fmt(values):
+        return " ".join(f"{v:.6e}" for v in np.asarray(values, dtype=np.float64).ravel())
+
+    k = camera.K
+    cols = {"00": np.zeros(3), "01": np.array([-3.875744e+02, 0, 0]), "02": P_RECT_02_COL, "03": P_RECT_03_COL}
+    lines = ["calib_time: 09-Jan-2012 13:57:47 (synthetic: depthmt synth)", "corner_dist: 9.950000e-02"]
+    for cam, col in cols.items():
+        p = camera.P_rect(col)
+        t_m = np.linalg.solve(k, p[:, 3])
+        lines += [
+            f"S_{cam}: {fmt([camera.width, camera.height])}",
+            f"K_{cam}: {fmt(k)}",
+            f"D_{cam}: {fmt(np.zeros(5))}",
+            f"R_{cam}: {fmt(np.eye(3))}",
+            f"T_{cam}: {fmt(t_m)}",
+            f"S_rect_{cam}: {fmt([camera.width, camera.height])}",
+            f"R_rect_{cam}: {fmt(R_RECT_00 if cam == '00' else np.eye(3))}",
+            f"P_rect_{cam}: {fmt(p)}",
+        ]
+    cam_to_cam = "\n".join(lines) + "\n"
+    velo = "\n".join([
+        "calib_time: 15-Mar-2012 11:37:16 (synthetic: depthmt synth)",
+        f"R: {fmt(VELO_TO_CAM_R)}",
+        f"T: {fmt(VELO_TO_CAM_T)}",
+        "delta_f: 0.000000e+00 0.000000e+00",
+        "delta_c: 0.000000e+00 0.000000e+00",
+    ]) + "\n"
+    return cam_to_cam, velo

@@ -1,0 +1,330 @@
+"""Procedural street scenes: a seeded random layout of boxes, cylinders and ellipsoids.
+
+World metres: X forward along the road, Y left, Z up; the road is centred on ``Y = 0`` and the
+ego car drives in the right-hand lane (``Y < 0``) towards +X, about one metre per frame.
+
+A scene is built once per (seed, domain, scene index) and is static except for the cars that
+drive, whose boxes move along X by ``speed_mpf`` metres per frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# material codes (per primitive); the ground (GROUND_ID) is textured by its position instead
+FACADE, SIDEWALK, CAR_BODY, CAR_CABIN, POLE, SIGN, TRUNK, FOLIAGE, HEDGE, WALL = range(10)
+MATERIAL_NAMES = ("facade", "sidewalk", "car_body", "car_cabin", "pole", "sign", "trunk", "foliage", "hedge", "wall")
+
+LANE_WIDTH_M = 3.4
+SIDEWALK_HEIGHT_M = 0.15  #: kerb height
+SEGMENT_M = 12.0  #: long objects (sidewalks) are split into segments this long for tight culling
+NOISE_TILE = 256  #: side of the per-scene noise texture, texels
+VIEW_AHEAD_M = 160.0  #: scene content is generated this far beyond the last ego position
+VIEW_BEHIND_M = 30.0  #: and this far behind the first (the LiDAR's neighbours look back)
+
+CAR_PAINTS = np.array([[0.85, 0.85, 0.85], [0.60, 0.62, 0.65], [0.08, 0.08, 0.09], [0.55, 0.08, 0.07],
+                       [0.10, 0.18, 0.45], [0.25, 0.30, 0.28], [0.75, 0.70, 0.55], [0.35, 0.05, 0.10]])
+FACADE_COLOURS = np.array([[0.80, 0.74, 0.62], [0.88, 0.86, 0.80], [0.58, 0.30, 0.22], [0.62, 0.60, 0.58],
+                           [0.75, 0.62, 0.45], [0.50, 0.52, 0.55], [0.85, 0.80, 0.70], [0.45, 0.25, 0.20]])
+SIGN_COLOURS = np.array([[0.10, 0.25, 0.70], [0.80, 0.10, 0.10], [0.92, 0.92, 0.92], [0.95, 0.75, 0.10]])
+
+
+@dataclass
+class Geometry:
+    """The primitives of one frame.
+
+    Attributes:
+        box_lo, box_hi: ``(B, 3)`` float64 AABB corners, metres.
+        cyl: ``(C, 5)`` vertical cylinders ``(cx, cy, radius, z0, z1)``, metres.
+        ell_c, ell_r: ``(E, 3)`` ellipsoid centres and semi-axes, metres.
+    Primitive ids: boxes ``0..B-1``, cylinders ``B..B+C-1``, ellipsoids ``B+C..B+C+E-1``.
+    """
+
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+    cyl: np.ndarray
+    ell_c: np.ndarray
+    ell_r: np.ndarray
+
+    def box_id(self, k: int) -> int:
+        return k
+
+    def cyl_id(self, k: int) -> int:
+        return len(self.box_lo) + k
+
+    def ell_id(self, k: int) -> int:
+        return len(self.box_lo) + len(self.cyl) + k
+
+    @property
+    def n_prims(self) -> int:
+        return len(self.box_lo) + len(self.cyl) + len(self.ell_c)
+
+
+@dataclass
+class Scene:
+    """A street and the ego car's drive through it.
+
+    Attributes:
+        geometry: primitives at frame 0.
+        box_speed_mpf: ``(B,)`` X velocity of each box, metres per frame (0 = static).
+        material: ``(P,)`` material code per primitive; colour ``(P, 3)`` linear RGB albedo in [0, 1];
+            param ``(P, 4)`` material parameters (facade: window spacing m, floor height m, style, phase).
+        road_half_width_m, sidewalk_width_m: street cross-section, metres.
+        side_streets: ``(S, 2)`` X intervals where the road opens to the side, metres.
+        lane_markings: 0 none, 1 centre dashes, 2 centre dashes + edge lines.
+        ego_x0_m, ego_y_m, ego_speed_mpf: ego trajectory ``x = x0 + f * speed``.
+        pitch_rad, roll_rad, yaw_rad: ``(F,)`` rig attitude per frame (small).
+        noise: ``NOISE_TILE x NOISE_TILE`` float32 smooth noise in [0, 1], tiled over the scene.
+    """
+
+    geometry: Geometry
+    box_speed_mpf: np.ndarray
+    material: np.ndarray
+    colour: np.ndarray
+    param: np.ndarray
+    road_half_width_m: float
+    sidewalk_width_m: float
+    side_streets: np.ndarray
+    lane_markings: int
+    ground_tint: np.ndarray
+    ego_x0_m: float
+    ego_y_m: float
+    ego_speed_mpf: float
+    pitch_rad: np.ndarray
+    roll_rad: np.ndarray
+    yaw_rad: np.ndarray
+    noise: np.ndarray
+    extras: dict = field(default_factory=dict)
+
+    def geometry_at(self, frame: int) -> Geometry:
+        """Primitives at ``frame`` (moving boxes shifted along X)."""
+        g = self.geometry
+        shift = np.zeros_like(g.box_lo)
+        shift[:, 0] = self.box_speed_mpf * frame
+        return Geometry(g.box_lo + shift, g.box_hi + shift, g.cyl, g.ell_c, g.ell_r)
+
+    def ego_position(self, frame: int) -> np.ndarray:
+        """``(3,)`` ground point under the rig's origin at ``frame``, metres."""
+        return np.array([self.ego_x0_m + frame * self.ego_speed_mpf, self.ego_y_m, 0.0])
+
+
+def smooth_noise(rng: np.random.Generator, size: int = NOISE_TILE, octaves: int = 5) -> np.ndarray:
+    """Tileable fractal value noise, ``size x size`` float32 in [0, 1] (bilinear-upsampled lattices)."""
+    out = np.zeros((size, size), dtype=np.float64)
+    amplitude, total = 1.0, 0.0
+    for octave in range(octaves):
+        cells = 4 * 2**octave
+        lattice = rng.random((cells, cells))
+        coords = np.arange(size) * cells / size
+        i0 = np.floor(coords).astype(int)
+        frac = coords - i0
+        frac = frac * frac * (3 - 2 * frac)
+        i1 = (i0 + 1) % cells
+        rows = lattice[i0] * (1 - frac)[:, None] + lattice[i1] * frac[:, None]
+        layer = rows[:, i0] * (1 - frac)[None, :] + rows[:, i1] * frac[None, :]
+        out += amplitude * layer
+        total += amplitude
+        amplitude *= 0.55
+    out /= total
+    out = (out - out.min()) / (out.max() - out.min())
+    return out.astype(np.float32)
+
+
+class _Builder:
+    def __init__(self):
+        self.boxes, self.box_speed, self.cyl, self.ell = [], [], [], []
+        self.box_mat, self.cyl_mat, self.ell_mat = [], [], []
+
+    def box(self, lo, hi, material, colour, param=(0, 0, 0, 0), speed=0.0):
+        self.boxes.append((lo, hi))
+        self.box_speed.append(speed)
+        self.box_mat.append((material, colour, param))
+
+    def cylinder(self, cx, cy, radius, z0, z1, material, colour, param=(0, 0, 0, 0)):
+        self.cyl.append((cx, cy, radius, z0, z1))
+        self.cyl_mat.append((material, colour, param))
+
+    def ellipsoid(self, centre, radii, material, colour, param=(0, 0, 0, 0)):
+        self.ell.append((centre, radii))
+        self.ell_mat.append((material, colour, param))
+
+    def build(self):
+        lo = np.array([b[0] for b in self.boxes], dtype=np.float64).reshape(-1, 3)
+        hi = np.array([b[1] for b in self.boxes], dtype=np.float64).reshape(-1, 3)
+        cyl = np.array(self.cyl, dtype=np.float64).reshape(-1, 5)
+        ell_c = np.array([e[0] for e in self.ell], dtype=np.float64).reshape(-1, 3)
+        ell_r = np.array([e[1] for e in self.ell], dtype=np.float64).reshape(-1, 3)
+        mats = self.box_mat + self.cyl_mat + self.ell_mat
+        material = np.array([m[0] for m in mats], dtype=np.int16)
+        colour = np.array([m[1] for m in mats], dtype=np.float32).reshape(-1, 3)
+        param = np.array([m[2] for m in mats], dtype=np.float32).reshape(-1, 4)
+        return Geometry(lo, hi, cyl, ell_c, ell_r), np.array(self.box_speed, dtype=np.float64), material, colour, param
+
+
+def _jitter(rng, colour, amount=0.08):
+    return np.clip(np.asarray(colour) * (1 + rng.uniform(-amount, amount, 3)), 0, 1)
+
+
+def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = None) -> Scene:
+    """Build a random street for a drive of ``n_frames`` frames.
+
+    Args:
+        rng: the scene's own generator (derive it from the seed; the layout depends only on it).
+        n_frames: frames in the drive (the street is made long enough to look ahead of the last one).
+        urban: 0 (leafy suburb) .. 1 (dense city block); random when None.
+    """
+    urban = float(rng.uniform(0.2, 1.0)) if urban is None else urban
+    speed = float(rng.uniform(0.85, 1.15))
+    drive_m = n_frames * speed
+    x_start, x_end = -VIEW_BEHIND_M, drive_m + VIEW_AHEAD_M
+    n_lanes_half = 1
+    parking = rng.random() < 0.8
+    road_half = n_lanes_half * LANE_WIDTH_M + (2.2 if parking else 0.4) + rng.uniform(-0.3, 0.6)
+    sidewalk_w = float(rng.uniform(1.8, 3.6))
+    b = _Builder()
+
+    # side streets: X intervals where both kerbs and buildings open up
+    side = []
+    x = x_start + rng.uniform(40, 120)
+    while x < x_end:
+        width = rng.uniform(9, 14)
+        side.append((x, x + width, rng.integers(0, 3)))  # which side: 0 left, 1 right, 2 both
+        x += width + rng.uniform(60, 140)
+    side_streets = np.array([(a, c) for a, c, _ in side], dtype=np.float64).reshape(-1, 2)
+
+    def in_side_street(x0, x1, side_sign):
+        for a, c, which in side:
+            if which == 2 or (which == 0 and side_sign > 0) or (which == 1 and side_sign < 0):
+                if x0 < c and x1 > a:
+                    return True
+        return False
+
+    for sign in (1.0, -1.0):
+        kerb = road_half
+        outer = road_half + sidewalk_w
+        # sidewalk segments (raised by the kerb height), broken at side streets
+        x = x_start
+        while x < x_end:
+            x1 = min(x + SEGMENT_M, x_end)
+            if not in_side_street(x, x1, sign):
+                y0, y1 = sorted((sign * kerb, sign * outer))
+                b.box((x, y0, 0.0), (x1, y1, SIDEWALK_HEIGHT_M), SIDEWALK, _jitter(rng, (0.55, 0.54, 0.52), 0.05))
+            x = x1
+
+        # buildings: a front row with random setbacks and gaps, and a back row behind the gaps
+        setback_mean = rng.uniform(0.0, 5.0) * (1.2 - urban)
+        x = x_start + rng.uniform(-5, 5)
+        while x < x_end:
+            width = rng.uniform(8, 26)
+            gap = rng.uniform(0, 2) if rng.random() < urban else rng.uniform(2, 12)
+            x1 = x + width
+            if in_side_street(x - 2, x1 + 2, sign):
+                x = x1 + gap
+                continue
+            setback = max(0.0, setback_mean + rng.normal(0, 1.5))
+            depth = rng.uniform(10, 18)
+            height = rng.uniform(6, 12) + urban * rng.uniform(0, 16)
+            y_front = sign * (outer + setback)
+            y_back = sign * (outer + setback + depth)
+            y0, y1 = sorted((y_front, y_back))
+            colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
+            window_spacing = rng.uniform(1.8, 3.5)
+            floor_h = rng.uniform(2.8, 3.6)
+            style = float(rng.integers(0, 3))
+            b.box((x, y0, 0.0), (x1, y1, height), FACADE, colour, (window_spacing, floor_h, style, rng.uniform(0, 10)))
+            if setback > 1.5 and rng.random() < 0.6:  # front garden with a hedge or a low wall
+                hedge_h = rng.uniform(0.7, 1.6)
+                yh0, yh1 = sorted((sign * (outer + 0.2), sign * (outer + 0.2 + rng.uniform(0.5, 1.0))))
+                if rng.random() < 0.7:
+                    b.box((x, yh0, 0.0), (x1, yh1, hedge_h), HEDGE, _jitter(rng, (0.16, 0.32, 0.10), 0.2))
+                else:
+                    b.box((x, yh0, 0.0), (x1, yh1, min(hedge_h, 1.0)), WALL, _jitter(rng, (0.6, 0.58, 0.55)))
+            if setback > 3 and rng.random() < 0.5:
+                _tree(b, rng, (x + x1) / 2 + rng.uniform(-3, 3), sign * (outer + setback * 0.5))
+            x = x1 + gap
+        # back row, visible through gaps and side streets
+        x = x_start
+        while x < x_end + 60:
+            width = rng.uniform(15, 40)
+            y_front = sign * (outer + rng.uniform(25, 45))
+            y0, y1 = sorted((y_front, y_front + sign * 15))
+            height = rng.uniform(8, 20) + urban * rng.uniform(0, 15)
+            colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
+            b.box((x, y0, 0.0), (x + width, y1, height), FACADE, colour,
+                  (rng.uniform(1.8, 3.5), rng.uniform(2.8, 3.6), float(rng.integers(0, 3)), rng.uniform(0, 10)))
+            x += width + rng.uniform(0, 6)
+
+        # street furniture on the sidewalk: poles, signs, trees
+        x = x_start + rng.uniform(0, 10)
+        while x < x_end:
+            y = sign * (kerb + 0.45)
+            if not in_side_street(x - 1, x + 1, sign):
+                kind = rng.random()
+                if kind < 0.35:
+                    height = rng.uniform(5, 8)
+                    b.cylinder(x, y, rng.uniform(0.07, 0.12), 0.0, height, POLE, _jitter(rng, (0.45, 0.46, 0.48)))
+                    if rng.random() < 0.7:  # lamp head reaching over the road
+                        b.box((x - 0.15, min(y, y - sign * 1.2), height - 0.2), (x + 0.15, max(y, y - sign * 1.2), height),
+                              POLE, (0.35, 0.35, 0.37))
+                elif kind < 0.6:
+                    b.cylinder(x, y, 0.04, 0.0, 2.6, POLE, (0.55, 0.56, 0.58))
+                    size = rng.uniform(0.5, 0.8)
+                    b.box((x - 0.03, y - size / 2, 2.0), (x + 0.03, y + size / 2, 2.0 + size), SIGN,
+                          SIGN_COLOURS[rng.integers(len(SIGN_COLOURS))])
+                elif kind < 0.6 + 0.4 * (1.2 - urban):
+                    _tree(b, rng, x, sign * (kerb + rng.uniform(0.6, sidewalk_w - 0.6)))
+            x += rng.uniform(8, 25)
+
+    # cars: parked along both kerbs, oncoming traffic, and traffic ahead in the ego lane
+    if parking:
+        for sign in (1.0, -1.0):
+            x = x_start + rng.uniform(0, 6)
+            density = rng.uniform(0.35, 0.85)
+            while x < x_end:
+                length = rng.uniform(3.8, 4.9)
+                if rng.random() < density and not in_side_street(x - 1, x + length + 1, sign):
+                    y_c = sign * (road_half - rng.uniform(1.0, 1.25))
+                    _car(b, rng, x, y_c, length, 0.0)
+                x += length + rng.uniform(0.8, 3.0)
+    n_oncoming = rng.integers(1, 5)
+    for _ in range(n_oncoming):
+        x0 = rng.uniform(10, x_end)
+        _car(b, rng, x0, LANE_WIDTH_M / 2 + rng.uniform(-0.3, 0.3), rng.uniform(3.8, 4.9), -rng.uniform(0.8, 1.8))
+    if rng.random() < 0.5:
+        _car(b, rng, rng.uniform(12, 30), -LANE_WIDTH_M / 2, rng.uniform(3.8, 4.9), speed * rng.uniform(0.9, 1.1))
+
+    geometry, box_speed, material, colour, param = b.build()
+    base_pitch, base_roll = rng.normal(0, np.deg2rad(0.4)), rng.normal(0, np.deg2rad(0.3))
+    frames = np.arange(n_frames)
+    phase = rng.uniform(0, 2 * np.pi, 3)
+    pitch = base_pitch + np.deg2rad(0.15) * np.sin(0.7 * frames + phase[0])
+    roll = base_roll + np.deg2rad(0.1) * np.sin(0.5 * frames + phase[1])
+    yaw = np.deg2rad(0.3) * np.sin(0.2 * frames + phase[2])
+    return Scene(
+        geometry=geometry, box_speed_mpf=box_speed, material=material, colour=colour, param=param,
+        road_half_width_m=float(road_half), sidewalk_width_m=sidewalk_w, side_streets=side_streets,
+        lane_markings=int(rng.integers(0, 3)), ground_tint=_jitter(rng, (1.0, 1.0, 1.0), 0.06).astype(np.float32),
+        ego_x0_m=0.0, ego_y_m=-LANE_WIDTH_M / 2 + float(rng.uniform(-0.2, 0.2)), ego_speed_mpf=speed,
+        pitch_rad=pitch, roll_rad=roll, yaw_rad=yaw, noise=smooth_noise(rng),
+    )
+
+
+def _tree(b: _Builder, rng, x, y):
+    trunk_h = rng.uniform(1.8, 3.2)
+    radius = rng.uniform(1.2, 2.6)
+    b.cylinder(x, y, rng.uniform(0.12, 0.25), 0.0, trunk_h + radius * 0.5, TRUNK, _jitter(rng, (0.30, 0.22, 0.15), 0.2))
+    b.ellipsoid((x, y, trunk_h + radius * 0.9), (radius, radius, radius * rng.uniform(0.9, 1.4)), FOLIAGE,
+                _jitter(rng, (0.15, 0.30, 0.08), 0.25), (rng.uniform(0, 100), 0, 0, 0))
+
+
+def _car(b: _Builder, rng, x, y_c, length, speed):
+    width = rng.uniform(1.65, 1.9)
+    paint = _jitter(rng, CAR_PAINTS[rng.integers(len(CAR_PAINTS))], 0.05)
+    body_top = rng.uniform(0.85, 1.0)
+    b.box((x, y_c - width / 2, 0.18), (x + length, y_c + width / 2, body_top), CAR_BODY, paint, speed=speed)
+    cabin_h = rng.uniform(0.45, 0.6)
+    inset = length * rng.uniform(0.18, 0.28)
+    b.box((x + inset, y_c - width / 2 + 0.1, body_top), (x + length - inset * 0.8, y_c + width / 2 - 0.1, body_top + cabin_h),
+          CAR_CABIN, paint, speed=speed)

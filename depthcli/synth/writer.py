@@ -1,0 +1,108 @@
+"""Output paths, exactly as the published KITTI and Virtual KITTI 2 trees name them.
+
+See SPEC sections 2 (KITTI depth completion), 3 (KITTI raw) and 4 (Virtual KITTI 2).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .. import io
+
+SYNTH_DATE = "2000_01_01"  #: recording "date" of the synthetic KITTI-style drives (not a real KITTI date)
+CAMERA = "image_02"
+VKITTI_CAMERA = "Camera_0"
+
+
+def drive_name(index: int) -> str:
+    """``2000_01_01_drive_0001_sync`` for scene index 0."""
+    return f"{SYNTH_DATE}_drive_{index + 1:04d}_sync"
+
+
+def frame_name(frame: int) -> str:
+    """KITTI's 10-digit zero-padded frame name."""
+    return f"{frame:010d}"
+
+
+def vkitti_scene_name(index: int) -> str:
+    """``Scene01`` for scene index 0."""
+    return f"Scene{index + 1:02d}"
+
+
+class KittiPaths:
+    """Paths of one KITTI-style drive under ``out/kitti`` and ``out/kitti_raw``."""
+
+    def __init__(self, out: Path, index: int, split: str):
+        self.out, self.drive, self.split = Path(out), drive_name(index), split
+        self.kitti = self.out / "kitti"
+        self.raw_date = self.out / "kitti_raw" / SYNTH_DATE
+
+    def raw_image(self, frame: int) -> Path:
+        return self.raw_date / self.drive / CAMERA / "data" / f"{frame_name(frame)}.png"
+
+    def velodyne_bin(self, frame: int) -> Path:
+        return self.raw_date / self.drive / "velodyne_points" / "data" / f"{frame_name(frame)}.bin"
+
+    def velodyne_raw(self, frame: int) -> Path:
+        return (self.kitti / "data_depth_velodyne" / self.split / self.drive / "proj_depth" / "velodyne_raw" / CAMERA
+                / f"{frame_name(frame)}.png")
+
+    def groundtruth(self, frame: int) -> Path:
+        return (self.kitti / "data_depth_annotated" / self.split / self.drive / "proj_depth" / "groundtruth" / CAMERA
+                / f"{frame_name(frame)}.png")
+
+    def selection(self, kind: str, frame: int, suffix: str = ".png") -> Path:
+        """val_selection_cropped file; ``kind`` is image, velodyne_raw, groundtruth_depth or intrinsics."""
+        token = "image" if kind == "intrinsics" else kind
+        name = f"{self.drive}_{token}_{frame_name(frame)}_{CAMERA}{suffix}"
+        return self.kitti / "depth_selection" / "val_selection_cropped" / kind / name
+
+    def calib_files(self) -> tuple:
+        return self.raw_date / "calib_cam_to_cam.txt", self.raw_date / "calib_velo_to_cam.txt"
+
+
+class VkittiPaths:
+    """Paths of one Virtual KITTI 2 scene under ``out/vkitti``."""
+
+    def __init__(self, out: Path, index: int):
+        self.root = Path(out) / "vkitti" / vkitti_scene_name(index)
+
+    def rgb(self, variation: str, frame: int) -> Path:
+        return self.root / variation / "frames" / "rgb" / VKITTI_CAMERA / f"rgb_{frame:05d}.jpg"
+
+    def depth(self, variation: str, frame: int) -> Path:
+        return self.root / variation / "frames" / "depth" / VKITTI_CAMERA / f"depth_{frame:05d}.png"
+
+    def intrinsic(self, variation: str) -> Path:
+        return self.root / variation / "intrinsic.txt"
+
+    def extrinsic(self, variation: str) -> Path:
+        return self.root / variation / "extrinsic.txt"
+
+
+def write(path: Path, data: bytes) -> None:
+    """Atomic write that creates parent folders and replaces an existing file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    io.atomic_write(path, data, overwrite=True)
+
+
+def vkitti_intrinsic_text(n_frames: int, K: np.ndarray) -> str:
+    """Virtual KITTI 2 ``intrinsic.txt``: header and one ``frame cameraID fx fy cx cy`` line per frame."""
+    lines = ["frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]"]
+    lines += [f"{f} 0 {K[0, 0]:.6f} {K[1, 1]:.6f} {K[0, 2]:.6f} {K[1, 2]:.6f}" for f in range(n_frames)]
+    return "\n".join(lines) + "\n"
+
+
+def vkitti_extrinsic_text(world_to_cam: list) -> str:
+    """Virtual KITTI 2 ``extrinsic.txt``: one row-major 4 x 4 world -> camera matrix per frame."""
+    lines = ["frame cameraID r1,1 r1,2 r1,3 t1 r2,1 r2,2 r2,3 t2 r3,1 r3,2 r3,3 t3 0 0 0 1"]
+    for f, m in enumerate(world_to_cam):
+        lines.append(f"{f} 0 " + " ".join(f"{v:.6f}" for v in np.asarray(m).ravel()))
+    return "\n".join(lines) + "\n"
+
+
+def intrinsics_text(K: np.ndarray) -> str:
+    """val_selection_cropped ``intrinsics/*.txt``: 9 floats, row-major 3 x 3."""
+    return " ".join(f"{v:.6e}" for v in np.asarray(K, dtype=np.float64).ravel()) + "\n"
