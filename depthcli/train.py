@@ -318,9 +318,9 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: datasets.DataRoots
     Raises:
         DataError: bad data roots or options. TrainingStopped: a non-finite loss.
     """
-    emit = on_event or (lambda kind, payload: None)
     out = Path(cfg.out)
     dist_info = init_distributed(cfg.device)
+    emit = on_event if on_event is not None and dist_info.is_main else (lambda kind, payload: None)
     device = pick_device(f"cuda:{dist_info.local_rank}" if dist_info.enabled and cfg.device in ("auto", "cuda")
                          and torch.cuda.is_available() else cfg.device)
     if cfg.amp and device.type != "cuda":
@@ -466,8 +466,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: datasets.DataRoots
                           "it_per_s": steps_since / max(now - t_last, 1e-9), "time": time.time()}
                 t_last, steps_since = now, 0
                 log(record)
-                if main:
-                    emit("step", record)
+                emit("step", record)
             if main and splits.val and (done % cfg.val_every == 0 or done == cfg.steps):
                 last_val = validate(model, splits.val, splits.sources, cfg.crop_hw, device)
                 log({"step": done, "val": last_val})

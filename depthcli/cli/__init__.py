@@ -21,6 +21,8 @@ COMMANDS = {
     "complete": ("depthcli.cli.predict", "complete_cmd", "Depth completion: sparse LiDAR PNGs -> dense depth (DG)."),
     "weights": ("depthcli.cli.weights_cmd", "weights_group", "List, verify and trust weights files."),
     "synth": ("depthcli.cli.synth_cmd", "synth_cmd", "Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR."),
+    "train": ("depthcli.cli.train_cmd", "train_cmd", "Train SG + DG with the paper's recipe (KITTI + Virtual KITTI)."),
+    "eval": ("depthcli.cli.eval_cmd", "eval_group", "Score on the Eigen split or the KITTI depth completion devkit protocol."),
 }
 
 

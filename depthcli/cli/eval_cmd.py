@@ -1,0 +1,168 @@
+"""``depthmt eval estimate`` (Eigen split) and ``depthmt eval complete`` (KITTI devkit protocol)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.markup import escape
+from rich.table import Table
+
+from .common import EXIT_USAGE, console, fail, handle_errors
+
+#: wide enough for the 10-column completion table when stdout is a file or a pipe (rich would use 80)
+TABLE_WIDTH = 160
+
+
+def _stdout() -> Console:
+    return Console(highlight=False, soft_wrap=True, width=None if sys.stdout.isatty() else TABLE_WIDTH)
+
+ESTIMATION_COLUMNS = (("abs_rel", "Abs Rel"), ("sq_rel", "Sq Rel"), ("rmse", "RMSE"), ("rmse_log", "RMSE log"),
+                      ("delta1", "δ < 1.25"), ("delta2", "δ < 1.25²"), ("delta3", "δ < 1.25³"))
+COMPLETION_COLUMNS = (("rmse_mm", "RMSE [mm]"), ("mae_mm", "MAE [mm]"), ("irmse_per_km", "iRMSE [1/km]"),
+                      ("imae_per_km", "iMAE [1/km]"), ("log_mae", "log MAE"), ("log_rmse", "log RMSE"),
+                      ("silog", "SILog"), ("abs_rel", "abs rel"), ("sq_rel", "sq rel"))
+
+
+def _fmt(value: float, digits: int) -> str:
+    return "n/a" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
+
+
+def _print_result(title: str, method: str, result, columns, digits: int, json_path: Path | None) -> None:
+    stdout = _stdout()
+    stdout.print(f"[bold]{title}[/bold]")
+    for key, value in result.protocol.items():
+        stdout.print(escape(f"  {key}: {value}"))
+    stdout.print(f"  scored frames: {result.frames}" + (f" ({result.skipped} without valid ground truth)"
+                                                       if result.skipped else ""))
+    table = Table(show_lines=False)
+    table.add_column("Method")
+    for _, header in columns:
+        table.add_column(escape(header), justify="right")
+    table.add_row(escape(method), *(_fmt(result.metrics[key], digits) for key, _ in columns))
+    stdout.print(table)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {"method": method, **result.to_dict()}
+        json_path.write_text(json.dumps(payload, indent=2, allow_nan=False, default=str) + "\n", encoding="utf-8")
+        console.print(f"wrote {json_path}")
+
+
+def _progress(quiet: bool) -> Progress:
+    return Progress(TextColumn("[bold]eval"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                    console=console, disable=quiet)
+
+
+def _clean(metrics: dict) -> dict:
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()}
+
+
+@click.group("eval")
+def eval_group() -> None:
+    """Score depth maps with the papers' protocols (prints the protocol with the numbers)."""
+
+
+@eval_group.command("estimate")
+@click.option("--weights", default=None, metavar="NAME|PATH", help="Model to score [default: the manifest's default].")
+@click.option("--baseline", type=click.Choice(["mean"]), default=None, help="Score a constant-depth baseline instead.")
+@click.option("--mean-depth", type=float, default=None, metavar="M", help="Depth in metres for --baseline mean.")
+@click.option("--split-file", type=click.Path(path_type=Path), required=True,
+              help="Eigen test list (697 lines like '2011_09_26/2011_09_26_drive_0002_sync 0000000069 l').")
+@click.option("--gt", "gt_kind", type=click.Choice(["velodyne", "annotated"]), default="velodyne", show_default=True,
+              help="velodyne: project raw scans (697 frames); annotated: KITTI annotated depth (652 frames).")
+@click.option("--kitti-raw-root", type=click.Path(path_type=Path), help="KITTI raw root [$DEPTHMT_KITTI_RAW_ROOT].")
+@click.option("--kitti-root", type=click.Path(path_type=Path), help="KITTI depth root, for --gt annotated [$DEPTHMT_KITTI_ROOT].")
+@click.option("--config", "data_config", type=click.Path(path_type=Path), help="JSON with the dataset roots.")
+@click.option("--crop", type=click.Choice(["garg", "eigen", "none"]), default="garg", show_default=True)
+@click.option("--median-scaling", is_flag=True, help="Per-image median scaling (for relative-depth models; off for metric ones).")
+@click.option("--limit", type=click.IntRange(min=1), default=None, help="Score only the first N frames (quick checks).")
+@click.option("--device", default="auto", show_default=True)
+@click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="fp32", show_default=True)
+@click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the result as JSON.")
+@click.option("-q", "--quiet", is_flag=True)
+@handle_errors
+def estimate_cmd(weights, baseline, mean_depth, split_file, gt_kind, kitti_raw_root, kitti_root, data_config, crop,
+                 median_scaling, limit, device, precision, json_path, quiet) -> None:
+    """Monocular depth on the Eigen split: the 7 metrics of the paper's Table 1."""
+    from ..data import index_eigen, read_eigen_list, resolve_roots
+    from ..evaluate import evaluate_estimation, mean_depth_estimator
+
+    roots = resolve_roots(kitti_root, kitti_raw_root, None, data_config)
+    frames = read_eigen_list(split_file)
+    items, report = index_eigen(frames, roots.kitti_raw_root, gt_kind, roots.kitti_root)
+    console.print(f"data: {report.summary()}")
+    items = items[:limit] if limit else items
+    if baseline == "mean":
+        if mean_depth is None or mean_depth <= 0:
+            fail("--baseline mean needs --mean-depth M (the train-set mean depth in metres, > 0)", EXIT_USAGE)
+        method, estimate = f"Train set mean ({mean_depth:g} m)", mean_depth_estimator(mean_depth)
+    else:
+        from ..inference import load_model
+
+        predictor = load_model(weights, device, precision)
+        method = str(weights or "default weights")
+        estimate = predictor.estimate
+    with _progress(quiet) as progress:
+        task = progress.add_task("eval", total=len(items))
+        result = evaluate_estimation(estimate, items, roots.kitti_raw_root, crop, median_scaling, gt_kind,
+                                     lambda done, total: progress.update(task, completed=done))
+    result.metrics = _clean(result.metrics)
+    _print_result("Monocular depth estimation (Eigen split)", method, result, ESTIMATION_COLUMNS, 3, json_path)
+
+
+@eval_group.command("complete")
+@click.option("--weights", default=None, metavar="NAME|PATH", help="Model to score [default: the manifest's default].")
+@click.option("--baseline", type=click.Choice(["nearest", "linear"]), default=None,
+              help="Score a classical completion of the LiDAR input instead of a model.")
+@click.option("--kitti-root", type=click.Path(path_type=Path),
+              help="KITTI depth root holding depth_selection/val_selection_cropped [$DEPTHMT_KITTI_ROOT].")
+@click.option("--config", "data_config", type=click.Path(path_type=Path), help="JSON with the dataset roots.")
+@click.option("--pred", "pred_dir", type=click.Path(path_type=Path), default=None,
+              help="Score a folder of KITTI 16-bit PNG predictions instead (with --gt).")
+@click.option("--gt", "gt_dir", type=click.Path(path_type=Path), default=None, help="Ground-truth folder for --pred.")
+@click.option("--limit", type=click.IntRange(min=1), default=None, help="Score only the first N frames.")
+@click.option("--device", default="auto", show_default=True)
+@click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="fp32", show_default=True)
+@click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the result as JSON.")
+@click.option("-q", "--quiet", is_flag=True)
+@handle_errors
+def complete_cmd(weights, baseline, kitti_root, data_config, pred_dir, gt_dir, limit, device, precision,
+                 json_path, quiet) -> None:
+    """Depth completion with the KITTI devkit protocol (the paper's Table 2, plus the devkit's other metrics)."""
+    from ..data import index_val_selection, resolve_roots
+    from ..evaluate import BASELINES, evaluate_completion, score_folders
+
+    with _progress(quiet) as progress:
+        task = progress.add_task("eval", total=None)
+
+        def step(done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        if pred_dir is not None or gt_dir is not None:
+            if pred_dir is None or gt_dir is None:
+                fail("--pred and --gt go together: a folder of predictions and one of ground truth", EXIT_USAGE)
+            method, result = str(pred_dir), score_folders(pred_dir, gt_dir, step)
+        else:
+            roots = resolve_roots(kitti_root, None, None, data_config)
+            samples, report = index_val_selection(roots.kitti_root)
+            console.print(f"data: {report.summary()}")
+            samples = samples[:limit] if limit else samples
+            if baseline is not None:
+                fill = BASELINES[baseline]
+                method, complete = f"{baseline} interpolation of the LiDAR input", lambda sparses: [fill(s) for s in sparses]
+            else:
+                from ..inference import load_model
+
+                predictor = load_model(weights, device, precision)
+                if not predictor.can_complete:
+                    fail("these weights are a single-network ('single' arch) model without DG; they cannot complete",
+                         EXIT_USAGE)
+                method, complete = str(weights or "default weights"), predictor.complete
+            result = evaluate_completion(complete, samples, step)
+    result.metrics = _clean(result.metrics)
+    _print_result("Depth completion (KITTI devkit protocol)", method, result, COMPLETION_COLUMNS, 3, json_path)

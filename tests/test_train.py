@@ -1,0 +1,196 @@
+"""The training recipe: loss terms, overfitting, exact resume, interrupts, NaN stop, DDP, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from depthcli import losses
+from depthcli import train as train_module
+from depthcli.cli import main
+from depthcli.config import PRESETS
+from depthcli.data import DataRoots
+from depthcli.train import TrainConfig, TrainingStopped, train
+from depthcli.weights import read_checkpoint, read_sidecar
+from tests.test_data import make_kitti, make_val_selection, make_vkitti2
+
+CROP = (32, 64)
+
+
+@pytest.fixture(scope="module")
+def trees(tmp_path_factory) -> DataRoots:
+    root = tmp_path_factory.mktemp("trees")
+    make_kitti(root / "kitti", root / "raw", frames=(5, 6, 7))
+    make_val_selection(root / "kitti", count=1)
+    make_vkitti2(root / "vk", frames=3)
+    return DataRoots(root / "kitti", root / "raw", root / "vk")
+
+
+def config(out: Path, **overrides) -> TrainConfig:
+    base = dict(out=str(out), steps=4, batch_size=2, crop_hw=CROP, workers=0, device="cpu", log_every=1,
+                val_every=1000, ckpt_every=2, val_frames=1)
+    base.update(overrides)
+    return TrainConfig(**base)
+
+
+def model_tensors(path: Path) -> dict:
+    return read_checkpoint(path, read_sidecar(path))["model"]
+
+
+# ----------------------------------------------------------------------------- losses
+
+
+def test_masked_l1_ignores_zero_ground_truth():
+    pred = torch.tensor([[[[10.0, 99.0], [30.0, 7.0]]]])
+    target = torch.tensor([[[[12.0, 0.0], [30.0, 0.0]]]])
+    value = losses.l1_masked(pred, target, target > 0, max_depth_m=80.0)
+    assert value.item() == pytest.approx((2.0 + 0.0) / 2 / 80.0)  # the 99 and 7 at gt = 0 do not count
+    assert losses.l1_all(pred, target, 80.0).item() == pytest.approx((2 + 99 + 0 + 7) / 4 / 80.0)
+
+
+def test_smoothness_weights_fall_at_image_edges():
+    rgb = torch.zeros(1, 3, 4, 6)
+    rgb[:, :, :, 3:] = 1.0  # a vertical edge between columns 2 and 3
+    weight_x, weight_y = losses.edge_weights(rgb)
+    assert weight_x[0, 0, 0, 2].item() == pytest.approx(torch.exp(torch.tensor(-1.0)).item())
+    assert weight_x[0, 0, 0, 0].item() == 1.0 and torch.all(weight_y == 1.0)
+    step = torch.zeros(1, 1, 4, 6)
+    step[:, :, :, 3:] = 8.0
+    # the same depth step costs less where the image has an edge than where it has none
+    assert losses.smoothness(step, rgb, 80.0) < losses.smoothness(step, torch.zeros_like(rgb), 80.0)
+
+
+def test_weighted_bce_only_counts_its_domain():
+    logits = torch.tensor([0.0, 100.0]).view(2, 1, 1, 1)
+    only_first = losses.weighted_bce(logits, True, torch.tensor([1.0, 0.0]))
+    assert only_first.item() == pytest.approx(0.6931, abs=1e-4)
+    assert losses.weighted_bce(logits, True, torch.zeros(2)).item() == 0.0
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+def test_overfitting_one_batch_drives_the_loss_down(tmp_path):
+    make_kitti(tmp_path / "kitti", tmp_path / "raw", frames=(5,))
+    roots = DataRoots(tmp_path / "kitti", tmp_path / "raw", None)
+    cfg = config(tmp_path / "run", data=("kitti",), steps=150, batch_size=1, crop_hw=(48, 96), flip=False,
+                 losses="l1", lr=1e-2, ckpt_every=1000, log_every=1)
+    torch.manual_seed(0)
+    train(cfg, PRESETS["tiny"], roots)
+    records = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    first, last = records[0]["loss_dg"], min(r["loss_dg"] for r in records if "loss_dg" in r)
+    assert last < first / 10, (first, last)
+
+
+def test_resume_two_plus_two_equals_four_steps_exactly(tmp_path, trees):
+    preset = PRESETS["tiny"]
+    train(config(tmp_path / "four"), preset, trees)
+    train(config(tmp_path / "split", steps=2), preset, trees)
+    result = train(config(tmp_path / "split", steps=4, seed=123), preset, trees, resume="auto")  # seed comes from ckpt
+    assert result["step"] == 4
+    four, split = model_tensors(tmp_path / "four" / "final.pt"), model_tensors(tmp_path / "split" / "final.pt")
+    assert four.keys() == split.keys()
+    for key in four:
+        assert torch.equal(four[key], split[key]), key
+    ckpt_a = read_checkpoint(tmp_path / "four" / "ckpt.pt", None)
+    ckpt_b = read_checkpoint(tmp_path / "split" / "ckpt.pt", None)
+    for key in ckpt_a["discriminators"]:
+        assert torch.equal(ckpt_a["discriminators"][key], ckpt_b["discriminators"][key]), key
+    log = (tmp_path / "split" / "log.jsonl").read_text().splitlines()
+    assert [json.loads(line)["step"] for line in log if "val" not in line] == [1, 2, 3, 4]
+
+
+def test_outputs_load_in_the_predictor_and_the_manifest_entry_parses(tmp_path, trees):
+    from depthcli.inference import load_model
+    from depthcli.weights import Manifest
+
+    cfg = config(tmp_path / "run", steps=2, val_every=2, dg_sparse_weight=1.0)
+    result = train(cfg, PRESETS["tiny"], trees)
+    assert set(result["val"]) == {"kitti", "vkitti"}
+    assert {"estimate_abs_rel", "estimate_rmse", "estimate_delta1", "complete_rmse_mm"} <= set(result["val"]["kitti"])
+    predictor = load_model(tmp_path / "run" / "final.pt", device="cpu")
+    assert predictor.can_complete
+    entry = json.loads((tmp_path / "run" / "manifest_entry.json").read_text())
+    manifest = Manifest.parse(json.dumps({"format_version": 1, "default": "run", "weights": entry}))
+    assert manifest.entries["run"].sha256 == read_sidecar(tmp_path / "run" / "final.pt")
+    assert "loss_dg_sparse" in (tmp_path / "run" / "log.jsonl").read_text()
+
+
+def test_ablations_single_arch_and_kitti_only(tmp_path, trees):
+    cfg = config(tmp_path / "sn", steps=1, data=("kitti",), losses="l1+adv", val_every=1)
+    single = PRESETS["tiny"].__class__(**{**PRESETS["tiny"].to_dict(), "arch": "single"})
+    result = train(cfg, single, trees)
+    assert "complete_rmse_mm" not in result["val"]["kitti"] and set(result["val"]) == {"kitti"}
+    record = json.loads((tmp_path / "sn" / "log.jsonl").read_text().splitlines()[0])
+    assert "loss_sg" not in record and "loss_adv" in record and "loss_smooth" not in record
+
+
+def test_ctrl_c_saves_and_nan_stops_keeping_the_last_good_checkpoint(tmp_path, trees, monkeypatch):
+    calls = {"n": 0}
+    real_smoothness = train_module.smoothness
+
+    def interrupt_on_third(*args):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real_smoothness(*args)
+
+    monkeypatch.setattr(train_module, "smoothness", interrupt_on_third)
+    result = train(config(tmp_path / "run", ckpt_every=100), PRESETS["tiny"], trees)
+    assert result == {"status": "interrupted", "step": 2, "final": None, "val": {}}
+    assert read_checkpoint(tmp_path / "run" / "ckpt.pt", None)["step"] == 2
+    assert not (tmp_path / "run" / "final.pt").exists()
+
+    monkeypatch.setattr(train_module, "smoothness", lambda *args: torch.tensor(float("nan")))
+    with pytest.raises(TrainingStopped, match="non-finite loss at step 3"):
+        train(config(tmp_path / "run"), PRESETS["tiny"], trees, resume="auto")
+    assert read_checkpoint(tmp_path / "run" / "ckpt.pt", None)["step"] == 2
+
+
+def test_ddp_two_cpu_processes(tmp_path, trees):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29531",
+               "-m", "depthcli", "train", "--out", str(tmp_path / "ddp"), "--kitti-root", str(trees.kitti_root),
+               "--kitti-raw-root", str(trees.kitti_raw_root), "--vkitti-root", str(trees.vkitti_root),
+               "--config-preset", "tiny", "--crop", "32x64", "--steps", "2", "-b", "1", "--workers", "0",
+               "--device", "cpu", "--log-every", "1", "--val-every", "2", "--val-frames", "1", "-q"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=180, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    log = [json.loads(line) for line in (tmp_path / "ddp" / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if "val" not in r] == [1, 2]  # rank 0 logs, once per step
+    assert (tmp_path / "ddp" / "final.pt").is_file() and (tmp_path / "ddp" / "final.pt.sha256").is_file()
+
+
+def test_cli_train_then_eval_and_estimate(tmp_path, trees):
+    runner = CliRunner()
+    out = tmp_path / "run"
+    args = ["train", "--out", str(out), "--kitti-root", str(trees.kitti_root), "--kitti-raw-root",
+            str(trees.kitti_raw_root), "--vkitti-root", str(trees.vkitti_root), "--config-preset", "tiny",
+            "--crop", "32x64", "--steps", "2", "-b", "1", "--workers", "0", "--device", "cpu", "-q"]
+    result = runner.invoke(main, args)
+    assert result.exit_code == 0, result.output
+    assert (out / "final.pt").is_file() and (out / "manifest_entry.json").is_file()
+
+    result = runner.invoke(main, ["eval", "complete", "--weights", str(out / "final.pt"), "--kitti-root",
+                                  str(trees.kitti_root), "--device", "cpu", "--json", str(tmp_path / "c.json"), "-q"])
+    assert result.exit_code == 0, result.output
+    assert "RMSE [mm]" in result.output and "val_selection_cropped (1 frames)" in result.output
+    assert json.loads((tmp_path / "c.json").read_text())["frames"] == 1
+
+    rgb_dir = trees.kitti_raw_root / "2011_09_26" / "2011_09_26_drive_0001_sync" / "image_02" / "data"
+    result = runner.invoke(main, ["estimate", "--weights", str(out / "final.pt"), "--device", "cpu", str(rgb_dir),
+                                  "-o", str(tmp_path / "est"), "-q"])
+    assert result.exit_code == 0, result.output
+    assert len(list((tmp_path / "est").rglob("*.png"))) == 3
+
+    result = runner.invoke(main, ["train", "--out", str(tmp_path / "bad"), "--kitti-root", str(tmp_path / "nope"),
+                                  "--kitti-raw-root", str(tmp_path), "--data", "kitti", "--config-preset", "tiny",
+                                  "--crop", "32x64", "--device", "cpu"])
+    assert result.exit_code == 2 and "KITTI depth completion root not found" in result.output
