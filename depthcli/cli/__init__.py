@@ -20,6 +20,7 @@ COMMANDS = {
     "estimate": ("depthcli.cli.predict", "estimate_cmd", "Monocular depth: RGB images -> metric depth maps (SG -> DG)."),
     "complete": ("depthcli.cli.predict", "complete_cmd", "Depth completion: sparse LiDAR PNGs -> dense depth (DG)."),
     "weights": ("depthcli.cli.weights_cmd", "weights_group", "List, verify and trust weights files."),
+    "export": ("depthcli.cli.export_cmd", "export_cmd", "Export estimate / complete to TorchScript or ONNX (dynamic H x W)."),
     "synth": ("depthcli.cli.synth_cmd", "synth_cmd", "Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR."),
     "train": ("depthcli.cli.train_cmd", "train_cmd", "Train SG + DG with the paper's recipe (KITTI + Virtual KITTI)."),
     "eval": ("depthcli.cli.eval_cmd", "eval_group", "Score on the Eigen split or the KITTI depth completion devkit protocol."),

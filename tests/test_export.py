@@ -1,0 +1,108 @@
+"""Export: TorchScript / ONNX graphs match the PyTorch predictor at sizes off the stride."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from depthcli.cli import main
+from depthcli.config import ModelConfig
+from depthcli.errors import DepthmtError
+from depthcli.export import PaddedTask, to_onnx
+from depthcli.inference import DepthPredictor
+from depthcli.models import DepthModel
+
+# two sizes that are not multiples of the tiny model's stride (8), one that is
+SIZES = [(37, 50), (21, 9), (16, 24)]
+
+
+def _inputs(task: str, height: int, width: int, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    if task == "estimate":
+        return [rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for _ in range(2)]
+    sparse = rng.uniform(2, 60, (2, height, width)).astype(np.float32)
+    sparse[rng.uniform(size=sparse.shape) > 0.1] = 0
+    return list(sparse)
+
+
+def _as_tensor(task: str, arrays: list[np.ndarray]) -> torch.Tensor:
+    batch = np.stack(arrays)
+    if task == "estimate":
+        return torch.from_numpy(batch).permute(0, 3, 1, 2).float() / 255.0
+    return torch.from_numpy(batch)[:, None]
+
+
+def _reference(model: DepthModel, task: str, arrays: list[np.ndarray]) -> np.ndarray:
+    predictor = DepthPredictor(model, device="cpu", precision="fp32")
+    return np.stack(getattr(predictor, task)(arrays))[:, None]
+
+
+def _export(tmp_path, weights, task: str, fmt: str):
+    out = tmp_path / f"{task}.{fmt}"
+    result = CliRunner().invoke(main, ["export", "--weights", str(weights), "--format", fmt, "--task", task,
+                                       "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert out.stat().st_size > 0
+    return out
+
+
+@pytest.mark.parametrize("task", ["estimate", "complete"])
+def test_torchscript_matches_pytorch_at_any_size(tmp_path, tiny_model, tiny_weights, task):
+    module = torch.jit.load(str(_export(tmp_path, tiny_weights, task, "torchscript")))
+    for height, width in SIZES:
+        arrays = _inputs(task, height, width)
+        with torch.no_grad():
+            got = module(_as_tensor(task, arrays)).numpy()
+        assert got.shape == (2, 1, height, width)
+        np.testing.assert_allclose(got, _reference(tiny_model, task, arrays), rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("task", ["estimate", "complete"])
+def test_onnx_matches_pytorch_at_any_size(tmp_path, tiny_model, tiny_weights, task):
+    pytest.importorskip("onnx", reason="ONNX export needs the optional 'onnx' package (pip install 'depthmt[export]')")
+    ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime' (depthmt[export])")
+    path = _export(tmp_path, tiny_weights, task, "onnx")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (feed,) = session.get_inputs()
+    assert feed.name == ("rgb" if task == "estimate" else "sparse_m")
+    for height, width in SIZES:
+        arrays = _inputs(task, height, width, seed=1)
+        (got,) = session.run(None, {feed.name: _as_tensor(task, arrays).numpy()})
+        assert got.shape == (2, 1, height, width)
+        np.testing.assert_allclose(got, _reference(tiny_model, task, arrays), rtol=1e-4, atol=1e-4)
+
+
+def test_export_refuses_existing_file_without_overwrite(tmp_path, tiny_weights):
+    out = tmp_path / "model.pt"
+    out.write_bytes(b"keep me")
+    args = ["export", "--weights", str(tiny_weights), "--format", "torchscript", "-o", str(out)]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 2 and "--overwrite" in result.output
+    assert out.read_bytes() == b"keep me"
+    assert CliRunner().invoke(main, args + ["--overwrite"]).exit_code == 0
+    assert torch.jit.load(str(out)) is not None
+
+
+def test_single_network_model_cannot_export_complete():
+    model = DepthModel(ModelConfig(base_width=4, max_width=16, num_levels=3, arch="single"))
+    with pytest.raises(DepthmtError, match="single-network"):
+        PaddedTask(model, "complete")
+
+
+def test_onnx_without_package_is_one_readable_error(monkeypatch, tiny_model):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_onnx(name, *args, **kwargs):
+        if name == "onnx":
+            raise ImportError("No module named 'onnx'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_onnx)
+    with pytest.raises(DepthmtError, match=r"depthmt\[export\]"):
+        to_onnx(tiny_model, "estimate")
