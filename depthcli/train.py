@@ -148,7 +148,8 @@ def build_splits(cfg: TrainConfig, roots: datasets.DataRoots) -> Splits:
         if domain in cfg.data and not pool:
             raise DataError(f"no {domain} training frames left after holding out validation frames; "
                             "the dataset needs at least two frames per sequence")
-    val = {domain: _evenly(samples, cfg.val_frames) for domain, samples in val.items() if samples}
+    val = {domain: _evenly(samples, cfg.val_frames) for domain, samples in val.items()}
+    val = {domain: samples for domain, samples in val.items() if samples}
     masks = tuple(s.sparse for s in real)
     return Splits(datasets.TrainSources(tuple(real), tuple(synthetic), masks), val, reports)
 
