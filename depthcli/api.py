@@ -67,7 +67,7 @@ def as_sparse(item: Any, name: str = "<input>", max_pixels: int | None = None) -
     raise InputError(f"{name}: expected a numpy array, PIL image or path, got {type(item).__name__}")
 
 
-def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "fp32"):
+def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto"):
     """Monocular metric depth from RGB: SG then DG.
 
     Args:
@@ -76,7 +76,8 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
         weights: manifest name or checkpoint path; None = the manifest's default.
         device: ``auto``, ``cpu``, ``cuda`` or ``mps``.
         batch_size: images of equal size run together in batches of this many.
-        precision: ``fp32`` (default), ``bf16``, ``fp16`` (GPU) or ``auto``.
+        precision: ``auto`` (default: bf16 where the CPU / GPU has it natively, else fp32),
+            ``fp32``, ``bf16`` or ``fp16`` (GPU).
 
     Returns:
         ``H x W float32`` metres in (0, max_depth_m] (a list for a list input).
@@ -92,7 +93,7 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
     return out[0] if single else out
 
 
-def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "fp32"):
+def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto"):
     """Dense depth from sparse LiDAR depth: DG alone (no RGB needed).
 
     Args:

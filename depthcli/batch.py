@@ -194,6 +194,38 @@ def plan(inputs: Sequence[str], extensions: Sequence[str], out_dir: Path, format
     return Plan(unique, outputs, ignored)
 
 
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"K/N"`` -> ``(K, N)`` with ``1 <= K <= N`` (1-based, as in ``split -n l/K/N``).
+
+    Raises:
+        UsageError: not of that form.
+    """
+    try:
+        k_text, n_text = text.split("/")
+        k, n = int(k_text), int(n_text)
+    except ValueError:
+        raise UsageError(f"--shard {text}: expected K/N, e.g. 3/8 for the third of eight shards") from None
+    if not 1 <= k <= n:
+        raise UsageError(f"--shard {text}: need 1 <= K <= N (shards are numbered from 1)")
+    return k, n
+
+
+def shard(jobs: Sequence[Job], k: int, n: int) -> list[Job]:
+    """Shard ``k`` of ``n`` (1-based) of ``jobs``: every n-th job of the list sorted by output path.
+
+    Sorting by relative output path (then source path) makes the split independent of the
+    order inputs were given in; taking every n-th job spreads neighbouring files over all
+    shards and balances their sizes to within one job. N processes that see the same inputs
+    each get a disjoint share, and the shares together are all jobs. The split depends on
+    the whole list: add or remove files and shards are reassigned (already written outputs
+    are still skipped, so a rerun only does the missing work).
+    """
+    if not 1 <= k <= n:
+        raise ValueError(f"need 1 <= k <= n, got {k}/{n}")
+    ordered = sorted(jobs, key=lambda job: (job.rel.as_posix(), str(job.src)))
+    return ordered[k - 1 :: n]
+
+
 # ----------------------------------------------------------------------------- running
 
 

@@ -28,10 +28,14 @@ def _options(fn):
         click.option("-r", "--recursive", is_flag=True, help="Descend into sub-folders (and let ** globs recurse)."),
         click.option("--weights", default=None, metavar="NAME|PATH", help="Manifest name or checkpoint path [default: the manifest's default]."),
         click.option("--device", default="auto", show_default=True, metavar="auto|cpu|cuda|mps", help="Where the model runs."),
-        click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="fp32", show_default=True,
+        click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="auto", show_default=True,
                      help="Compute precision; auto = bf16 where the hardware has it natively."),
         click.option("-b", "--batch-size", type=click.IntRange(min=1), default=4, show_default=True,
                      help="Images of equal size run through the model together."),
+        click.option("--compile", "compile_model", is_flag=True,
+                     help="torch.compile the networks (slow first batch; falls back with a warning if it fails)."),
+        click.option("--shard", default=None, metavar="K/N",
+                     help="Process only shard K of N (1-based) of the sorted inputs, for N parallel jobs."),
         click.option("--overwrite", is_flag=True, help="Replace existing outputs (default: skip them, so reruns resume)."),
         click.option("--png-compression", type=click.IntRange(0, 9), default=1, show_default=True,
                      help="zlib level of written PNGs (0 = fastest, 9 = smallest)."),
@@ -45,7 +49,7 @@ def _options(fn):
 
 
 def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
-         overwrite, png_compression, max_pixels, quiet) -> int:
+         overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None) -> int:
     from .. import batch, io
     from ..api import as_rgb, as_sparse
 
@@ -57,6 +61,8 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
             f"no input files found in {' '.join(inputs)} (looked for {', '.join(extensions)}"
             f"{'' if recursive else '; use -r to search sub-folders'})"
         )
+    if shard:
+        the_plan.jobs = batch.shard(the_plan.jobs, *batch.parse_shard(shard))
     batch.check_output_dir(output)
 
     pending = [j for j in the_plan.jobs if overwrite or not all(p.exists() for p in the_plan.outputs[j.src].values())]
@@ -64,7 +70,7 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     if pending:  # load (and verify) the weights only when there is work to do
         from ..inference import load_model
 
-        predictor = load_model(weights, device=device, precision=precision)
+        predictor = load_model(weights, device=device, precision=precision, compile=compile_model)
         if task == "complete" and not predictor.can_complete:
             raise batch.UsageError("these weights are a single-network model; they cannot complete depth")
 

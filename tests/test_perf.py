@@ -1,0 +1,154 @@
+"""Performance features pinned by behaviour (never by timing): sharding, threads, compile
+fallback, bf16 accuracy and the CLI flags."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from depthcli import inference
+from depthcli.batch import Job, UsageError, parse_shard, shard
+from depthcli.cli import main
+from depthcli.inference import DepthPredictor
+from tests.conftest import write_rgb_png
+
+
+def _jobs(count: int) -> list[Job]:
+    names = [f"seq_{i % 3}/frame_{i:05d}.png" for i in range(count)]
+    return [Job(Path("/data") / name, Path(name)) for name in names]
+
+
+@pytest.mark.parametrize("count, n", [(0, 3), (1, 4), (10, 1), (101, 7), (64, 8)])
+def test_shards_partition_the_jobs(count, n):
+    jobs = _jobs(count)
+    shards = [shard(jobs, k, n) for k in range(1, n + 1)]
+    seen = [job for part in shards for job in part]
+    assert len(seen) == len(set(seen)) == count  # no overlap, nothing lost
+    assert set(seen) == set(jobs)
+    sizes = [len(part) for part in shards]
+    assert max(sizes) - min(sizes) <= 1  # balanced to within one job
+
+
+def test_shard_ignores_the_order_inputs_come_in():
+    jobs = _jobs(50)
+    shuffled = list(np.random.default_rng(0).permutation(jobs))
+    for k in (1, 2, 3):
+        assert shard(jobs, k, 3) == shard(shuffled, k, 3)
+
+
+@pytest.mark.parametrize("text", ["3", "0/4", "5/4", "a/b", "1/0", "1/2/3", ""])
+def test_bad_shard_text_is_a_usage_error(text):
+    with pytest.raises(UsageError, match="--shard"):
+        parse_shard(text)
+
+
+def test_parse_shard():
+    assert parse_shard("3/8") == (3, 8)
+    assert parse_shard("1/1") == (1, 1)
+
+
+def test_cli_shards_write_disjoint_outputs_covering_the_folder(tmp_path, tiny_weights):
+    images = tmp_path / "imgs"
+    for i in range(7):
+        write_rgb_png(images / f"{i:02d}.png", 17, 23, seed=i)
+    out = tmp_path / "out"
+    per_shard = []
+    for k in (1, 2, 3):
+        before = set(out.rglob("*.png")) if out.exists() else set()
+        result = CliRunner().invoke(main, ["estimate", str(images), "-o", str(out), "--weights", str(tiny_weights),
+                                           "--shard", f"{k}/3", "-q"])
+        assert result.exit_code == 0, result.output
+        per_shard.append(set(out.rglob("*.png")) - before)
+    assert [len(s) for s in per_shard] == [3, 2, 2]
+    assert {p.name for s in per_shard for p in s} == {f"{i:02d}.png" for i in range(7)}
+
+
+def test_cli_bad_shard_exits_2(tmp_path, tiny_weights):
+    images = tmp_path / "imgs"
+    write_rgb_png(images / "a.png", 17, 23)
+    result = CliRunner().invoke(main, ["estimate", str(images), "-o", str(tmp_path / "out"),
+                                       "--weights", str(tiny_weights), "--shard", "4/3"])
+    assert result.exit_code == 2
+    assert "--shard" in result.output
+
+
+def test_predictor_uses_all_cores_unless_omp_num_threads_is_set(monkeypatch, tiny_model):
+    before = torch.get_num_threads()
+    try:
+        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+        torch.set_num_threads(1)
+        DepthPredictor(tiny_model, device="cpu", precision="fp32")
+        assert torch.get_num_threads() == len(__import__("os").sched_getaffinity(0))
+        monkeypatch.setenv("OMP_NUM_THREADS", "1")
+        torch.set_num_threads(1)
+        DepthPredictor(tiny_model, device="cpu", precision="fp32")
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_compile_failure_falls_back_with_one_warning(monkeypatch, tiny_model):
+    def broken_compile(fn, **kwargs):
+        def compiled(x):
+            raise RuntimeError("inductor: no C++ compiler found\nlong trace ...")
+        return compiled
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    predictor = DepthPredictor(tiny_model, device="cpu", precision="fp32", compile=True)
+    rgb = np.random.default_rng(0).integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        got = predictor.estimate([rgb])[0]
+        predictor.estimate([rgb])  # no second warning: the eager path is used from now on
+    messages = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    assert len(messages) == 1 and "torch.compile failed" in messages[0] and "\n" not in messages[0]
+    assert predictor.compiled is False
+    eager = DepthPredictor(tiny_model, device="cpu", precision="fp32").estimate([rgb])[0]
+    np.testing.assert_array_equal(got, eager)
+
+
+def test_auto_precision_is_bf16_only_where_native(monkeypatch):
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(inference, "cpu_has_native_bf16", lambda: True)
+    assert inference.pick_precision("auto", cpu) == torch.bfloat16
+    monkeypatch.setattr(inference, "cpu_has_native_bf16", lambda: False)
+    assert inference.pick_precision("auto", cpu) == torch.float32
+
+
+@pytest.mark.parametrize("task", ["estimate", "complete"])
+def test_bf16_depth_within_one_percent_of_fp32(tiny_model, task):
+    rng = np.random.default_rng(0)
+    if task == "estimate":
+        items = [rng.integers(0, 256, (40, 56, 3), dtype=np.uint8)]
+    else:
+        sparse = rng.uniform(2, 60, (40, 56)).astype(np.float32)
+        sparse[rng.uniform(size=sparse.shape) > 0.1] = 0
+        items = [sparse]
+    fp32 = getattr(DepthPredictor(tiny_model, device="cpu", precision="fp32"), task)(items)[0]
+    bf16 = getattr(DepthPredictor(tiny_model, device="cpu", precision="bf16"), task)(items)[0]
+    assert np.median(np.abs(bf16 - fp32) / fp32) < 0.01
+
+
+def test_cli_precision_default_is_auto_and_compile_flag_reaches_the_predictor(monkeypatch, tmp_path, tiny_weights):
+    from depthcli.cli.predict import estimate_cmd
+
+    assert {p.name: p.default for p in estimate_cmd.params}["precision"] == "auto"
+    compiled = []
+
+    def fake_compile(fn, **kwargs):  # real compilation takes tens of seconds; the wiring is what is pinned
+        compiled.append(fn.__name__)
+        return fn
+
+    monkeypatch.setattr(torch, "compile", fake_compile)
+    images = tmp_path / "imgs"
+    write_rgb_png(images / "a.png", 17, 23)
+    result = CliRunner().invoke(main, ["estimate", str(images), "-o", str(tmp_path / "out"), "--weights",
+                                       str(tiny_weights), "--compile", "-q"])
+    assert result.exit_code == 0, result.output
+    assert compiled == ["estimate", "complete"]
+    assert (tmp_path / "out" / "a.png").exists()
