@@ -115,13 +115,31 @@ def project(points_velo: np.ndarray, camera: Camera) -> tuple:
     inside = front & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
     idx = np.nonzero(inside)[0]
     pix = v[idx].astype(np.int64) * camera.width + u[idx].astype(np.int64)
-    order = np.lexsort((z[idx], pix))  # by pixel, nearest first
+    n_pixels = camera.height * camera.width
+    chosen, where = nearest_per_pixel(pix, z[idx])
+    depth = np.zeros(n_pixels, dtype=np.float32)
+    index = np.full(n_pixels, -1, dtype=np.int64)
+    depth[where] = z[idx[chosen]]
+    index[where] = idx[chosen]
+    return depth.reshape(camera.height, camera.width), index.reshape(camera.height, camera.width)
+
+
+_DEPTH_KEY_SCALE = 1e5  #: nearest-point keys order depths to 10 micrometres
+_DEPTH_KEY_BITS = 32
+
+
+def nearest_per_pixel(pix: np.ndarray, z_m: np.ndarray) -> tuple:
+    """For points at flat pixel ``pix`` (M,) with depth ``z_m`` (M,), pick the nearest per pixel.
+
+    Returns:
+        ``(chosen (K,), pixels (K,))``: indices into the inputs of the winners, and their pixels.
+        Ties go to the lower input index, so the result is deterministic.
+    """
+    if len(pix) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    z_key = np.clip(np.rint(z_m * _DEPTH_KEY_SCALE), 0, 2**_DEPTH_KEY_BITS - 1).astype(np.int64)
+    order = np.argsort((pix.astype(np.int64) << _DEPTH_KEY_BITS) | z_key, kind="stable")
     pix_sorted = pix[order]
     first = np.ones(len(order), dtype=bool)
     first[1:] = pix_sorted[1:] != pix_sorted[:-1]
-    chosen = idx[order[first]]
-    depth = np.zeros(camera.height * camera.width, dtype=np.float32)
-    index = np.full(camera.height * camera.width, -1, dtype=np.int64)
-    depth[pix_sorted[first]] = z[chosen]
-    index[pix_sorted[first]] = chosen
-    return depth.reshape(camera.height, camera.width), index.reshape(camera.height, camera.width)
+    return order[first], pix_sorted[first]

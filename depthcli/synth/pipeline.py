@@ -37,6 +37,7 @@ DEPTH_HIST_BIN_M = 0.01
 DEPTH_HIST_BINS = 25600  #: 0 .. 256 m in 1 cm bins
 VAL_FRACTION = 0.2
 TMP_DIR = ".synth_tmp"
+PREVIEW_MAX_WIDTH = 800  #: wider previews are halved
 
 #: LiDAR return strength per material (ground = asphalt) and the chance a return is lost
 REFLECTANCE = {-1: 0.22, FACADE: 0.45, SIDEWALK: 0.35, CAR_BODY: 0.55, CAR_CABIN: 0.08, POLE: 0.5, SIGN: 0.95,
@@ -208,25 +209,23 @@ def accumulate_gt(settings: Settings, index: int, frame: int, dense_m: np.ndarra
         pts = np.frombuffer(paths.velodyne_bin(j).read_bytes(), dtype=np.float32).reshape(-1, 4)[:, :3]
         there = rig.rig_pose(scene, j)
         clouds.append(here.world_to_velo(there.velo_to_world(pts.astype(np.float64))))
-    pts = np.concatenate(clouds)
+    pts = np.concatenate(clouds).astype(np.float32)
     a, b = camera.velo_to_cam
-    p_cam = pts @ a.T + b
+    p_cam = pts @ a.T.astype(np.float32) + b.astype(np.float32)
     k = camera.K
     z = p_cam[:, 2]
     front = z > 0.1
-    u = np.rint(k[0, 0] * p_cam[front, 0] / z[front] + k[0, 2])
-    v = np.rint(k[1, 1] * p_cam[front, 1] / z[front] + k[1, 2])
-    z = z[front]
+    p_cam, z = p_cam[front], z[front]
+    u = np.rint(np.float32(k[0, 0]) * p_cam[:, 0] / z + np.float32(k[0, 2])).astype(np.int64)
+    v = np.rint(np.float32(k[1, 1]) * p_cam[:, 1] / z + np.float32(k[1, 2])).astype(np.int64)
     inside = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-    u, v, z = u[inside].astype(np.int64), v[inside].astype(np.int64), z[inside]
+    u, v, z = u[inside], v[inside], z[inside]
     dense = dense_m[v, u]
     consistent = (dense > 0) & (np.abs(z - dense) < np.maximum(GT_TOLERANCE_M, GT_TOLERANCE_REL * dense))
     pix, z = v[consistent] * camera.width + u[consistent], z[consistent]
+    chosen, where = lidar_mod.nearest_per_pixel(pix, z)
     gt = np.zeros(camera.height * camera.width, dtype=np.float32)
-    order = np.lexsort((z, pix))
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = pix[order][1:] != pix[order][:-1]
-    gt[pix[order][first]] = z[order][first]
+    gt[where] = z[chosen]
     return gt.reshape(camera.height, camera.width)
 
 
@@ -428,6 +427,9 @@ def write_preview(settings: Settings, path: Path) -> Optional[Path]:
         overlay[grown > 0] = grown_c[grown > 0]
         panels.append(overlay)
     panels.append(io.colorize_depth(dense))
-    picture = np.concatenate(panels, axis=0)
-    writer.write(path, io.encode_rgb_png(picture, compression=9))
+    picture = np.concatenate(panels, axis=0).astype(np.float32)
+    if camera.width > PREVIEW_MAX_WIDTH:  # 2 x 2 box downscale keeps the picture small enough for a README
+        hh, ww = picture.shape[0] // 2 * 2, picture.shape[1] // 2 * 2
+        picture = picture[:hh, :ww].reshape(hh // 2, 2, ww // 2, 2, 3).mean(axis=(1, 3))
+    writer.write(path, io.encode_rgb_png(np.clip(picture + 0.5, 0, 255).astype(np.uint8), compression=9))
     return path

@@ -18,6 +18,7 @@ from .scene import (CAR_BODY, CAR_CABIN, FACADE, FOLIAGE, HEDGE, NOISE_TILE, POL
 
 VARIATIONS = ("clone", "morning", "sunset", "overcast", "fog", "rain")
 SHADOW_MAX_M = 45.0  #: shadow rays are followed this far towards the sun
+SHADOW_STRIDE = 2  #: shadows are traced on every 2nd pixel in each direction (4x cheaper), then repeated
 DASH_PERIOD_M, DASH_LENGTH_M, LINE_HALF_WIDTH_M = 9.0, 3.0, 0.07
 
 
@@ -277,14 +278,15 @@ def cast_shadows(surface: Surface, geometry, material: np.ndarray, sun: np.ndarr
     n_pts = len(surface.prim)
     if n_pts == 0 or sun[2] <= 0:
         return np.zeros(n_pts, dtype=bool)
+    step = SHADOW_STRIDE
     start = surface.p + surface.n * np.float32(0.02)  # off the surface, against self-shadowing
     grid = np.full((3, h * w), np.nan, dtype=np.float32)
     grid[:, surface.index] = start.T
-    px, py, pz = (grid[k].reshape(h, w) for k in range(3))
+    px, py, pz = (np.ascontiguousarray(grid[k].reshape(h, w)[::step, ::step]) for k in range(3))
     prim_grid = np.full(h * w, -1, dtype=np.int32)
     prim_grid[surface.index] = surface.prim
-    prim_grid = prim_grid.reshape(h, w)
-    shadow = np.zeros((h, w), dtype=bool)
+    prim_grid = np.ascontiguousarray(prim_grid.reshape(h, w)[::step, ::step])
+    shadow = np.zeros(px.shape, dtype=bool)
     inv = 1.0 / np.where(np.abs(sun) < 1e-9, 1e-9, sun)
     sun32 = sun.astype(np.float32)
 
@@ -294,7 +296,10 @@ def cast_shadows(surface: Surface, geometry, material: np.ndarray, sun: np.ndarr
         hi2 = np.maximum(hi, hi - sweep * sun)
         lo2[2] = min(lo2[2], 0.0)
         block = camera_bounds(lo2, hi2)
-        return None if block is None else (slice(block[0], block[1]), slice(block[2], block[3]))
+        if block is None:
+            return None
+        r0, r1, c0, c1 = block
+        return slice(-(-r0 // step), -(-r1 // step)), slice(-(-c0 // step), -(-c1 // step))
 
     for k in range(len(geometry.box_lo)):
         if material[k] == SIDEWALK:
@@ -343,46 +348,68 @@ def cast_shadows(surface: Surface, geometry, material: np.ndarray, sun: np.ndarr
         with np.errstate(invalid="ignore"):
             t_out = (-b + np.sqrt(disc)) / a
         shadow[sl] |= (disc > 0) & (t_out > 0) & (prim_grid[sl] != n_box + n_cyl + k)
-    return shadow.ravel()[surface.index]
+    full = np.repeat(np.repeat(shadow, step, axis=0), step, axis=1)[:h, :w]
+    return full.ravel()[surface.index]
 
 
-def shade(scene: Scene, surface: Surface, albedo_rgb: np.ndarray, shadow: np.ndarray, lighting: Lighting,
+def _f32(values) -> np.ndarray:
+    return np.asarray(values, dtype=np.float32)
+
+
+class _ShadeCache:
+    """Variation-independent shading terms of one frame, computed once and reused."""
+
+    def __init__(self, surface: Surface, dirs_flat: np.ndarray):
+        n = surface.n
+        up = np.clip(n[:, 2], 0, 1)
+        # cheap ambient occlusion: vertical faces see less sky, points near the ground less still
+        self.ao = ((0.75 + 0.25 * up) * (0.7 + 0.3 * np.clip(surface.p[:, 2] / 1.5, 0, 1)) ** (1.0 - up)).astype(np.float32)
+        cos_v = np.clip(np.einsum("ij,ij->i", n, surface.view), 0, 1)
+        self.fresnel = (0.04 + 0.96 * (1 - cos_v) ** 5).astype(np.float32)
+        self.glossy = (surface.material == CAR_BODY) | (surface.material == CAR_CABIN)
+        self.ground = surface.material == -1
+        self.wet_glossy = self.glossy | self.ground | ((surface.material == SIDEWALK) & (surface.normal_axis == 2))
+        self.distance_m = (surface.depth_m * np.linalg.norm(dirs_flat[surface.index], axis=1)).astype(np.float32)
+        sky = np.ones(len(dirs_flat), dtype=bool)
+        sky[surface.index] = False
+        self.sky = sky
+        d = dirs_flat[sky]
+        self.sky_dirs = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+
+
+def shade(surface: Surface, cache: _ShadeCache, albedo_rgb: np.ndarray, shadow: np.ndarray, lighting: Lighting,
           sun: np.ndarray) -> np.ndarray:
     """``(N, 3)`` linear radiance: ``albedo * (ambient * ao + sun * max(n.l, 0) * lit)`` + sheen."""
-    n = surface.n
-    ambient = np.array(lighting.ambient, dtype=np.float32)
-    # cheap ambient occlusion: vertical faces get less sky, points near the ground less still
-    ao = 0.75 + 0.25 * np.clip(n[:, 2], 0, 1)
-    ao = ao * (0.7 + 0.3 * np.clip(surface.p[:, 2] / 1.5, 0, 1)) ** (1.0 - np.clip(n[:, 2], 0, 1))
-    lambert = np.clip(n @ sun, 0, 1) * (~shadow)
-    radiance = albedo_rgb * (ambient[None, :] * ao[:, None] + np.array(lighting.sun_colour)[None, :] * lambert[:, None])
-    glossy = (surface.material == CAR_BODY) | (surface.material == CAR_CABIN)
+    irradiance = cache.ao[:, None] * _f32(lighting.ambient)[None, :]
+    if max(lighting.sun_colour) > 0:
+        lambert = np.clip(surface.n @ sun.astype(np.float32), 0, 1)
+        lambert[shadow] = 0
+        irradiance += lambert[:, None] * _f32(lighting.sun_colour)[None, :]
+    radiance = albedo_rgb * irradiance
     if lighting.wet:
-        glossy = glossy | (surface.material == -1) | ((surface.material == SIDEWALK) & (surface.normal_axis == 2))
-        radiance[surface.material == -1] *= 0.65
+        radiance[cache.ground] *= np.float32(0.65)
     # a sky-coloured reflection that grows at grazing angles (Schlick), for paint, glass and wet roads
-    cos_v = np.clip(np.einsum("ij,ij->i", n, surface.view), 0, 1)
-    fresnel = 0.04 + 0.96 * (1 - cos_v) ** 5
-    sheen = np.where(glossy, fresnel * (0.6 if lighting.wet else 0.35), 0.0)
-    radiance = radiance * (1 - sheen[:, None]) + sheen[:, None] * np.array(lighting.sky_horizon)
-    return radiance.astype(np.float32)
+    glossy = cache.wet_glossy if lighting.wet else cache.glossy
+    sheen = cache.fresnel[glossy] * np.float32(0.6 if lighting.wet else 0.35)
+    radiance[glossy] = radiance[glossy] * (1 - sheen[:, None]) + sheen[:, None] * _f32(lighting.sky_horizon)[None, :]
+    return radiance
 
 
 def render(scene: Scene, surface: Surface, albedo_rgb: np.ndarray, shadow: np.ndarray, dirs: np.ndarray,
            lighting: Lighting, sun: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Compose one ``H x W x 3`` float32 linear-RGB image (before tone mapping)."""
     h, w = dirs.shape[:2]
+    cache = getattr(surface, "_shade_cache", None)
+    if cache is None:
+        cache = surface._shade_cache = _ShadeCache(surface, dirs.reshape(-1, 3))
     image = np.empty((h * w, 3), dtype=np.float32)
-    flat_dirs = dirs.reshape(-1, 3)
-    sky = np.ones(h * w, dtype=bool)
-    sky[surface.index] = False
-    image[sky] = sky_colour(flat_dirs[sky], lighting, scene.noise, sun)
-    radiance = shade(scene, surface, albedo_rgb, shadow, lighting, sun)
+    sky_rgb = sky_colour(cache.sky_dirs, lighting, scene.noise, sun)
+    radiance = shade(surface, cache, albedo_rgb, shadow, lighting, sun)
     if np.isfinite(lighting.fog_m):
-        dist = surface.depth_m * np.linalg.norm(flat_dirs[surface.index], axis=1)
-        keep = np.exp(-dist / lighting.fog_m)[:, None]
-        radiance = radiance * keep + (1 - keep) * np.array(lighting.fog_colour)
-        image[sky] = image[sky] * 0.3 + 0.7 * np.array(lighting.fog_colour)
+        keep = np.exp(-cache.distance_m / np.float32(lighting.fog_m))[:, None]
+        radiance = radiance * keep + (1 - keep) * _f32(lighting.fog_colour)[None, :]
+        sky_rgb = sky_rgb * np.float32(0.3) + np.float32(0.7) * _f32(lighting.fog_colour)[None, :]
+    image[cache.sky] = sky_rgb
     image[surface.index] = radiance
     image = image.reshape(h, w, 3)
     if lighting.wet:
@@ -403,11 +430,24 @@ def _rain_streaks(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def to_srgb_uint8(linear: np.ndarray, exposure: float = 1.0) -> np.ndarray:
-    """Linear RGB -> ``H x W x 3 uint8`` sRGB (simple filmic shoulder, then gamma 2.2)."""
-    x = np.clip(linear * exposure, 0, None)
+_TONE_STEPS = 4096
+_TONE_MAX = 4.0  #: linear values above this saturate
+
+
+def _tone_table() -> np.ndarray:
+    x = np.linspace(0, _TONE_MAX, _TONE_STEPS)
     x = x / (1 + 0.25 * x)  # soft shoulder so bright sky does not clip hard
     return np.clip(np.power(x * 1.25, 1 / 2.2) * 255 + 0.5, 0, 255).astype(np.uint8)
+
+
+_TONE_LUT = _tone_table()
+
+
+def to_srgb_uint8(linear: np.ndarray, exposure: float = 1.0) -> np.ndarray:
+    """Linear RGB -> ``H x W x 3 uint8`` sRGB (filmic shoulder, then gamma 2.2; via a look-up table)."""
+    scale = np.float32(exposure * (_TONE_STEPS - 1) / _TONE_MAX)
+    index = np.clip(linear * scale, 0, _TONE_STEPS - 1).astype(np.int32)
+    return _TONE_LUT[index]
 
 
 # ----------------------------------------------------------------------------- "real camera" look
