@@ -77,8 +77,8 @@ class Surface:
         t = hits.t.ravel()[self.index]
         d = dirs.reshape(-1, 3)[self.index]
         self.depth_m = t
-        self.view = -d / np.linalg.norm(d, axis=1, keepdims=True)
-        self.p = (origin[None, :] + t[:, None] * d).astype(np.float32)
+        self.view = d * (np.float32(-1.0) / np.sqrt(np.einsum("ij,ij->i", d, d)))[:, None]
+        self.p = origin.astype(np.float32)[None, :] + t[:, None] * d
         n = np.zeros_like(self.p)
         n[:, 2] = 1.0
         self.material = np.full(len(self.prim), -1, dtype=np.int16)
@@ -88,7 +88,8 @@ class Surface:
         # boxes: the face is the slab whose plane the point lies closest to
         sel = np.nonzero((self.prim >= 0) & (self.prim < n_box))[0]
         if len(sel):
-            lo, hi = geometry.box_lo[self.prim[sel]], geometry.box_hi[self.prim[sel]]
+            lo = geometry.box_lo.astype(np.float32)[self.prim[sel]]
+            hi = geometry.box_hi.astype(np.float32)[self.prim[sel]]
             p = self.p[sel]
             d_lo, d_hi = np.abs(p - lo), np.abs(p - hi)
             dist = np.minimum(d_lo, d_hi)
@@ -498,6 +499,21 @@ def jpeg_like(rgb: np.ndarray, quality: int) -> np.ndarray:
     return np.clip(np.stack([r, g, b], axis=-1) + 0.5, 0, 255).astype(np.uint8)
 
 
+def _blur121(x: np.ndarray, axis: int) -> np.ndarray:
+    """``[1 2 1] / 4`` filter along ``axis`` (edge pixels repeated)."""
+    out = x * np.float32(0.5)
+    a = [slice(None)] * x.ndim
+    b = [slice(None)] * x.ndim
+    a[axis], b[axis] = slice(1, None), slice(None, -1)
+    out[tuple(a)] += np.float32(0.25) * x[tuple(b)]
+    out[tuple(b)] += np.float32(0.25) * x[tuple(a)]
+    first, last = [slice(None)] * x.ndim, [slice(None)] * x.ndim
+    first[axis], last[axis] = slice(0, 1), slice(-1, None)
+    out[tuple(first)] += np.float32(0.25) * x[tuple(first)]
+    out[tuple(last)] += np.float32(0.25) * x[tuple(last)]
+    return out
+
+
 def camera_look(linear: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The "real" domain's sensor: white balance / exposure shift, vignetting, slight blur,
     signal-dependent noise and JPEG-like compression. ``H x W x 3`` linear in, uint8 sRGB out."""
@@ -508,10 +524,9 @@ def camera_look(linear: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (w / 2)) ** 2
     vignette = 1 - 0.35 * r2
     x = linear * (gains * exposure).astype(np.float32) * vignette[..., None]
-    # separable [1 2 1] / 4 blur (optical softness, about 0.7 px sigma)
-    x = 0.5 * x + 0.25 * (np.roll(x, 1, axis=1) + np.roll(x, -1, axis=1))
-    x = 0.5 * x + 0.25 * (np.roll(x, 1, axis=0) + np.roll(x, -1, axis=0))
-    x = x + rng.normal(0, 1, x.shape).astype(np.float32) * np.sqrt(0.0004 * np.clip(x, 0, None) + 0.00002)
+    x = _blur121(_blur121(x, axis=1), axis=0)  # optical softness, about 0.7 px sigma
+    noise = rng.standard_normal(x.shape, dtype=np.float32)
+    x += noise * np.sqrt(np.float32(0.0004) * np.maximum(x, 0) + np.float32(0.00002))
     # a little lower contrast and different tone curve than the clean renderer
     srgb = to_srgb_uint8(x * 0.95 + 0.01)
     return jpeg_like(srgb, quality=int(rng.integers(60, 80)))
