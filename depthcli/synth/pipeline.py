@@ -168,6 +168,33 @@ def _kitti_lighting(settings: Settings, index: int) -> render.Lighting:
                            fog_m=float(rng.uniform(250, 600)), fog_colour=base.sky_horizon, clouds=float(rng.uniform(0, 0.5)))
 
 
+def _right_depth(f: _Frame) -> np.ndarray:
+    """``H x W`` float32 z-depth seen by the right camera (image_03), 0 = sky; for the stereo check."""
+    origin, world_to_cam, dirs = rig.camera_world(f.camera, f.pose, rig.P_RECT_03_COL)
+    k = f.camera.K
+    bounds = raycast.pinhole_bounds(origin, world_to_cam, k[0, 0], k[1, 1], k[0, 2], k[1, 2], f.camera.width,
+                                    f.camera.height)
+    hits = raycast.cast(origin, dirs, f.geometry, bounds)
+    return np.where(hits.prim == raycast.SKY_ID, 0.0, hits.t).astype(np.float32)
+
+
+def _consistent(pts_velo: np.ndarray, camera: rig.Camera, col: np.ndarray, dense_m: np.ndarray) -> tuple:
+    """Project velodyne points into a camera; ``(keep (M,) bool, pixel (M,), z (M,))`` where
+    ``keep`` marks points in the image that agree with that camera's dense depth."""
+    a, b = camera.velo_to_cam_of(col)
+    p_cam = pts_velo @ a.T.astype(np.float32) + b.astype(np.float32)
+    k = camera.K
+    z = p_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.rint(np.float32(k[0, 0]) * p_cam[:, 0] / z + np.float32(k[0, 2]))
+        v = np.rint(np.float32(k[1, 1]) * p_cam[:, 1] / z + np.float32(k[1, 2]))
+    inside = (z > 0.1) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+    pix = np.where(inside, v * camera.width + u, 0).astype(np.int64)
+    dense = dense_m.ravel()[pix]
+    keep = inside & (dense > 0) & (np.abs(z - dense) < np.maximum(GT_TOLERANCE_M, GT_TOLERANCE_REL * dense))
+    return keep, pix, z
+
+
 def kitti_job(settings: Settings, index: int, frame: int) -> dict:
     """Pass 1, KITTI domain: raw RGB with the camera look, the sweep (.bin) and velodyne_raw."""
     f = _Frame(settings, KITTI, index, frame)
@@ -187,6 +214,7 @@ def kitti_job(settings: Settings, index: int, frame: int) -> dict:
     writer.write(paths.velodyne_raw(frame), io.encode_kitti_depth(sparse_m))
     tmp = Path(settings.out) / TMP_DIR / paths.drive / f"{frame:010d}.npy"
     writer.write(tmp, io.encode_npy(f.depth_m))
+    writer.write(tmp.with_suffix(".right.npy"), io.encode_npy(_right_depth(f)))
 
     crop_index = _crop(index_px, f.camera)
     beams = sweep.beam[crop_index[crop_index >= 0]]
@@ -196,10 +224,12 @@ def kitti_job(settings: Settings, index: int, frame: int) -> dict:
     return stats
 
 
-def accumulate_gt(settings: Settings, index: int, frame: int, dense_m: np.ndarray) -> np.ndarray:
+def accumulate_gt(settings: Settings, index: int, frame: int, dense_m: np.ndarray,
+                  right_m: Optional[np.ndarray] = None) -> np.ndarray:
     """``H x W`` float32 annotated ground truth of ``frame``: the sweeps of frames ``frame +- 5``
-    (those that exist) moved into this frame, kept where they agree with the dense depth, nearest
-    point per pixel; 0 = no ground truth."""
+    (those that exist) moved into this frame, kept where they agree with the dense depth of the
+    left camera (and of the right camera, ``right_m``, when given), nearest point per pixel;
+    0 = no ground truth."""
     scene = get_scene(settings, KITTI, index)
     camera = settings.camera
     paths = writer.KittiPaths(Path(settings.out), index, settings.split(index))
@@ -210,19 +240,12 @@ def accumulate_gt(settings: Settings, index: int, frame: int, dense_m: np.ndarra
         there = rig.rig_pose(scene, j)
         clouds.append(here.world_to_velo(there.velo_to_world(pts.astype(np.float64))))
     pts = np.concatenate(clouds).astype(np.float32)
-    a, b = camera.velo_to_cam
-    p_cam = pts @ a.T.astype(np.float32) + b.astype(np.float32)
-    k = camera.K
-    z = p_cam[:, 2]
-    front = z > 0.1
-    p_cam, z = p_cam[front], z[front]
-    u = np.rint(np.float32(k[0, 0]) * p_cam[:, 0] / z + np.float32(k[0, 2])).astype(np.int64)
-    v = np.rint(np.float32(k[1, 1]) * p_cam[:, 1] / z + np.float32(k[1, 2])).astype(np.int64)
-    inside = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-    u, v, z = u[inside], v[inside], z[inside]
-    dense = dense_m[v, u]
-    consistent = (dense > 0) & (np.abs(z - dense) < np.maximum(GT_TOLERANCE_M, GT_TOLERANCE_REL * dense))
-    pix, z = v[consistent] * camera.width + u[consistent], z[consistent]
+    # KITTI kept accumulated points only where stereo agreed: a point must match the dense depth
+    # of the left camera and be seen, at the same depth, by the right camera too
+    keep, pix, z = _consistent(pts, camera, rig.P_RECT_02_COL, dense_m)
+    if right_m is not None:
+        keep &= _consistent(pts, camera, rig.P_RECT_03_COL, right_m)[0]
+    pix, z = pix[keep], z[keep]
     chosen, where = lidar_mod.nearest_per_pixel(pix, z)
     gt = np.zeros(camera.height * camera.width, dtype=np.float32)
     gt[where] = z[chosen]
@@ -233,8 +256,8 @@ def gt_job(settings: Settings, index: int, frame: int) -> dict:
     """Pass 2, KITTI domain: annotated ground truth and, for val drives, val_selection_cropped."""
     paths = writer.KittiPaths(Path(settings.out), index, settings.split(index))
     camera = settings.camera
-    dense = io.read_npy_depth(Path(settings.out) / TMP_DIR / paths.drive / f"{frame:010d}.npy")
-    gt = accumulate_gt(settings, index, frame, dense)
+    tmp = Path(settings.out) / TMP_DIR / paths.drive / f"{frame:010d}.npy"
+    gt = accumulate_gt(settings, index, frame, io.read_npy_depth(tmp), io.read_npy_depth(tmp.with_suffix(".right.npy")))
     writer.write(paths.groundtruth(frame), io.encode_kitti_depth(gt))
     if paths.split == "val":
         top, left, h, w = camera.crop
@@ -254,7 +277,10 @@ def gt_job(settings: Settings, index: int, frame: int) -> dict:
 def _run_job(job: tuple) -> dict:
     kind, settings, index, frame = job
     fn = {"vkitti": vkitti_job, "kitti": kitti_job, "gt": gt_job}[kind]
-    return fn(settings, index, frame)
+    start = time.process_time()
+    result = fn(settings, index, frame)
+    result["cpu_s"] = time.process_time() - start
+    return result
 
 
 def _median_from_hist(hist: np.ndarray) -> Optional[float]:
@@ -389,6 +415,11 @@ def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
         "median_gt_depth_m": None if gt_median is None else round(gt_median, 2),
         "points_per_sweep_in_window": mean("points_per_sweep", kitti),
         "wall_s": round(elapsed, 2),
+        "cpu_s": round(float(sum(r["cpu_s"] for r in results)), 2),
+        "cpu_s_per_kitti_frame": round(float(sum(r["cpu_s"] for r in results if r["domain"] in (KITTI, "gt"))
+                                             / len(kitti)), 3) if kitti else None,
+        "cpu_s_per_vkitti_frame": round(float(sum(r["cpu_s"] for r in results if r["domain"] == VKITTI)
+                                              / n_vkitti), 3) if n_vkitti else None,
         "frames_per_s": round(rendered / elapsed, 2) if elapsed > 0 else None,
         "frames_per_s_note": "rendered camera poses (each KITTI frame: RGB + dense depth + LiDAR; each vKITTI "
                              "frame: dense depth + one RGB per variation) / wall time, including pass 2 and writing",

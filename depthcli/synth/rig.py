@@ -85,12 +85,16 @@ class Camera:
         crop_h = min(self.height, int(round(CROP_HEIGHT * self.sy)))
         return self.height - crop_h, (self.width - crop_w) // 2, crop_h, crop_w
 
-    # velodyne -> camera-2 coordinates: p_cam = A @ p_velo + b
+    def velo_to_cam_of(self, col: np.ndarray = P_RECT_02_COL) -> tuple:
+        """``(A 3x3, b 3)`` with ``p_cam = A @ p_velo + b`` in metres for the camera whose
+        ``P_rect`` translation column is ``col`` (default image_02; ``P_RECT_03_COL`` = image_03)."""
+        t_m = np.linalg.solve(self.K, self.P_rect(col)[:, 3])
+        return R_RECT_00 @ VELO_TO_CAM_R, R_RECT_00 @ VELO_TO_CAM_T + t_m
+
     @property
     def velo_to_cam(self) -> tuple:
         """``(A 3x3, b 3)`` with ``p_cam2 = A @ p_velo + b`` in metres (camera-2 frame, not pixels)."""
-        t_m = np.linalg.solve(self.K, self.P_rect_02[:, 3])
-        return R_RECT_00 @ VELO_TO_CAM_R, R_RECT_00 @ VELO_TO_CAM_T + t_m
+        return self.velo_to_cam_of(P_RECT_02_COL)
 
     @property
     def centre_in_velo(self) -> np.ndarray:
@@ -131,11 +135,12 @@ def rig_pose(scene, frame: int) -> RigPose:
     return RigPose(R=R, origin=ground + np.array([0.0, 0.0, LIDAR_HEIGHT_M]))
 
 
-def camera_world(camera: Camera, pose: RigPose) -> tuple:
-    """``(origin (3,), world_to_cam 3x3, dirs H x W x 3 float32)`` of the camera at ``pose``."""
-    a, _ = camera.velo_to_cam
+def camera_world(camera: Camera, pose: RigPose, col: np.ndarray = P_RECT_02_COL) -> tuple:
+    """``(origin (3,), world_to_cam 3x3, dirs H x W x 3 float32)`` of the camera at ``pose``
+    (image_02 by default; pass ``P_RECT_03_COL`` for the right camera image_03)."""
+    a, b = camera.velo_to_cam_of(col)
     cam_to_world = pose.R @ np.linalg.inv(a)  # rotation part; a is a rotation up to rounding
-    origin = pose.velo_to_world(camera.centre_in_velo)
+    origin = pose.velo_to_world(np.linalg.solve(a, -b))
     dirs = (camera.pixel_dirs_cam() @ cam_to_world.T).astype(np.float32)
     return origin, np.linalg.inv(cam_to_world), dirs
 
