@@ -293,7 +293,8 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
         x0 = rng.uniform(10, x_end)
         _car(b, rng, x0, LANE_WIDTH_M / 2 + rng.uniform(-0.3, 0.3), rng.uniform(3.8, 4.9), -rng.uniform(0.8, 1.8))
     if rng.random() < 0.5:
-        _car(b, rng, rng.uniform(12, 30), -LANE_WIDTH_M / 2, rng.uniform(3.8, 4.9), speed * rng.uniform(0.9, 1.1))
+        # never slower than the ego car, so it cannot be caught up with on a long drive
+        _car(b, rng, rng.uniform(12, 30), -LANE_WIDTH_M / 2, rng.uniform(3.8, 4.9), speed * rng.uniform(1.0, 1.1))
 
     geometry, box_speed, material, colour, param = b.build()
     base_pitch, base_roll = rng.normal(0, np.deg2rad(0.4)), rng.normal(0, np.deg2rad(0.3))
