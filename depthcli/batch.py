@@ -310,7 +310,7 @@ def run(
 
     with ThreadPoolExecutor(workers, thread_name_prefix="depthmt-io") as pool:
         pending_reads: deque[tuple[Job, Future]] = deque()
-        writes: list[Future] = []
+        writes: deque[Future] = deque()
         buckets: OrderedDict[tuple, list[tuple[Job, np.ndarray]]] = OrderedDict()
         queue = iter(todo)
 
@@ -324,6 +324,10 @@ def run(
                 return
             for (job, _), depth_m in zip(batch, outs):
                 writes.append(pool.submit(write, job, depth_m))
+            # bound the depth maps waiting to be encoded (a fast GPU outruns the encoders) and
+            # drop finished futures, so memory stays flat over any number of images
+            while writes and (writes[0].done() or len(writes) > lookahead):
+                writes.popleft().result()
 
         def refill() -> None:
             while len(pending_reads) < lookahead:
