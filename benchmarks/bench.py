@@ -334,7 +334,6 @@ def main() -> None:
 
     start = time.perf_counter()
     threads = use_all_cores()
-    torch.set_flush_denormal(True)
     result: dict = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch "
                                f"{torch.__version__}, native bf16: {cpu_has_native_bf16()}",
                     "threads": threads}

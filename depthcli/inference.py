@@ -91,7 +91,7 @@ class DepthPredictor:
             run eagerly (same results).
 
     On CPU the predictor uses every core the process may run on, unless ``OMP_NUM_THREADS``
-    is set (see :func:`use_all_cores`), and flushes denormal floats to zero (process-wide).
+    is set (see :func:`use_all_cores`).
     """
 
     def __init__(self, model: DepthModel, device: str | torch.device = "auto", precision: str = "auto",
@@ -102,9 +102,6 @@ class DepthPredictor:
         self.source = source
         if self.device.type == "cpu":
             use_all_cores()
-            # denormal floats take a slow microcode path on x86 (worst in bf16 element-wise
-            # ops); depth maps never need values below 1e-38.
-            torch.set_flush_denormal(True)
         prepared = fold_batchnorm(_copy_eval(model))
         self.model = prepared.to(self.device, dtype=self.dtype, memory_format=torch.channels_last)
         self._estimate = self.model.estimate
