@@ -388,6 +388,11 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: datasets.DataRoots
                      "train_config": cfg.to_dict()}
         return save_checkpoint(path, model_config, model.state_dict(), step=step, meta=meta, **extra)
 
+    if main and start_step > 0 and (out / LOG_NAME).is_file():
+        # a run killed after its last checkpoint logged steps that will now be redone: drop them
+        kept = [line for line in (out / LOG_NAME).read_text(encoding="utf-8").splitlines()
+                if line.strip() and json.loads(line).get("step", 0) <= start_step]
+        (out / LOG_NAME).write_text("".join(line + "\n" for line in kept), encoding="utf-8")
     log_file = open(out / LOG_NAME, "a", encoding="utf-8") if main else None
 
     def log(record: dict) -> None:
@@ -493,6 +498,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: datasets.DataRoots
         (out / ENTRY_NAME).write_text(json.dumps(entry, indent=2) + "\n", encoding="utf-8")
     if dist_info.enabled:
         dist.barrier()
+        dist.destroy_process_group()
     emit("done", {"status": status, "step": step, "final": str(final) if final else None})
     return {"status": status, "step": step, "final": str(final) if final else None, "val": last_val}
 
