@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -154,9 +155,15 @@ def test_ctrl_c_saves_and_nan_stops_keeping_the_last_good_checkpoint(tmp_path, t
     assert read_checkpoint(tmp_path / "run" / "ckpt.pt", None)["step"] == 2
 
 
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
 def test_ddp_two_cpu_processes(tmp_path, trees):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29531",
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", str(free_port()),
                "-m", "depthcli", "train", "--out", str(tmp_path / "ddp"), "--kitti-root", str(trees.kitti_root),
                "--kitti-raw-root", str(trees.kitti_raw_root), "--vkitti-root", str(trees.vkitti_root),
                "--config-preset", "tiny", "--crop", "32x64", "--steps", "2", "-b", "1", "--workers", "0",
