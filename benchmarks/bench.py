@@ -29,20 +29,35 @@ from pathlib import Path
 
 import numpy as np
 
+# as the CLI does (depthcli/cli/predict.py): OpenMP workers sleep instead of spinning, so CPU
+# time measures work; must be set before torch is imported
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 SIZES = [(352, 1216), (375, 1242)]  # KITTI crop used in training, full KITTI frame
 PRECISIONS = ["fp32", "bf16"]
 KITTI = (375, 1242)
 
 
-def median_ms(fn, repeats: int, warmup: int = 1) -> float:
+def timed_ms(fn, repeats: int, warmup: int = 1) -> tuple[float, float]:
+    """Median wall ms and median process CPU ms (all threads) of ``fn``.
+
+    CPU time barely changes when other processes share the cores, so ``cpu / threads`` is a
+    steadier estimate of the wall time on an idle machine (with OMP_WAIT_POLICY=PASSIVE,
+    waiting threads do not burn CPU time).
+    """
     for _ in range(warmup):
         fn()
-    times = []
+    walls, cpus = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
+        walls.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - start_cpu)
+    return 1000 * statistics.median(walls), 1000 * statistics.median(cpus)
+
+
+def median_ms(fn, repeats: int, warmup: int = 1) -> float:
+    return timed_ms(fn, repeats, warmup)[0]
 
 
 def rss_mb() -> float:
@@ -114,8 +129,9 @@ def bench_matmul(repeats: int, n: int = 2048) -> dict:
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
         a = torch.randn(n, n).to(dtype)
         b = torch.randn(n, n).to(dtype)
-        ms = median_ms(lambda: torch.mm(a, b), max(repeats, 5), warmup=2)
+        ms, cpu_ms = timed_ms(lambda: torch.mm(a, b), max(repeats, 5), warmup=2)
         out[name] = 2 * n**3 / (ms / 1000) / 1e9
+        out[name + "_from_cpu_time"] = 2 * n**3 / (cpu_ms / torch.get_num_threads() / 1000) / 1e9
     return out
 
 
@@ -138,7 +154,9 @@ def bench_models(configs: list[str], sizes, repeats: int, peak: dict) -> tuple[l
     from depthcli.config import PRESETS
     from depthcli.inference import DepthPredictor
 
-    rows, accuracy = [], {}
+    import torch
+
+    rows, accuracy, threads = [], {}, torch.get_num_threads()
     for name in configs:
         model = random_model(PRESETS[name])
         predictors = {p: DepthPredictor(model, device="cpu", precision=p) for p in PRECISIONS}
@@ -150,13 +168,17 @@ def bench_models(configs: list[str], sizes, repeats: int, peak: dict) -> tuple[l
                 for precision, predictor in predictors.items():
                     run = getattr(predictor, task)
                     reps = repeats if name != "paper" or precision == "bf16" else max(2, repeats - 1)
-                    ms = median_ms(lambda: outs.__setitem__(precision, run([item], 1)[0]), reps)
+                    ms, cpu_ms = timed_ms(lambda: outs.__setitem__(precision, run([item], 1)[0]), reps)
                     gflops = flops / (ms / 1000) / 1e9
+                    cpu_wall_ms = cpu_ms / threads
                     rows.append({"config": name, "task": task, "size": f"{height}x{width}", "precision": precision,
                                  "ms_per_image": ms, "gflop_per_image": flops / 1e9, "gflops": gflops,
-                                 "pct_of_matmul_peak": 100 * gflops / peak[precision]})
+                                 "pct_of_matmul_peak": 100 * gflops / peak[precision],
+                                 "cpu_ms_per_image_per_thread": cpu_wall_ms,
+                                 "pct_of_matmul_peak_from_cpu_time":
+                                     100 * flops / (cpu_wall_ms / 1000) / 1e9 / peak[precision + "_from_cpu_time"]})
                     print(f"  {name:6s} {task:8s} {height}x{width} {precision}: {ms:8.1f} ms  "
-                          f"{gflops:6.1f} GFLOP/s", file=sys.stderr, flush=True)
+                          f"{gflops:6.1f} GFLOP/s  (cpu/thread {cpu_wall_ms:.1f} ms)", file=sys.stderr, flush=True)
                 rel = np.abs(outs["bf16"] - outs["fp32"]) / outs["fp32"]
                 accuracy[f"{name}/{task}/{height}x{width}"] = float(np.median(rel))
     return rows, accuracy
@@ -281,12 +303,15 @@ def bench_e2e(workdir: Path, images: int, long_images: int, precisions: list[str
 def print_report(result: dict) -> None:
     peak = result["matmul_gflops"]
     print(f"\n## machine: {result['machine']}")
-    print(f"matmul 2048^3, {result['threads']} threads: fp32 {peak['fp32']:.0f} GFLOP/s, bf16 {peak['bf16']:.0f} GFLOP/s\n")
-    print("| config | task | size | precision | ms/image | GFLOP/image | GFLOP/s | % of matmul peak |")
-    print("|---|---|---|---|---:|---:|---:|---:|")
+    print(f"matmul 2048^3, {result['threads']} threads: fp32 {peak['fp32']:.0f} GFLOP/s, bf16 {peak['bf16']:.0f} GFLOP/s "
+          f"(from CPU time: {peak['fp32_from_cpu_time']:.0f} / {peak['bf16_from_cpu_time']:.0f})\n")
+    print("| config | task | size | precision | ms/image | GFLOP/image | GFLOP/s | % of matmul peak "
+          "| CPU ms / threads | % of peak, CPU time |")
+    print("|---|---|---|---|---:|---:|---:|---:|---:|---:|")
     for r in result["model"]:
         print(f"| {r['config']} | {r['task']} | {r['size']} | {r['precision']} | {r['ms_per_image']:.1f} | "
-              f"{r['gflop_per_image']:.1f} | {r['gflops']:.1f} | {r['pct_of_matmul_peak']:.0f} % |")
+              f"{r['gflop_per_image']:.1f} | {r['gflops']:.1f} | {r['pct_of_matmul_peak']:.0f} % | "
+              f"{r['cpu_ms_per_image_per_thread']:.1f} | {r['pct_of_matmul_peak_from_cpu_time']:.0f} % |")
     print("\nbf16 vs fp32 depth, median relative difference: "
           + ", ".join(f"{k} {100 * v:.3f} %" for k, v in result["bf16_vs_fp32_median_rel"].items()))
     io_ = result["io"]
@@ -310,7 +335,9 @@ def print_report(result: dict) -> None:
                   f"{r['rss_100']:.0f} MB, at the end {r['rss_end']:.0f} MB; peak RSS after 100 {r['peak_100']:.0f} MB, "
                   f"at the end {r['peak_end']:.0f} MB (growth {r['peak_end'] - r['peak_100']:+.0f} MB); "
                   f"{r['steady_ms_per_image']:.1f} ms/image")
-    print(f"\nbenchmark process peak RSS {result['bench_peak_rss_mb']:.0f} MB; took {result['seconds']:.0f} s")
+    print(f"\nbenchmark process peak RSS {result['bench_peak_rss_mb']:.0f} MB; took {result['seconds']:.0f} s; "
+          f"1-min load average {result['load_average_at_start']:.1f} at start, {result['load_average_at_end']:.1f} "
+          f"at end (above {os.cpu_count()} = other processes shared the cores)")
 
 
 def main() -> None:
@@ -336,7 +363,7 @@ def main() -> None:
     threads = use_all_cores()
     result: dict = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch "
                                f"{torch.__version__}, native bf16: {cpu_has_native_bf16()}",
-                    "threads": threads}
+                    "threads": threads, "load_average_at_start": os.getloadavg()[0]}
     print("matmul peak ...", file=sys.stderr, flush=True)
     result["matmul_gflops"] = bench_matmul(args.repeats)
     print("models ...", file=sys.stderr, flush=True)
@@ -358,6 +385,7 @@ def main() -> None:
             result["e2e"] = e2e
     result["bench_peak_rss_mb"] = peak_rss_mb()
     result["seconds"] = time.perf_counter() - start
+    result["load_average_at_end"] = os.getloadavg()[0]
     print_report(result)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
