@@ -545,7 +545,8 @@ def index_eigen(frames: Iterable[EigenFrame], raw_root: Path, gt: str = "velodyn
                           / camera / f"{frame.frame}.png" for split in ("train", "val")]
             found = next((c for c in candidates if c.is_file()), None)
             if found is None:
-                report.drop("without annotated ground truth", candidates[0])
+                report.drop("without annotated ground truth", kitti_root / "data_depth_annotated" / "{train,val}"
+                            / frame.drive / "proj_depth" / "groundtruth" / camera / f"{frame.frame}.png")
                 continue
             items.append(EigenItem(frame, rgb, None, found))
         else:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -102,7 +103,8 @@ def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_conf
     )
     roots = resolve_roots(kitti_root, kitti_raw_root, vkitti_root, data_config)
     progress = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                        TimeRemainingColumn(), console=console, disable=quiet, transient=False)
+                        TimeRemainingColumn(), console=console, transient=False,
+                        disable=quiet or os.environ.get("RANK", "0") != "0")  # torchrun: rank 0 reports
     task = None
 
     def on_event(kind: str, payload: dict) -> None:
