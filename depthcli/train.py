@@ -197,6 +197,9 @@ class Generators(nn.Module):
     """What DDP wraps: G = DG(SG(x)) and, optionally, DG on a LiDAR-like sparse input.
 
     ``forward(rgb, lidar)`` -> ``(SG(rgb), G(rgb), DG(lidar) or None)``, all ``B x 1 x H x W`` metres.
+    With ``lidar``, DG runs once on ``[SG(rgb); lidar]`` stacked along the batch: its BatchNorm
+    layers then normalise training batches with the same mixture of the two inputs that their
+    running statistics (used at inference, for both tasks) accumulate.
     """
 
     def __init__(self, model: DepthModel):
@@ -204,8 +207,11 @@ class Generators(nn.Module):
         self.model = model
 
     def forward(self, rgb: torch.Tensor, lidar: torch.Tensor | None = None):
-        sparse, dense = self.model(rgb)
-        completed = self.model.dg(lidar) if lidar is not None else None
+        if lidar is None:
+            sparse, dense = self.model(rgb)
+            return sparse, dense, None
+        sparse = self.model.sg(rgb)
+        dense, completed = self.model.dg(torch.cat([sparse, lidar.to(sparse.dtype)])).chunk(2)
         return sparse, dense, completed
 
 
