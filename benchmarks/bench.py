@@ -150,7 +150,7 @@ def count_flops(predictor, task: str, height: int, width: int) -> int:
     return counter.get_total_flops()
 
 
-def bench_models(configs: list[str], sizes, repeats: int, peak: dict) -> tuple[list, dict]:
+def bench_models(configs: list[str], sizes, repeats: int, peak: dict, compile: bool = False) -> tuple[list, dict]:
     from depthcli.config import PRESETS
     from depthcli.inference import DepthPredictor
 
@@ -160,6 +160,9 @@ def bench_models(configs: list[str], sizes, repeats: int, peak: dict) -> tuple[l
     for name in configs:
         model = random_model(PRESETS[name])
         predictors = {p: DepthPredictor(model, device="cpu", precision=p) for p in PRECISIONS}
+        if compile:  # the warm-up run of each size compiles (tens of seconds), then timed runs
+            predictors.update({f"{p}+compile": DepthPredictor(model, device="cpu", precision=p, compile=True)
+                               for p in PRECISIONS})
         for task in ("estimate", "complete"):
             for height, width in sizes:
                 item = kitti_like_rgb(height, width) if task == "estimate" else sparse_like(height, width)
@@ -173,10 +176,10 @@ def bench_models(configs: list[str], sizes, repeats: int, peak: dict) -> tuple[l
                     cpu_wall_ms = cpu_ms / threads
                     rows.append({"config": name, "task": task, "size": f"{height}x{width}", "precision": precision,
                                  "ms_per_image": ms, "gflop_per_image": flops / 1e9, "gflops": gflops,
-                                 "pct_of_matmul_peak": 100 * gflops / peak[precision],
+                                 "pct_of_matmul_peak": 100 * gflops / peak[precision.split("+")[0]],
                                  "cpu_ms_per_image_per_thread": cpu_wall_ms,
                                  "pct_of_matmul_peak_from_cpu_time":
-                                     100 * flops / (cpu_wall_ms / 1000) / 1e9 / peak[precision + "_from_cpu_time"]})
+                                     100 * flops / (cpu_wall_ms / 1000) / 1e9 / peak[precision.split("+")[0] + "_from_cpu_time"]})
                     print(f"  {name:6s} {task:8s} {height}x{width} {precision}: {ms:8.1f} ms  "
                           f"{gflops:6.1f} GFLOP/s  (cpu/thread {cpu_wall_ms:.1f} ms)", file=sys.stderr, flush=True)
                 rel = np.abs(outs["bf16"] - outs["fp32"]) / outs["fp32"]
@@ -347,6 +350,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per figure (median) [5]")
     parser.add_argument("--images", type=int, default=60, help="images in the end-to-end folder [60]; 0 = skip")
     parser.add_argument("--long-images", type=int, default=1000, help="images in the RSS-growth folder [1000]; 0 = skip")
+    parser.add_argument("--compile", action="store_true", help="also time torch.compile'd predictors (slow to compile)")
     parser.add_argument("--quick", action="store_true", help="3 repeats, 352x1216 only, 30 + 200 images")
     args = parser.parse_args()
     if args.quick:
@@ -368,7 +372,8 @@ def main() -> None:
     result["matmul_gflops"] = bench_matmul(args.repeats)
     print("models ...", file=sys.stderr, flush=True)
     configs = [c.strip() for c in args.configs.split(",") if c.strip()]
-    result["model"], result["bf16_vs_fp32_median_rel"] = bench_models(configs, sizes, args.repeats, result["matmul_gflops"])
+    result["model"], result["bf16_vs_fp32_median_rel"] = bench_models(configs, sizes, args.repeats, result["matmul_gflops"],
+                                                                      args.compile)
     with tempfile.TemporaryDirectory(prefix="depthmt-bench-") as tmp:
         print("decode / encode ...", file=sys.stderr, flush=True)
         result["io"] = bench_io(args.repeats, Path(tmp))

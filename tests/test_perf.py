@@ -3,6 +3,7 @@ fallback, bf16 accuracy and the CLI flags."""
 
 from __future__ import annotations
 
+import os
 import warnings
 from pathlib import Path
 
@@ -83,7 +84,8 @@ def test_predictor_uses_all_cores_unless_omp_num_threads_is_set(monkeypatch, tin
         monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
         torch.set_num_threads(1)
         DepthPredictor(tiny_model, device="cpu", precision="fp32")
-        assert torch.get_num_threads() == len(__import__("os").sched_getaffinity(0))
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        assert torch.get_num_threads() == cores
         monkeypatch.setenv("OMP_NUM_THREADS", "1")
         torch.set_num_threads(1)
         DepthPredictor(tiny_model, device="cpu", precision="fp32")

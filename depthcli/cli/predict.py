@@ -52,7 +52,7 @@ def _options(fn):
 def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
          overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None) -> int:
     # Decode / encode threads share the cores with torch's OpenMP threads; spinning OpenMP
-    # workers would starve them (measured: small bf16 end to end 2x slower on 2 busy cores).
+    # workers would starve them (measured: small bf16 end to end 1.6x slower on 2 busy cores).
     # Read by libgomp when torch is first imported (below); an explicit setting wins.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from .. import batch, io
