@@ -29,6 +29,7 @@ from typing import Iterable
 
 import numpy as np
 
+from . import augment as augmentations
 from .errors import DataError, InputError
 from .io import read_calib_file, read_kitti_depth, read_rgb, read_text_lines, read_velodyne_points, read_vkitti_depth
 
@@ -370,7 +371,8 @@ class TrainSources:
 
 
 def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: tuple[int, int],
-                         synthetic_ratio: float, max_depth_m: float, flip: bool = True) -> dict[str, np.ndarray]:
+                         synthetic_ratio: float, max_depth_m: float, flip: bool = True,
+                         augment: bool = False) -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -382,6 +384,9 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
 
     Raises:
         DataError: a frame is smaller than the crop.
+
+    With ``augment``, the RGB crop gets random camera effects and the sparse depth random
+    density changes and range noise (:mod:`depthcli.augment`), drawn from the same generator.
     """
     rng = np.random.default_rng([seed, index])
     if sources.real and sources.synthetic:
@@ -412,9 +417,14 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
         out = array[top:top + crop_h, left:left + crop_w]
         return np.ascontiguousarray(out[:, ::-1] if mirror else out)
 
+    rgb = cut(frame.rgb)
+    sparse = cut(sparse)
+    if augment:  # camera and LiDAR changes for transfer to real sensors (depthcli.augment)
+        rgb = augmentations.camera(rgb, rng)
+        sparse = augmentations.lidar(sparse, rng)
     return {
-        "rgb": cut(frame.rgb),
-        "sparse_m": cut(sparse),
+        "rgb": rgb,
+        "sparse_m": sparse,
         "dense_m": cut(frame.dense_m),
         "dense_valid": cut(frame.dense_valid),
         "synthetic": np.array(is_synthetic),

@@ -77,6 +77,7 @@ class TrainConfig:
     beta1: float = 0.5
     beta2: float = 0.999
     flip: bool = True
+    augment: bool = False
     seed: int = 0
     log_every: int = 10
     val_every: int = 500
@@ -171,7 +172,8 @@ class SampleDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         sample = datasets.draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
-                                               self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip)
+                                               self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
+                                               self.cfg.augment)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 
