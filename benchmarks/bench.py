@@ -11,7 +11,8 @@ them); BatchNorm statistics are randomised so that folding is exercised.
 End to end runs the real CLI (``python -m depthcli estimate``) in a child process over a
 generated folder, with the ``small`` config saved by ``depthcli.weights.save_checkpoint``.
 Its steady-state ms/image (between the 10th and the last finished image, so start-up and the
-first batch are excluded) is compared with model-only + decode + encode measured above.
+first batch are excluded) is compared with model-only + decode + encode of one image, measured
+right before and after that CLI run (mean of the two).
 """
 
 from __future__ import annotations
@@ -187,18 +188,27 @@ def bench_models(configs: list[str], sizes, repeats: int, peak: dict, compile: b
     return rows, accuracy
 
 
-def bench_e2e_model(repeats: int, batch_size: int) -> dict:
-    """Model-only ms/image of ``small`` estimate on KITTI frames in CLI-sized batches."""
+def e2e_parts(repeats: int, batch_size: int, folder: Path):
+    """Returns ``parts(precision) -> {model_ms, decode_ms, encode_ms}``: the pieces of one CLI
+    image (``small`` estimate on KITTI frames in CLI-sized batches, PNG decode, level-1 encode).
+    Measured right before and after each CLI run, since the load on shared cores drifts."""
+    from depthcli import io
     from depthcli.config import PRESETS
     from depthcli.inference import DepthPredictor
 
     model = random_model(PRESETS["small"])
     batch = [kitti_like_rgb(*KITTI, s) for s in range(batch_size)]
-    out = {}
-    for precision in PRECISIONS:
-        predictor = DepthPredictor(model, device="cpu", precision=precision)
-        out[precision] = median_ms(lambda: predictor.estimate(batch, batch_size), repeats) / batch_size
-    return out
+    predictors = {p: DepthPredictor(model, device="cpu", precision=p) for p in PRECISIONS}
+    png = sorted(folder.iterdir())[0]
+    depth = kitti_like_depth(*KITTI)
+
+    def parts(precision: str) -> dict:
+        run = predictors[precision].estimate
+        return {"model_ms": median_ms(lambda: run(batch, batch_size), repeats) / batch_size,
+                "decode_ms": median_ms(lambda: io.read_rgb(png), 3 * repeats),
+                "encode_ms": median_ms(lambda: io.encode_kitti_depth(depth, 1), 3 * repeats)}
+
+    return parts
 
 
 def bench_io(repeats: int, workdir: Path) -> dict:
@@ -277,7 +287,7 @@ def child(args: list[str]) -> dict:
     return marks
 
 
-def bench_e2e(workdir: Path, images: int, long_images: int, precisions: list[str]) -> dict:
+def bench_e2e(workdir: Path, images: int, long_images: int, precisions: list[str], repeats: int) -> dict:
     from depthcli.config import PRESETS
     from depthcli.weights import save_checkpoint
 
@@ -286,10 +296,16 @@ def bench_e2e(workdir: Path, images: int, long_images: int, precisions: list[str
     folder = workdir / "kitti"
     _write_folder(folder, images, *KITTI)
     out = {}
+    parts = e2e_parts(repeats, 4, folder)  # 4 = the CLI's default --batch-size
     for precision in precisions:
+        before = parts(precision)
         res = run_cli_child(["estimate", str(folder), "-o", str(workdir / f"out_{precision}"), "--weights", str(weights),
                              "--precision", precision, "-q"])
+        after = parts(precision)
         res["wall_ms_per_image"] = 1000 * res["wall_s"] / res["images"]
+        res.update({key: (before[key] + after[key]) / 2 for key in before})
+        res["sum_ms"] = res["model_ms"] + res["decode_ms"] + res["encode_ms"]
+        res["ratio"] = res["steady_ms_per_image"] / res["sum_ms"]
         out[precision] = res
         print(f"  e2e {precision}: {res['steady_ms_per_image']:.1f} ms/image steady", file=sys.stderr, flush=True)
     if long_images:
@@ -379,15 +395,7 @@ def main() -> None:
         result["io"] = bench_io(args.repeats, Path(tmp))
         if args.images:
             print("end to end ...", file=sys.stderr, flush=True)
-            e2e_model = bench_e2e_model(max(2, args.repeats // 2), batch_size=4)  # the CLI's default -b 4
-            e2e = bench_e2e(Path(tmp), args.images, args.long_images, PRECISIONS)
-            io_ = result["io"]
-            for precision in PRECISIONS:
-                part = {"model_ms": e2e_model[precision], "decode_ms": io_["decode_png_rgb_ms"],
-                        "encode_ms": io_["encode_png16_level1_ms"]}
-                e2e[precision].update(part, sum_ms=sum(part.values()))
-                e2e[precision]["ratio"] = e2e[precision]["steady_ms_per_image"] / e2e[precision]["sum_ms"]
-            result["e2e"] = e2e
+            result["e2e"] = bench_e2e(Path(tmp), args.images, args.long_images, PRECISIONS, max(2, args.repeats // 2))
     result["bench_peak_rss_mb"] = peak_rss_mb()
     result["seconds"] = time.perf_counter() - start
     result["load_average_at_end"] = os.getloadavg()[0]
