@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -360,6 +361,24 @@ def synthetic_sparse(dense_m: np.ndarray, lidar_mask: np.ndarray, sky: np.ndarra
 
 # ----------------------------------------------------------------------------- training samples
 
+#: how many frames a sample may try before giving up when files are unreadable (on_bad_file=skip)
+MAX_DRAWS = 20
+ON_BAD_FILE = ("stop", "skip")
+_REPORTED_BAD: set[str] = set()
+
+
+class BadFileWarning(UserWarning):
+    """A training file could not be read and its frame was skipped (``--on-bad-file skip``)."""
+
+
+def _bad_file(exc: DataError, on_bad_file: str) -> None:
+    if on_bad_file != "skip":
+        raise exc
+    message = str(exc)
+    if message not in _REPORTED_BAD:  # once per file and process
+        _REPORTED_BAD.add(message)
+        warnings.warn(f"{message}; skipped (--on-bad-file skip)", BadFileWarning, stacklevel=3)
+
 
 @dataclass(frozen=True)
 class TrainSources:
@@ -372,7 +391,7 @@ class TrainSources:
 
 def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: tuple[int, int],
                          synthetic_ratio: float, max_depth_m: float, flip: bool = True,
-                         augment: bool = False) -> dict[str, np.ndarray]:
+                         augment: bool = False, on_bad_file: str = "stop") -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -383,7 +402,12 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
         ``dense_valid`` (bool, M), all ``h x w`` = ``crop_hw``; ``synthetic`` (bool scalar array).
 
     Raises:
-        DataError: a frame is smaller than the crop.
+        DataError: a frame is smaller than the crop, or (``on_bad_file="stop"``) a file of the
+            drawn frame cannot be read.
+
+    With ``on_bad_file="skip"``, a frame whose files cannot be read is reported once (a
+    :class:`BadFileWarning` naming the file) and another frame is drawn from the same
+    generator, so the sample stays a pure function of ``(seed, index)``.
 
     With ``augment``, the RGB crop gets random camera effects and the sparse depth random
     density changes and range noise (:mod:`depthcli.augment`), drawn from the same generator.
@@ -394,13 +418,29 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     else:
         is_synthetic = not sources.real
     pool = sources.synthetic if is_synthetic else sources.real
-    sample = pool[int(rng.integers(len(pool)))]
-    frame = read_frame(sample, max_depth_m)
+    frame = None
+    for _ in range(MAX_DRAWS):
+        sample = pool[int(rng.integers(len(pool)))]
+        try:
+            frame = read_frame(sample, max_depth_m)
+            break
+        except DataError as exc:
+            _bad_file(exc, on_bad_file)
+    if frame is None:
+        raise DataError(f"{MAX_DRAWS} frames in a row could not be read (last: {sample.rgb}); check the dataset")
     shape = frame.dense_m.shape
     if is_synthetic:
-        if sources.lidar_masks:
-            mask = fit_to_shape(read_lidar_mask(sources.lidar_masks[int(rng.integers(len(sources.lidar_masks)))]), shape)
-        else:
+        mask = None
+        for _ in range(MAX_DRAWS if sources.lidar_masks else 0):
+            try:
+                mask = fit_to_shape(read_lidar_mask(sources.lidar_masks[int(rng.integers(len(sources.lidar_masks)))]),
+                                    shape)
+                break
+            except DataError as exc:
+                _bad_file(exc, on_bad_file)
+        if sources.lidar_masks and mask is None:
+            raise DataError(f"{MAX_DRAWS} velodyne_raw files in a row could not be read; check the dataset")
+        if mask is None:  # no real scans given: a simulated HDL-64E pattern
             mask = simulated_scan_mask(shape, rng)
         sparse = synthetic_sparse(frame.dense_m, mask, frame.sky)
     else:

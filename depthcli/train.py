@@ -78,6 +78,7 @@ class TrainConfig:
     beta2: float = 0.999
     flip: bool = True
     augment: bool = False
+    on_bad_file: str = "stop"
     seed: int = 0
     log_every: int = 10
     val_every: int = 500
@@ -96,6 +97,8 @@ class TrainConfig:
             raise DataError(f"--synthetic-ratio must be in [0, 1], got {self.synthetic_ratio}")
         if self.amp not in (None, *AMP_DTYPES):
             raise DataError(f"--amp must be bf16 or fp16, got '{self.amp}'")
+        if self.on_bad_file not in datasets.ON_BAD_FILE:
+            raise DataError(f"--on-bad-file must be stop or skip, got '{self.on_bad_file}'")
         if self.steps < 1 or self.batch_size < 1:
             raise DataError("--steps and --batch-size must be >= 1")
 
@@ -173,7 +176,7 @@ class SampleDataset(torch.utils.data.Dataset):
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         sample = datasets.draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
                                                self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
-                                               self.cfg.augment)
+                                               self.cfg.augment, self.cfg.on_bad_file)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 

@@ -18,6 +18,7 @@ from depthcli import train as train_module
 from depthcli.cli import main
 from depthcli.config import PRESETS
 from depthcli.data import DataRoots
+from depthcli.errors import DataError
 from depthcli.train import TrainConfig, TrainingStopped, train
 from depthcli.weights import read_checkpoint, read_sidecar
 from tests.test_data import make_kitti, make_val_selection, make_vkitti2
@@ -201,3 +202,22 @@ def test_cli_train_then_eval_and_estimate(tmp_path, trees):
                                   "--kitti-raw-root", str(tmp_path), "--data", "kitti", "--config-preset", "tiny",
                                   "--crop", "32x64", "--device", "cpu"])
     assert result.exit_code == 2 and "KITTI depth completion root not found" in result.output
+
+
+def test_a_corrupt_dataset_file_stops_or_is_skipped_as_chosen(tmp_path, trees):
+    import shutil
+
+    from depthcli.data import BadFileWarning
+
+    broken = DataRoots(tmp_path / "kitti", trees.kitti_raw_root, tmp_path / "vk")
+    shutil.copytree(trees.kitti_root, broken.kitti_root)
+    shutil.copytree(trees.vkitti_root, broken.vkitti_root)
+    for victim in broken.vkitti_root.rglob("rgb_00000.jpg"):  # the first frame of both cameras
+        victim.write_bytes(victim.read_bytes()[:100])
+    names = "rgb_00000.jpg"
+    cfg = dict(data=("vkitti",), steps=3, batch_size=2)
+    with pytest.raises(DataError, match=names):
+        train(config(tmp_path / "stop", **cfg), PRESETS["tiny"], broken)
+    with pytest.warns(BadFileWarning, match=names):
+        result = train(config(tmp_path / "skip", on_bad_file="skip", **cfg), PRESETS["tiny"], broken)
+    assert result["status"] == "done" and (tmp_path / "skip" / "final.pt").is_file()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
 
 import click
@@ -69,6 +70,8 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
 @click.option("--crop", "crop", default="256x512", show_default=True, metavar="HxW", help="Random training crop.")
 @click.option("--lr", type=float, default=1e-4, show_default=True, help="Adam learning rate (betas 0.5, 0.999).")
 @click.option("--no-flip", is_flag=True, help="Disable random horizontal flips.")
+@click.option("--on-bad-file", type=click.Choice(["stop", "skip"]), default="stop", show_default=True,
+              help="An unreadable dataset file: stop the run naming it, or report it once and train on other frames.")
 @click.option("--augment", is_flag=True,
               help="Camera (exposure, white balance, noise, blur, JPEG) and LiDAR (dropout, scan-line removal, "
                    "range noise) augmentation for transfer to real sensors; off = the paper's recipe.")
@@ -85,7 +88,7 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
 @handle_errors
 def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_config, config_preset, model_config,
               arch, losses, w_sg, w_dg, w_adv, w_smooth, dg_sparse_weight, synthetic_ratio, steps, batch_size, crop,
-              lr, no_flip, augment, seed, log_every, val_every, val_frames, ckpt_every, resume, device, amp, workers,
+              lr, no_flip, augment, on_bad_file, seed, log_every, val_every, val_frames, ckpt_every, resume, device, amp, workers,
               quiet) -> None:
     """Train SG + DG (paper section 3) on KITTI depth completion and/or Virtual KITTI.
 
@@ -100,7 +103,7 @@ def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_conf
     cfg = TrainConfig(
         out=str(out), data=tuple(d.strip() for d in data_spec.split(",") if d.strip()), steps=steps,
         batch_size=batch_size, crop_hw=_crop(crop), synthetic_ratio=synthetic_ratio, losses=losses, w_sg=w_sg,
-        w_dg=w_dg, w_adv=w_adv, w_smooth=w_smooth, dg_sparse_weight=dg_sparse_weight, lr=lr, flip=not no_flip, augment=augment,
+        w_dg=w_dg, w_adv=w_adv, w_smooth=w_smooth, dg_sparse_weight=dg_sparse_weight, lr=lr, flip=not no_flip, augment=augment, on_bad_file=on_bad_file,
         seed=seed, log_every=log_every, val_every=val_every, val_frames=val_frames, ckpt_every=ckpt_every,
         workers=workers, device=device, amp=amp,
     )
@@ -134,6 +137,8 @@ def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_conf
                 console.print(f"done: {payload['final']} (+ .sha256), manifest entry {out / 'manifest_entry.json'}")
 
     with progress:
+        # skipped dataset files (--on-bad-file skip) are reported as one line each, also from loader workers
+        warnings.showwarning = lambda message, *args, **kwargs: print(f"warning: {message}", file=sys.stderr)
         result = train(cfg, _model_config(config_preset, model_config, arch), roots, resume, on_event)
     if result["status"] == "interrupted":
         sys.exit(130)
