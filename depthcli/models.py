@@ -17,12 +17,17 @@ must be multiples of ``config.stride`` (the inference wrapper pads and crops).
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
 from .config import ModelConfig
 
 LEAKY_SLOPE = 0.2
+#: initial outputs as fractions of max_depth_m (8 m and 15 m for 80 m); see DepthHead
+SG_INIT_FRACTION = 0.1
+DG_INIT_FRACTION = 0.1875
 
 
 class ConvBNAct(nn.Sequential):
@@ -55,13 +60,20 @@ class ResidualBlock(nn.Module):
 
 
 class DepthHead(nn.Module):
-    """Last layer: features -> one depth channel bounded in (min_depth_m, max_depth_m)."""
+    """Last layer: features -> one depth channel bounded in (min_depth_m, max_depth_m).
 
-    def __init__(self, in_ch: int, min_depth_m: float, max_depth_m: float):
+    The bias starts at ``init_depth_m`` (instead of the sigmoid's midpoint, 40 m for an 80 m
+    range), so that a new network begins near typical depths: with Adam each parameter moves
+    about ``lr`` per step, and walking a bias from the midpoint costs thousands of steps.
+    """
+
+    def __init__(self, in_ch: int, min_depth_m: float, max_depth_m: float, init_depth_m: float):
         super().__init__()
         self.conv = nn.Conv2d(in_ch, 1, 3, padding=1)
         self.min_depth_m = min_depth_m
         self.max_depth_m = max_depth_m
+        unit = (init_depth_m - min_depth_m) / (max_depth_m - min_depth_m)
+        nn.init.constant_(self.conv.bias, math.log(unit / (1.0 - unit)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         unit = torch.sigmoid(self.conv(x).float())
@@ -82,7 +94,7 @@ class UNet(nn.Module):
         residual: encoder layers are residual blocks (DG) instead of single conv layers (SG).
     """
 
-    def __init__(self, in_ch: int, config: ModelConfig, residual: bool):
+    def __init__(self, in_ch: int, config: ModelConfig, residual: bool, init_depth_m: float):
         super().__init__()
         widths = config.widths()
         block = ResidualBlock if residual else ConvBNAct
@@ -92,7 +104,7 @@ class UNet(nn.Module):
             ConvBNAct(widths[i + 1] + widths[i], widths[i]) for i in reversed(range(config.num_levels - 1))
         )
         self.upsample = nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False)
-        self.head = DepthHead(widths[0] + in_ch, config.min_depth_m, config.max_depth_m)
+        self.head = DepthHead(widths[0] + in_ch, config.min_depth_m, config.max_depth_m, init_depth_m)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         skips = []
@@ -110,7 +122,8 @@ class SparseGenerator(UNet):
     """SG: ``B x 3 x H x W`` RGB in [0, 1] -> ``B x 1 x H x W`` sparse depth in metres."""
 
     def __init__(self, config: ModelConfig):
-        super().__init__(3, config, residual=False)
+        # SG's target is sparse (mostly 0): start low, but not so low that the sigmoid saturates
+        super().__init__(3, config, residual=False, init_depth_m=SG_INIT_FRACTION * config.max_depth_m)
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         return super().forward(rgb * 2.0 - 1.0)
@@ -120,7 +133,7 @@ class DenseGenerator(UNet):
     """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres."""
 
     def __init__(self, config: ModelConfig):
-        super().__init__(1, config, residual=True)
+        super().__init__(1, config, residual=True, init_depth_m=DG_INIT_FRACTION * config.max_depth_m)
         self.max_depth_m = config.max_depth_m
 
     def forward(self, sparse: torch.Tensor) -> torch.Tensor:
