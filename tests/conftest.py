@@ -67,3 +67,18 @@ def write_sparse_png(path: Path, height: int, width: int, seed: int = 0, density
     path.parent.mkdir(parents=True, exist_ok=True)
     assert cv2.imwrite(str(path), value)
     return value.astype(np.float32) / 256
+
+
+@pytest.fixture
+def no_default_manifest(tmp_path, monkeypatch):
+    """A package manifest without a default entry, as before any weights were shipped."""
+    import json
+
+    from depthcli import weights
+
+    manifest = json.loads(weights.PACKAGE_MANIFEST.read_text())
+    manifest["default"] = None
+    path = tmp_path / "weights_manifest.json"
+    path.write_text(json.dumps(manifest))
+    monkeypatch.setattr(weights, "PACKAGE_MANIFEST", path)
+    return path

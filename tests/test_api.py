@@ -52,7 +52,7 @@ def test_estimate_refuses_bad_arrays(tiny_weights):
         estimate(42, weights=str(tiny_weights))
 
 
-def test_model_object_and_missing_default(tiny_weights):
+def test_model_object_and_missing_default(tiny_weights, no_default_manifest):
     model = load_model(str(tiny_weights), device="cpu")
     rgb = np.zeros((16, 16, 3), np.uint8)
     np.testing.assert_allclose(model.estimate([rgb])[0], estimate(rgb, weights=str(tiny_weights), device="cpu"))

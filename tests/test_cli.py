@@ -100,7 +100,7 @@ def test_usage_errors_exit_2(tmp_path, rgb_dir, tiny_weights):
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
 
 
-def test_missing_default_weights_is_one_line_exit_3(rgb_dir, tmp_path):
+def test_missing_default_weights_is_one_line_exit_3(rgb_dir, tmp_path, no_default_manifest):
     result = run("estimate", rgb_dir, "-o", tmp_path / "o")
     assert result.exit_code == 3
     assert "no default weights" in result.output and "Traceback" not in result.output

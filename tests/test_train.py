@@ -221,3 +221,53 @@ def test_a_corrupt_dataset_file_stops_or_is_skipped_as_chosen(tmp_path, trees):
     with pytest.warns(BadFileWarning, match=names):
         result = train(config(tmp_path / "skip", on_bad_file="skip", **cfg), PRESETS["tiny"], broken)
     assert result["status"] == "done" and (tmp_path / "skip" / "final.pt").is_file()
+
+
+def test_sigkill_during_training_then_resume_continues(tmp_path, trees):
+    """A run killed with SIGKILL keeps a loadable checkpoint; --resume auto carries on to the end."""
+    import signal
+    import time
+
+    out = tmp_path / "killed"
+    args = ["-m", "depthcli", "train", "--out", str(out), "--kitti-root", str(trees.kitti_root),
+            "--kitti-raw-root", str(trees.kitti_raw_root), "--vkitti-root", str(trees.vkitti_root),
+            "--config-preset", "tiny", "--crop", "32x64", "-b", "1", "--workers", "0", "--device", "cpu",
+            "--ckpt-every", "1", "--val-every", "1000", "--val-frames", "1", "-q"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, *args, "--steps", "400"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        ckpt = out / "ckpt.pt"
+        if ckpt.exists() and read_checkpoint(ckpt, None)["step"] >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    step = read_checkpoint(out / "ckpt.pt", read_sidecar(out / "ckpt.pt"))["step"]  # loadable, hash intact
+    assert 3 <= step < 400 and not (out / "final.pt").exists()
+    resumed = subprocess.run([sys.executable, *args, "--steps", str(step + 2), "--resume", "auto"], env=env,
+                             capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert read_checkpoint(out / "final.pt", read_sidecar(out / "final.pt"))["config"]["base_width"] == 4
+    steps = [json.loads(line)["step"] for line in (out / "log.jsonl").read_text().splitlines()]
+    assert max(steps) == step + 2
+
+
+def test_a_save_killed_midway_leaves_the_previous_checkpoint(tmp_path, monkeypatch):
+    from depthcli import io as io_module
+    from depthcli.weights import save_checkpoint
+
+    model = torch.nn.Conv2d(1, 1, 1)
+    path = tmp_path / "ckpt.pt"
+    save_checkpoint(path, PRESETS["tiny"], model.state_dict(), step=1)
+
+    def dies_before_rename(src, dst):
+        raise KeyboardInterrupt  # the process is stopped between writing the temporary file and the rename
+
+    monkeypatch.setattr(io_module.os, "replace", dies_before_rename)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(path, PRESETS["tiny"], model.state_dict(), step=2)
+    monkeypatch.undo()
+    assert read_checkpoint(path, read_sidecar(path))["step"] == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.pt", "ckpt.pt.sha256"]
