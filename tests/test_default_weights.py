@@ -1,0 +1,43 @@
+"""The shipped default weights: registered, present in the package, verified, and working on the examples."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from depthcli import complete, estimate, io
+from depthcli import weights as W
+from depthcli.cli import main
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def test_default_is_registered_shipped_and_verified():
+    manifest = W.Manifest.load()
+    assert manifest.default is not None
+    entry = manifest.entries[manifest.default]
+    path = W.locate(entry)
+    assert path is not None and path.parent == W.PACKAGE_CHECKPOINTS
+    W.verify_file(path, entry.sha256, entry.size)
+    assert entry.size < 25_000_000 and entry.license and entry.trained_on
+    assert {"estimate", "complete"} <= set(entry.metrics)
+
+
+@pytest.mark.skipif(not (EXAMPLES / "rgb").is_dir(), reason="examples/ is not part of an installed package")
+def test_default_runs_on_the_examples(tmp_path):
+    frame = sorted((EXAMPLES / "rgb").glob("*.png"))[0]
+    depth_m = estimate(frame, device="cpu")
+    assert depth_m.shape == io.read_rgb(frame).shape[:2]
+    assert np.isfinite(depth_m).all() and 1.0 < np.median(depth_m) < 80.0
+    lidar = EXAMPLES / "velodyne_raw" / frame.name
+    sparse_m = io.read_kitti_depth(lidar)
+    dense_m = complete(lidar, device="cpu")
+    hit = sparse_m > 0
+    # at the LiDAR returns the completion stays close to the measurement
+    assert np.median(np.abs(dense_m[hit] - sparse_m[hit]) / sparse_m[hit]) < 0.25
+    result = CliRunner().invoke(main, ["estimate", str(EXAMPLES / "rgb"), "-o", str(tmp_path), "-q"])
+    assert result.exit_code == 0, result.output
+    assert len(list(tmp_path.glob("*.png"))) == len(list((EXAMPLES / "rgb").glob("*.png")))
