@@ -191,7 +191,8 @@ def _decode_depth_png(path: Path | str, what: str, data: bytes | None = None) ->
     if raw.ndim == 3:
         raise InputError(
             f"{path}: {raw.shape[2]}-channel image given as {what}; expected a single-channel "
-            "16-bit depth PNG (a colourised visualisation cannot be read back as depth)"
+            "16-bit depth PNG such as KITTI velodyne_raw (for RGB photos use `depthmt estimate`; "
+            "a colourised depth picture cannot be read back as depth)"
         )
     if raw.dtype == np.uint8:
         raise InputError(
