@@ -236,7 +236,7 @@ def make_encoders(formats: Sequence[str], max_depth_m: float, png_compression: i
     table: dict[str, Encoder] = {
         "png16": lambda d: io.encode_kitti_depth(d, png_compression),
         "npy": io.encode_npy,
-        "color": lambda d: io.encode_rgb_png(io.colorize_depth(d, max_depth_m), png_compression),
+        "color": lambda d: io.encode_color(d, max_depth_m, png_compression),
     }
     return {fmt: table[fmt] for fmt in formats}
 

@@ -319,6 +319,11 @@ def colorize_depth(depth_m: np.ndarray, max_depth_m: float = 80.0) -> np.ndarray
     return np.ascontiguousarray(bgr[:, :, ::-1])
 
 
+def encode_color(depth_m: np.ndarray, max_depth_m: float = 80.0, compression: int = DEFAULT_PNG_COMPRESSION) -> bytes:
+    """``H x W`` metres -> PNG bytes of its :func:`colorize_depth` visualisation."""
+    return encode_rgb_png(colorize_depth(depth_m, max_depth_m), compression)
+
+
 def encode_rgb_png(rgb: np.ndarray, compression: int = DEFAULT_PNG_COMPRESSION) -> bytes:
     """``H x W x 3 uint8`` RGB -> PNG bytes."""
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
@@ -436,7 +441,7 @@ def write_npy(path, depth_m: np.ndarray, overwrite: bool = False) -> bool:
 def write_color(path, depth_m: np.ndarray, max_depth_m: float = 80.0, overwrite: bool = False,
                 compression: int = DEFAULT_PNG_COMPRESSION) -> bool:
     """Write a colourised visualisation PNG of ``H x W`` metres (atomic)."""
-    return atomic_write(path, encode_rgb_png(colorize_depth(depth_m, max_depth_m), compression), overwrite)
+    return atomic_write(path, encode_color(depth_m, max_depth_m, compression), overwrite)
 
 
 def write_rgb(path, rgb: np.ndarray, overwrite: bool = False) -> bool:
