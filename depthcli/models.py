@@ -25,8 +25,8 @@ from torch import nn
 from .config import ModelConfig
 
 LEAKY_SLOPE = 0.2
-#: initial outputs as fractions of max_depth_m (8 m and 15 m for 80 m); see DepthHead
-SG_INIT_FRACTION = 0.1
+#: initial outputs as fractions of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
+SG_INIT_FRACTION = 0.1875
 DG_INIT_FRACTION = 0.1875
 
 
@@ -122,7 +122,6 @@ class SparseGenerator(UNet):
     """SG: ``B x 3 x H x W`` RGB in [0, 1] -> ``B x 1 x H x W`` sparse depth in metres."""
 
     def __init__(self, config: ModelConfig):
-        # SG's target is sparse (mostly 0): start low, but not so low that the sigmoid saturates
         super().__init__(3, config, residual=False, init_depth_m=SG_INIT_FRACTION * config.max_depth_m)
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:

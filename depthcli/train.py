@@ -42,6 +42,8 @@ from .transforms import depth_to_tensor, rgb_to_tensor
 from .weights import read_checkpoint, read_sidecar, save_checkpoint
 
 LOSS_SETS = ("l1", "l1+adv", "all")
+SG_LOSSES = ("returns", "all")
+LR_SCHEDULES = ("constant", "cosine")
 DATA_CHOICES = ("kitti", "vkitti")
 AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 CHECKPOINT_NAME, FINAL_NAME, LOG_NAME, ENTRY_NAME = "ckpt.pt", "final.pt", "log.jsonl", "manifest_entry.json"
@@ -56,7 +58,11 @@ class TrainingStopped(DepthmtError):
 class TrainConfig:
     """Everything about a run except the model's shape (:class:`ModelConfig`) and the data roots.
 
-    Loss weights are the paper's (150, 100, 10, 1). ``dg_sparse_weight`` > 0 adds an L1 term
+    Loss weights are the paper's (150, 100, 10, 1). ``sg_loss`` says where eq. 1 compares SG's
+    output with ``y_s``: ``"returns"`` (default) only at pixels where the scan has a return,
+    ``"all"`` at every pixel, as eq. 1 is printed. With random real scan masks the target is 0 at
+    ~95 % of pixels, so under ``"all"`` the per-pixel L1 optimum is 0 and SG collapses to ~0
+    output, leaving DG nothing to estimate from. ``dg_sparse_weight`` > 0 adds an L1 term
     ``|DG(y_s) - y_d|`` (masked), training DG on the LiDAR-like input it gets in
     ``depthmt complete``; 0 keeps the paper's recipe (DG trained only through SG's output).
     """
@@ -68,12 +74,14 @@ class TrainConfig:
     crop_hw: tuple[int, int] = (256, 512)
     synthetic_ratio: float = 0.5
     losses: str = "all"
+    sg_loss: str = "returns"
     w_sg: float = 150.0
     w_dg: float = 100.0
     w_adv: float = 10.0
     w_smooth: float = 1.0
     dg_sparse_weight: float = 0.0
     lr: float = 1e-4
+    lr_schedule: str = "constant"
     beta1: float = 0.5
     beta2: float = 0.999
     flip: bool = True
@@ -91,6 +99,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.losses not in LOSS_SETS:
             raise DataError(f"--losses must be one of {', '.join(LOSS_SETS)}, got '{self.losses}'")
+        if self.sg_loss not in SG_LOSSES:
+            raise DataError(f"--sg-loss must be one of {', '.join(SG_LOSSES)}, got '{self.sg_loss}'")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise DataError(f"--lr-schedule must be one of {', '.join(LR_SCHEDULES)}, got '{self.lr_schedule}'")
         if not self.data or any(d not in DATA_CHOICES for d in self.data):
             raise DataError(f"--data must be kitti, vkitti or kitti,vkitti, got '{','.join(self.data)}'")
         if not 0.0 <= self.synthetic_ratio <= 1.0:
@@ -109,6 +121,15 @@ class TrainConfig:
     @property
     def use_smooth(self) -> bool:
         return self.losses == "all" and self.w_smooth > 0
+
+    def lr_at(self, step: int) -> float:
+        """Learning rate of step ``step`` (0-based): constant (paper) or cosine from ``lr`` to 0.
+
+        A pure function of the step, so a resumed run follows the same schedule exactly.
+        """
+        if self.lr_schedule == "cosine":
+            return self.lr * 0.5 * (1.0 + math.cos(math.pi * step / self.steps))
+        return self.lr
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
@@ -427,6 +448,8 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: datasets.DataRoots
             synthetic = batch["synthetic"].to(device).float()  # B, 1 = Virtual KITTI
             real = 1.0 - synthetic
 
+            for group in (*opt_g.param_groups, *opt_d.param_groups):
+                group["lr"] = cfg.lr_at(step)
             with autocast():
                 sparse, dense, completed = generators(rgb, sparse_target if use_lidar_term else None)
 
@@ -447,7 +470,8 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: datasets.DataRoots
             # 2) generators, end to end: every term reaches SG through DG
             terms = {"dg": l1_masked(dense, dense_target, dense_valid, max_depth_m)}
             if full:  # the SN ablation has no separate sparse stage to supervise
-                terms["sg"] = l1_all(sparse, sparse_target, max_depth_m)
+                terms["sg"] = (l1_masked(sparse, sparse_target, sparse_target > 0, max_depth_m)
+                               if cfg.sg_loss == "returns" else l1_all(sparse, sparse_target, max_depth_m))
             if cfg.use_adv:
                 with autocast():
                     logits_s, logits_r = d_s(rgb, dense), d_r(rgb, dense)
@@ -479,7 +503,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: datasets.DataRoots
             if done % cfg.log_every == 0 or done == cfg.steps:
                 now = time.perf_counter()
                 record = {"step": done, "loss": loss.item(), "loss_d": loss_d.item(),
-                          **{f"loss_{k}": v.item() for k, v in terms.items()},
+                          **{f"loss_{k}": v.item() for k, v in terms.items()}, "lr": cfg.lr_at(step),
                           "it_per_s": steps_since / max(now - t_last, 1e-9), "time": time.time()}
                 t_last, steps_since = now, 0
                 log(record)

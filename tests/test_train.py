@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
@@ -91,11 +92,68 @@ def test_overfitting_one_batch_drives_the_loss_down(tmp_path):
     assert last < first / 10, (first, last)
 
 
-def test_resume_two_plus_two_equals_four_steps_exactly(tmp_path, trees):
+@pytest.mark.parametrize("sg_loss", ["returns", "all"])
+def test_sg_loss_returns_keeps_sg_dense_where_all_collapses_it_to_zero(tmp_path, sg_loss):
+    # SG alone (w_dg 0) on one frame: eq. 1 over all pixels is minimised by ~0 wherever the scan
+    # has no return (most pixels); taken at the returns only, SG answers depth everywhere
+    make_kitti(tmp_path / "kitti", tmp_path / "raw", frames=(5,))
+    roots = DataRoots(tmp_path / "kitti", tmp_path / "raw", None)
+    cfg = config(tmp_path / "run", data=("kitti",), steps=150, batch_size=1, crop_hw=(48, 96), flip=False,
+                 losses="l1", w_dg=0.0, sg_loss=sg_loss, lr=1e-2, ckpt_every=1000)
+    torch.manual_seed(0)
+    train(cfg, PRESETS["tiny"], roots)
+    from depthcli.data import index_kitti_completion, read_frame
+
+    samples, _ = index_kitti_completion(roots.kitti_root, roots.kitti_raw_root, "train")
+    frame = read_frame(samples[0], 80.0)
+    model = train_module.DepthModel(PRESETS["tiny"])
+    model.load_state_dict(model_tensors(tmp_path / "run" / "final.pt"))
+    model.eval()
+    with torch.no_grad():
+        rgb = torch.from_numpy(frame.rgb[:48, :96].copy()).permute(2, 0, 1)[None].float() / 255.0
+        sparse = model.sg(rgb)[0, 0].numpy()
+    no_return = frame.sparse_m[:48, :96] == 0
+    median_m = float(np.median(sparse[no_return]))
+    if sg_loss == "all":
+        assert median_m < 1.0, median_m
+    else:
+        assert median_m > 3.0, median_m
+
+
+def test_an_unknown_sg_loss_is_refused(tmp_path):
+    with pytest.raises(DataError, match="--sg-loss"):
+        config(tmp_path, sg_loss="everywhere")
+
+
+def test_the_cosine_schedule_is_a_function_of_the_step(tmp_path):
+    cfg = config(tmp_path, steps=4, lr=1e-3, lr_schedule="cosine")
+    assert [round(cfg.lr_at(s), 12) for s in range(4)] == [1e-3, round(1e-3 * (1 + 2**-0.5) / 2, 12), 5e-4,
+                                                            round(1e-3 * (1 - 2**-0.5) / 2, 12)]
+    assert config(tmp_path, lr=1e-3).lr_at(3) == 1e-3
+    with pytest.raises(DataError, match="--lr-schedule"):
+        config(tmp_path, lr_schedule="step")
+
+
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_resume_two_plus_two_equals_four_steps_exactly(tmp_path, trees, schedule, monkeypatch):
     preset = PRESETS["tiny"]
-    train(config(tmp_path / "four"), preset, trees)
-    train(config(tmp_path / "split", steps=2), preset, trees)
-    result = train(config(tmp_path / "split", steps=4, seed=123), preset, trees, resume="auto")  # seed comes from ckpt
+    train(config(tmp_path / "four", lr_schedule=schedule), preset, trees)
+    if schedule == "constant":  # a finished 2-step run, extended to 4
+        train(config(tmp_path / "split", steps=2), preset, trees)
+    else:  # a 4-step run interrupted (Ctrl-C) between steps 2 and 3: the schedule spans the 4 steps
+        real_iter = train_module.StepBatches.__iter__
+
+        def two_then_interrupt(self):
+            for number, batch in enumerate(real_iter(self)):
+                if number == 2:
+                    raise KeyboardInterrupt
+                yield batch
+
+        monkeypatch.setattr(train_module.StepBatches, "__iter__", two_then_interrupt)
+        assert train(config(tmp_path / "split", lr_schedule=schedule), preset, trees)["status"] == "interrupted"
+        monkeypatch.setattr(train_module.StepBatches, "__iter__", real_iter)
+    # the seed comes from the checkpoint
+    result = train(config(tmp_path / "split", steps=4, seed=123, lr_schedule=schedule), preset, trees, resume="auto")
     assert result["step"] == 4
     four, split = model_tensors(tmp_path / "four" / "final.pt"), model_tensors(tmp_path / "split" / "final.pt")
     assert four.keys() == split.keys()
@@ -105,8 +163,11 @@ def test_resume_two_plus_two_equals_four_steps_exactly(tmp_path, trees):
     ckpt_b = read_checkpoint(tmp_path / "split" / "ckpt.pt", None)
     for key in ckpt_a["discriminators"]:
         assert torch.equal(ckpt_a["discriminators"][key], ckpt_b["discriminators"][key]), key
-    log = (tmp_path / "split" / "log.jsonl").read_text().splitlines()
-    assert [json.loads(line)["step"] for line in log if "val" not in line] == [1, 2, 3, 4]
+    log = [json.loads(line) for line in (tmp_path / "split" / "log.jsonl").read_text().splitlines()]
+    assert [record["step"] for record in log if "val" not in record] == [1, 2, 3, 4]
+    cfg = config(tmp_path, lr_schedule=schedule)
+    assert [record["lr"] for record in log if "val" not in record] == [cfg.lr_at(step) for step in range(4)]
+    assert ckpt_b["optimizers"]["g"]["param_groups"][0]["lr"] == cfg.lr_at(3)
 
 
 def test_outputs_load_in_the_predictor_and_the_manifest_entry_parses(tmp_path, trees):

@@ -57,6 +57,9 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
               help="full = SG -> DG (paper); single = the SN ablation [default: the preset's].")
 @click.option("--losses", type=click.Choice(["l1", "l1+adv", "all"]), default="all", show_default=True,
               help="Loss ablation: L1 only, L1 + adversarial, or all (+ smoothness).")
+@click.option("--sg-loss", type=click.Choice(["returns", "all"]), default="returns", show_default=True,
+              help="Where L1(SG(x), y_s) is taken: at scan returns only, or at every pixel (eq. 1 as printed; "
+                   "SG then collapses to ~0 output).")
 @click.option("--w-sg", type=float, default=150.0, show_default=True, help="Weight of L1(SG(x), y_s).")
 @click.option("--w-dg", type=float, default=100.0, show_default=True, help="Weight of masked L1(DG(SG(x)), y_d).")
 @click.option("--w-adv", type=float, default=10.0, show_default=True, help="Weight of the adversarial terms.")
@@ -69,6 +72,8 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
 @click.option("-b", "--batch-size", type=click.IntRange(min=1), default=4, show_default=True, help="Per process.")
 @click.option("--crop", "crop", default="256x512", show_default=True, metavar="HxW", help="Random training crop.")
 @click.option("--lr", type=float, default=1e-4, show_default=True, help="Adam learning rate (betas 0.5, 0.999).")
+@click.option("--lr-schedule", type=click.Choice(["constant", "cosine"]), default="constant", show_default=True,
+              help="constant (paper) or cosine decay from --lr to 0 over --steps.")
 @click.option("--no-flip", is_flag=True, help="Disable random horizontal flips.")
 @click.option("--on-bad-file", type=click.Choice(["stop", "skip"]), default="stop", show_default=True,
               help="An unreadable dataset file: stop the run naming it, or report it once and train on other frames.")
@@ -87,8 +92,8 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar; the JSONL log is still written.")
 @handle_errors
 def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_config, config_preset, model_config,
-              arch, losses, w_sg, w_dg, w_adv, w_smooth, dg_sparse_weight, synthetic_ratio, steps, batch_size, crop,
-              lr, no_flip, augment, on_bad_file, seed, log_every, val_every, val_frames, ckpt_every, resume, device, amp, workers,
+              arch, losses, sg_loss, w_sg, w_dg, w_adv, w_smooth, dg_sparse_weight, synthetic_ratio, steps, batch_size, crop,
+              lr, lr_schedule, no_flip, augment, on_bad_file, seed, log_every, val_every, val_frames, ckpt_every, resume, device, amp, workers,
               quiet) -> None:
     """Train SG + DG (paper section 3) on KITTI depth completion and/or Virtual KITTI.
 
@@ -102,8 +107,8 @@ def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_conf
 
     cfg = TrainConfig(
         out=str(out), data=tuple(d.strip() for d in data_spec.split(",") if d.strip()), steps=steps,
-        batch_size=batch_size, crop_hw=_crop(crop), synthetic_ratio=synthetic_ratio, losses=losses, w_sg=w_sg,
-        w_dg=w_dg, w_adv=w_adv, w_smooth=w_smooth, dg_sparse_weight=dg_sparse_weight, lr=lr, flip=not no_flip, augment=augment, on_bad_file=on_bad_file,
+        batch_size=batch_size, crop_hw=_crop(crop), synthetic_ratio=synthetic_ratio, losses=losses, sg_loss=sg_loss, w_sg=w_sg,
+        w_dg=w_dg, w_adv=w_adv, w_smooth=w_smooth, dg_sparse_weight=dg_sparse_weight, lr=lr, lr_schedule=lr_schedule, flip=not no_flip, augment=augment, on_bad_file=on_bad_file,
         seed=seed, log_every=log_every, val_every=val_every, val_frames=val_frames, ckpt_every=ckpt_every,
         workers=workers, device=device, amp=amp,
     )
