@@ -75,9 +75,12 @@ class ModelConfig:
 
 
 #: Named configurations. ``tiny`` exists for tests; ``small`` is the shipped default's size;
-#: ``paper`` follows the widths of the paper's pix2pix-style generators.
+#: ``paper`` follows the widths of the paper's pix2pix-style generators. ``small`` has 7 levels
+#: (stride 128): each SG encoder level is one 3x3 stride-2 convolution, so 5 levels see about
+#: 125 pixels, too little of a 375-row frame to place the road and horizon; with 7 the receptive
+#: field (~500 px) spans the frame's height, at +20 % FLOPs (the extra levels work at 1/64 and 1/128).
 PRESETS: dict[str, ModelConfig] = {
     "tiny": ModelConfig(base_width=4, max_width=16, num_levels=3, disc_width=4, disc_layers=2),
-    "small": ModelConfig(base_width=16, max_width=128, num_levels=5, disc_width=32, disc_layers=4),
+    "small": ModelConfig(base_width=16, max_width=128, num_levels=7, disc_width=32, disc_layers=4),
     "paper": ModelConfig(base_width=64, max_width=512, num_levels=5, disc_width=64, disc_layers=4),
 }

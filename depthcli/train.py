@@ -79,6 +79,7 @@ class TrainConfig:
     w_dg: float = 100.0
     w_adv: float = 10.0
     w_smooth: float = 1.0
+    adv_start: int = 0
     dg_sparse_weight: float = 0.0
     lr: float = 1e-4
     lr_schedule: str = "constant"
@@ -111,6 +112,8 @@ class TrainConfig:
             raise DataError(f"--amp must be bf16 or fp16, got '{self.amp}'")
         if self.on_bad_file not in datasets.ON_BAD_FILE:
             raise DataError(f"--on-bad-file must be stop or skip, got '{self.on_bad_file}'")
+        if self.adv_start < 0:
+            raise DataError(f"--adv-start must be >= 0, got {self.adv_start}")
         if self.steps < 1 or self.batch_size < 1:
             raise DataError("--steps and --batch-size must be >= 1")
 
@@ -121,6 +124,10 @@ class TrainConfig:
     @property
     def use_smooth(self) -> bool:
         return self.losses == "all" and self.w_smooth > 0
+
+    def adv_at(self, step: int) -> bool:
+        """Whether step ``step`` (0-based) trains the discriminators and has the adversarial term."""
+        return self.use_adv and step >= self.adv_start
 
     def lr_at(self, step: int) -> float:
         """Learning rate of step ``step`` (0-based): constant (paper) or cosine from ``lr`` to 0.
@@ -455,7 +462,8 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: datasets.DataRoots
 
             # 1) discriminators: real (x, y_d) vs fake (x, G(x)); D_S scores synthetic samples, D_R real ones
             loss_d = torch.zeros((), device=device)
-            if cfg.use_adv:
+            adversarial = cfg.adv_at(step)
+            if adversarial:
                 fake = dense.detach().float()
                 for disc, weight in ((d_s, synthetic), (d_r, real)):
                     with autocast():
@@ -472,7 +480,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: datasets.DataRoots
             if full:  # the SN ablation has no separate sparse stage to supervise
                 terms["sg"] = (l1_masked(sparse, sparse_target, sparse_target > 0, max_depth_m)
                                if cfg.sg_loss == "returns" else l1_all(sparse, sparse_target, max_depth_m))
-            if cfg.use_adv:
+            if adversarial:
                 with autocast():
                     logits_s, logits_r = d_s(rgb, dense), d_r(rgb, dense)
                 terms["adv"] = (weighted_bce(logits_s.float(), True, synthetic)

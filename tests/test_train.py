@@ -120,6 +120,30 @@ def test_sg_loss_returns_keeps_sg_dense_where_all_collapses_it_to_zero(tmp_path,
         assert median_m > 3.0, median_m
 
 
+def test_adv_start_trains_the_discriminators_only_from_that_step(tmp_path, trees):
+    train(config(tmp_path / "late", steps=3, adv_start=3, ckpt_every=1000), PRESETS["tiny"], trees)
+    def steps_logged() -> list[dict]:
+        lines = (tmp_path / "late" / "log.jsonl").read_text().splitlines()
+        return [record for record in map(json.loads, lines) if "val" not in record]
+
+    log = steps_logged()
+    assert ["loss_adv" in record for record in log] == [False, False, False]
+    assert [record["loss_d"] for record in log] == [0.0, 0.0, 0.0]
+    # the model is built first under the same seed, then the discriminators: at step 3 they are untouched
+    saved = read_checkpoint(tmp_path / "late" / "ckpt.pt", None)["discriminators"]
+    torch.manual_seed(0)
+    train_module.DepthModel(PRESETS["tiny"])
+    fresh = train_module.nn.ModuleDict({"d_s": train_module.Discriminator(PRESETS["tiny"]),
+                                        "d_r": train_module.Discriminator(PRESETS["tiny"])}).state_dict()
+    assert all(torch.equal(saved[key], fresh[key]) for key in fresh)
+    train(config(tmp_path / "late", steps=5, adv_start=3, ckpt_every=1000), PRESETS["tiny"], trees, resume="auto")
+    log = steps_logged()
+    assert ["loss_adv" in record for record in log] == [False, False, False, True, True]
+    assert all(record["loss_d"] > 0 for record in log[3:])
+    with pytest.raises(DataError, match="--adv-start"):
+        config(tmp_path, adv_start=-1)
+
+
 def test_an_unknown_sg_loss_is_refused(tmp_path):
     with pytest.raises(DataError, match="--sg-loss"):
         config(tmp_path, sg_loss="everywhere")

@@ -63,6 +63,8 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
 @click.option("--w-sg", type=float, default=150.0, show_default=True, help="Weight of L1(SG(x), y_s).")
 @click.option("--w-dg", type=float, default=100.0, show_default=True, help="Weight of masked L1(DG(SG(x)), y_d).")
 @click.option("--w-adv", type=float, default=10.0, show_default=True, help="Weight of the adversarial terms.")
+@click.option("--adv-start", type=click.IntRange(min=0), default=0, show_default=True, metavar="STEP",
+              help="First step with the discriminators and the adversarial term (0 = from the start, the paper).")
 @click.option("--w-smooth", type=float, default=1.0, show_default=True, help="Weight of edge-aware smoothness.")
 @click.option("--dg-sparse-weight", type=float, default=0.0, show_default=True,
               help="Extra masked L1(DG(y_s), y_d): trains DG on LiDAR-like input directly (0 = paper).")
@@ -92,7 +94,7 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar; the JSONL log is still written.")
 @handle_errors
 def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_config, config_preset, model_config,
-              arch, losses, sg_loss, w_sg, w_dg, w_adv, w_smooth, dg_sparse_weight, synthetic_ratio, steps, batch_size, crop,
+              arch, losses, sg_loss, w_sg, w_dg, w_adv, adv_start, w_smooth, dg_sparse_weight, synthetic_ratio, steps, batch_size, crop,
               lr, lr_schedule, no_flip, augment, on_bad_file, seed, log_every, val_every, val_frames, ckpt_every, resume, device, amp, workers,
               quiet) -> None:
     """Train SG + DG (paper section 3) on KITTI depth completion and/or Virtual KITTI.
@@ -108,7 +110,7 @@ def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_conf
     cfg = TrainConfig(
         out=str(out), data=tuple(d.strip() for d in data_spec.split(",") if d.strip()), steps=steps,
         batch_size=batch_size, crop_hw=_crop(crop), synthetic_ratio=synthetic_ratio, losses=losses, sg_loss=sg_loss, w_sg=w_sg,
-        w_dg=w_dg, w_adv=w_adv, w_smooth=w_smooth, dg_sparse_weight=dg_sparse_weight, lr=lr, lr_schedule=lr_schedule, flip=not no_flip, augment=augment, on_bad_file=on_bad_file,
+        w_dg=w_dg, w_adv=w_adv, adv_start=adv_start, w_smooth=w_smooth, dg_sparse_weight=dg_sparse_weight, lr=lr, lr_schedule=lr_schedule, flip=not no_flip, augment=augment, on_bad_file=on_bad_file,
         seed=seed, log_every=log_every, val_every=val_every, val_frames=val_frames, ckpt_every=ckpt_every,
         workers=workers, device=device, amp=amp,
     )
