@@ -355,6 +355,7 @@ def atomic_write(path: str | os.PathLike, data: bytes, overwrite: bool = False) 
         return False
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.{_tmp_tag()}.", suffix=_TMP_SUFFIX, dir=path.parent)
     try:
+        os.fchmod(fd, new_file_mode())  # mkstemp makes 0600; outputs get what open() would give
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
         if overwrite:
@@ -377,6 +378,26 @@ def atomic_write(path: str | os.PathLike, data: bytes, overwrite: bool = False) 
 
 
 _TMP_SUFFIX = ".tmp"
+_UMASK_AT_IMPORT = os.umask(0o022)
+os.umask(_UMASK_AT_IMPORT)
+
+
+def new_file_mode() -> int:
+    """``0o666`` less the process umask: the mode a plain ``open(path, "w")`` would create.
+
+    The umask is read from ``/proc/self/status`` where there is one (setting it to read it
+    would race with writer threads); elsewhere the value at import is used.
+    """
+    umask = _UMASK_AT_IMPORT
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    umask = int(line.split()[1], 8)
+                    break
+    except (OSError, ValueError):
+        pass
+    return 0o666 & ~umask
 
 
 def _tmp_tag() -> str:

@@ -39,7 +39,7 @@ from typing import Any, Callable
 
 from .config import ModelConfig
 from .errors import ManifestError, WeightsError
-from .io import atomic_write
+from .io import atomic_write, new_file_mode
 
 CHECKPOINT_FORMAT = "depthmt-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -348,6 +348,7 @@ def download(urls: tuple[str, ...] | list[str], target: Path, sha256: str, size:
     for url in urls:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
         try:
+            os.fchmod(fd, new_file_mode())
             digest = hashlib.sha256()
             done = 0
             with os.fdopen(fd, "wb") as out, urllib.request.urlopen(url, timeout=timeout_s) as response:

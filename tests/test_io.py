@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import warnings
 
 import cv2
@@ -128,6 +130,20 @@ def test_npy_and_color_outputs(tmp_path):
     color = io.read_rgb(tmp_path / "d.png")
     assert color.shape == (20, 30, 3)
     assert not np.array_equal(color[0, 0], color[-1, -1])  # near and far differ
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_written_files_get_the_mode_open_would_give(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        io.atomic_write(tmp_path / "a.bin", b"x")
+        io.atomic_write(tmp_path / "b.bin", b"x", overwrite=True)
+        (tmp_path / "plain.bin").write_bytes(b"x")
+    finally:
+        os.umask(old)
+    expected = (tmp_path / "plain.bin").stat().st_mode & 0o777
+    assert expected == 0o666 & ~umask
+    assert {(tmp_path / name).stat().st_mode & 0o777 for name in ("a.bin", "b.bin")} == {expected}
 
 
 def test_atomic_write_never_clobbers_unless_asked(tmp_path):
