@@ -94,9 +94,9 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar; the JSONL log is still written.")
 @handle_errors
 def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_config, config_preset, model_config,
-              arch, losses, sg_loss, w_sg, w_dg, w_adv, adv_start, w_smooth, dg_sparse_weight, synthetic_ratio, steps, batch_size, crop,
-              lr, lr_schedule, no_flip, augment, on_bad_file, seed, log_every, val_every, val_frames, ckpt_every, resume, device, amp, workers,
-              quiet) -> None:
+              arch, losses, sg_loss, w_sg, w_dg, w_adv, adv_start, w_smooth, dg_sparse_weight, synthetic_ratio,
+              steps, batch_size, crop, lr, lr_schedule, no_flip, augment, on_bad_file, seed, log_every, val_every,
+              val_frames, ckpt_every, resume, device, amp, workers, quiet) -> None:
     """Train SG + DG (paper section 3) on KITTI depth completion and/or Virtual KITTI.
 
     \b
@@ -109,9 +109,10 @@ def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_conf
 
     cfg = TrainConfig(
         out=str(out), data=tuple(d.strip() for d in data_spec.split(",") if d.strip()), steps=steps,
-        batch_size=batch_size, crop_hw=_crop(crop), synthetic_ratio=synthetic_ratio, losses=losses, sg_loss=sg_loss, w_sg=w_sg,
-        w_dg=w_dg, w_adv=w_adv, adv_start=adv_start, w_smooth=w_smooth, dg_sparse_weight=dg_sparse_weight, lr=lr, lr_schedule=lr_schedule, flip=not no_flip, augment=augment, on_bad_file=on_bad_file,
-        seed=seed, log_every=log_every, val_every=val_every, val_frames=val_frames, ckpt_every=ckpt_every,
+        batch_size=batch_size, crop_hw=_crop(crop), synthetic_ratio=synthetic_ratio, losses=losses, sg_loss=sg_loss,
+        w_sg=w_sg, w_dg=w_dg, w_adv=w_adv, adv_start=adv_start, w_smooth=w_smooth, dg_sparse_weight=dg_sparse_weight,
+        lr=lr, lr_schedule=lr_schedule, flip=not no_flip, augment=augment, on_bad_file=on_bad_file, seed=seed,
+        log_every=log_every, val_every=val_every, val_frames=val_frames, ckpt_every=ckpt_every,
         workers=workers, device=device, amp=amp,
     )
     roots = resolve_roots(kitti_root, kitti_raw_root, vkitti_root, data_config)
