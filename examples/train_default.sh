@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # How the shipped default weights (depthcli/checkpoints/depthmt-small-synth.pt) were made:
 # synthetic training data, a held-out test set from other seeds, training with the paper's
-# recipe (+ augmentation and DG on LiDAR input), then the evaluation table of the README.
-# Usage: bash examples/train_default.sh WORK_DIR   (CPU, 2 cores: about 20 min of data, 1 h of training)
+# recipe (SG + DG end to end, D_S and D_R, all four losses) with this project's changes (eq. 1
+# at the scan's returns, discriminators from step 1500 at weight 1, cosine lr, augmentation,
+# DG also on LiDAR input), then the evaluation tables of the README.
+# Usage: bash examples/train_default.sh WORK_DIR   (CPU, 2 cores: about 20 min of data, 1 h of training, 5 min of evaluation)
 set -euo pipefail
 work=${1:?usage: train_default.sh WORK_DIR}
 export OMP_WAIT_POLICY=PASSIVE
@@ -11,10 +13,12 @@ train=$work/synth_train test=$work/synth_test
 depthmt synth "$train" --scenes 24 --frames 25 --seed 1000 --no-preview -q
 depthmt synth "$test" --scenes 4 --frames 22 --seed 90000 --no-preview -q
 
+# L1 + smoothness for steps 0-1499, then the two discriminators join (weight 1); cosine lr decay
 depthmt train --data kitti,vkitti --kitti-root "$train/kitti" --kitti-raw-root "$train/kitti_raw" \
-  --vkitti-root "$train/vkitti" --config-preset small --crop 192x448 -b 4 --steps 1600 --lr 5e-4 \
-  --val-every 350 --ckpt-every 100 --log-every 10 --workers 1 --device cpu \
-  --augment --dg-sparse-weight 100 --seed 0 --out "$work/runs/default"
+  --vkitti-root "$train/vkitti" --config-preset small --crop 256x384 -b 4 --steps 2100 \
+  --lr 5e-4 --lr-schedule cosine --w-adv 1 --adv-start 1500 \
+  --val-every 300 --ckpt-every 100 --log-every 10 --workers 1 --device cpu \
+  --augment --dg-sparse-weight 100 --seed 0 --out "$work/runs/default2"
 
 # Eigen-format list of every held-out KITTI-style frame (velodyne ground truth)
 for drive in "$test"/kitti_raw/2000_01_01/*_sync; do
@@ -22,3 +26,15 @@ for drive in "$test"/kitti_raw/2000_01_01/*_sync; do
     echo "2000_01_01/$(basename "$drive") $(basename "$bin" .bin) l"
   done
 done > "$work/test_split.txt"
+
+# the README's tables: the model and the baselines, same code, same frames
+final=$work/runs/default2/final.pt
+depthmt eval estimate --weights "$final" --kitti-raw-root "$test/kitti_raw" --split-file "$work/test_split.txt" --crop garg --device cpu
+depthmt eval estimate --baseline mean --mean-depth 16.95 --kitti-raw-root "$test/kitti_raw" --split-file "$work/test_split.txt" --crop garg
+depthmt eval estimate --weights "$final" --gt annotated --kitti-root "$test/kitti" --kitti-raw-root "$test/kitti_raw" \
+  --split-file "$work/test_split.txt" --crop garg --device cpu
+depthmt eval estimate --baseline mean --mean-depth 16.95 --gt annotated --kitti-root "$test/kitti" \
+  --kitti-raw-root "$test/kitti_raw" --split-file "$work/test_split.txt" --crop garg
+depthmt eval complete --weights "$final" --kitti-root "$test/kitti" --device cpu
+depthmt eval complete --baseline nearest --kitti-root "$test/kitti"
+depthmt eval complete --baseline linear --kitti-root "$test/kitti"
