@@ -4,7 +4,8 @@ Normalisation (so that the paper's weights 150 / 100 / 10 / 1 keep comparable me
 depth range): depth differences are divided by ``max_depth_m`` (80 m), so an L1 term of 0.01
 means a mean error of 0.8 m. The SG term (eq. 1) is a mean over the scan's returns
 (:func:`l1_masked` with ``y_s > 0``, the default) or over **all** pixels (:func:`l1_all`, eq. 1
-as printed); the DG term is a mean over the valid pixels ``M`` only (eq. 4). The adversarial terms are the usual binary cross-entropy means.
+as printed); the DG term is a mean over the valid pixels ``M`` only (eq. 4). The adversarial
+terms are the usual binary cross-entropy means.
 
 Shapes: depth ``B x 1 x H x W`` metres, RGB ``B x 3 x H x W`` in [0, 1], masks ``B x 1 x H x W``
 bool, per-sample weights ``B`` float.

@@ -119,7 +119,11 @@ class UNet(nn.Module):
 
 
 class SparseGenerator(UNet):
-    """SG: ``B x 3 x H x W`` RGB in [0, 1] -> ``B x 1 x H x W`` sparse depth in metres."""
+    """SG: ``B x 3 x H x W`` RGB in [0, 1] -> ``B x 1 x H x W`` depth in metres, DG's input.
+
+    Trained against the sparse target ``y_s`` (paper eq. 1); with ``--sg-loss returns`` (the
+    default) only where the scan has returns, so it answers a depth at every pixel.
+    """
 
     def __init__(self, config: ModelConfig):
         super().__init__(3, config, residual=False, init_depth_m=SG_INIT_FRACTION * config.max_depth_m)
