@@ -62,8 +62,8 @@ class TrainConfig:
     output with ``y_s``: ``"returns"`` (default) only at pixels where the scan has a return,
     ``"all"`` at every pixel, as eq. 1 is printed. With random real scan masks the target is 0 at
     ~95 % of pixels, so under ``"all"`` the per-pixel L1 optimum is 0 and SG collapses to ~0
-    output, leaving DG nothing to estimate from. ``dg_sparse_weight`` > 0 adds an L1 term
-    ``|DG(y_s) - y_d|`` (masked), training DG on the LiDAR-like input it gets in
+    output, leaving DG nothing to estimate from. ``dg_sparse_weight`` > 0 (default 100) adds an
+    L1 term ``|DG(y_s) - y_d|`` (masked), training DG on the LiDAR-like input it gets in
     ``depthmt complete``; 0 keeps the paper's recipe (DG trained only through SG's output).
     """
 
@@ -80,7 +80,7 @@ class TrainConfig:
     w_adv: float = 10.0
     w_smooth: float = 1.0
     adv_start: int = 0
-    dg_sparse_weight: float = 0.0
+    dg_sparse_weight: float = 100.0
     lr: float = 1e-4
     lr_schedule: str = "constant"
     beta1: float = 0.5

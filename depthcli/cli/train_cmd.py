@@ -66,8 +66,9 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
 @click.option("--adv-start", type=click.IntRange(min=0), default=0, show_default=True, metavar="STEP",
               help="First step with the discriminators and the adversarial term (0 = from the start, the paper).")
 @click.option("--w-smooth", type=float, default=1.0, show_default=True, help="Weight of edge-aware smoothness.")
-@click.option("--dg-sparse-weight", type=float, default=0.0, show_default=True,
-              help="Extra masked L1(DG(y_s), y_d): trains DG on LiDAR-like input directly (0 = paper).")
+@click.option("--dg-sparse-weight", type=float, default=100.0, show_default=True,
+              help="Extra masked L1(DG(y_s), y_d): trains DG on LiDAR-like input directly, for complete "
+                   "(0 = paper).")
 @click.option("--synthetic-ratio", type=click.FloatRange(0, 1), default=0.5, show_default=True,
               help="Probability that a sample is drawn from Virtual KITTI.")
 @click.option("--steps", type=click.IntRange(min=1), default=10000, show_default=True, help="Total optimiser steps.")
