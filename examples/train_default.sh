@@ -4,7 +4,7 @@
 # recipe (SG + DG end to end, D_S and D_R, all four losses) with this project's changes (eq. 1
 # at the scan's returns, discriminators from step 1500 at weight 1, cosine lr, augmentation,
 # DG also on LiDAR input), then the evaluation tables of the README.
-# Usage: bash examples/train_default.sh WORK_DIR   (CPU, 2 cores: about 20 min of data, 1 h of training, 5 min of evaluation)
+# Usage: bash examples/train_default.sh WORK_DIR   (CPU, 2 cores: about 20 min of data, 1.6 h of training, 5 min of evaluation)
 set -euo pipefail
 work=${1:?usage: train_default.sh WORK_DIR}
 export OMP_WAIT_POLICY=PASSIVE
@@ -19,6 +19,13 @@ depthmt train --data kitti,vkitti --kitti-root "$train/kitti" --kitti-raw-root "
   --lr 5e-4 --lr-schedule cosine --w-adv 1 --adv-start 1500 \
   --val-every 300 --ckpt-every 100 --log-every 10 --workers 1 --device cpu \
   --augment --dg-sparse-weight 100 --seed 0 --out "$work/runs/default2"
+# then 1200 more steps: the same command with --steps 3300 --resume auto (exact continuation;
+# the cosine schedule now spans 3300 steps, so the lr restarts at its step-2100 value, 1.5e-4)
+depthmt train --data kitti,vkitti --kitti-root "$train/kitti" --kitti-raw-root "$train/kitti_raw" \
+  --vkitti-root "$train/vkitti" --config-preset small --crop 256x384 -b 4 --steps 3300 \
+  --lr 5e-4 --lr-schedule cosine --w-adv 1 --adv-start 1500 \
+  --val-every 300 --ckpt-every 100 --log-every 10 --workers 1 --device cpu \
+  --augment --dg-sparse-weight 100 --seed 0 --out "$work/runs/default2" --resume auto
 
 # Eigen-format list of every held-out KITTI-style frame (velodyne ground truth)
 for drive in "$test"/kitti_raw/2000_01_01/*_sync; do
