@@ -25,9 +25,8 @@ from torch import nn
 from .config import ModelConfig
 
 LEAKY_SLOPE = 0.2
-#: initial outputs as fractions of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
-SG_INIT_FRACTION = 0.1875
-DG_INIT_FRACTION = 0.1875
+#: initial output of SG and DG as a fraction of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
+INIT_DEPTH_FRACTION = 0.1875
 
 
 class ConvBNAct(nn.Sequential):
@@ -126,7 +125,7 @@ class SparseGenerator(UNet):
     """
 
     def __init__(self, config: ModelConfig):
-        super().__init__(3, config, residual=False, init_depth_m=SG_INIT_FRACTION * config.max_depth_m)
+        super().__init__(3, config, residual=False, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         return super().forward(rgb * 2.0 - 1.0)
@@ -136,7 +135,7 @@ class DenseGenerator(UNet):
     """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres."""
 
     def __init__(self, config: ModelConfig):
-        super().__init__(1, config, residual=True, init_depth_m=DG_INIT_FRACTION * config.max_depth_m)
+        super().__init__(1, config, residual=True, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
         self.max_depth_m = config.max_depth_m
 
     def forward(self, sparse: torch.Tensor) -> torch.Tensor:
