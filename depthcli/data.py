@@ -178,14 +178,24 @@ def index_kitti_completion(kitti_root: Path, raw_root: Path, split: str) -> tupl
     return samples, report
 
 
-def index_val_selection(kitti_root: Path) -> tuple[list[DepthSample], IndexReport]:
+def index_val_selection(kitti_root: Path, layout: str = "kitti_root") -> tuple[list[DepthSample], IndexReport]:
     """Index ``depth_selection/val_selection_cropped`` (image, velodyne_raw, groundtruth_depth).
+
+    Args:
+        kitti_root: the KITTI depth root (``layout="kitti_root"``), or with ``layout="folder"``
+            a folder in the val_selection_cropped layout itself.
 
     Raises:
         DataError: the folder or its ``image`` sub-folder is missing or empty.
     """
-    kitti_root = _require_dir(kitti_root, "KITTI depth completion root", "--kitti-root", ENV_ROOTS["kitti_root"])
-    base = kitti_root / "depth_selection" / "val_selection_cropped"
+    if layout == "folder":
+        base = Path(kitti_root)
+        if not base.is_dir():
+            raise DataError(f"{base}: folder not found; --val-dir takes a folder holding image/, velodyne_raw/ "
+                            "and groundtruth_depth/")
+    else:
+        kitti_root = _require_dir(kitti_root, "KITTI depth completion root", "--kitti-root", ENV_ROOTS["kitti_root"])
+        base = kitti_root / "depth_selection" / "val_selection_cropped"
     images = sorted((base / "image").glob("*_image_*.png"))
     if not images:
         raise DataError(f"{base}/image: no '<drive>_image_<frame>_image_0X.png' files; expected the KITTI "
@@ -555,8 +565,12 @@ def velodyne_to_depth(points: np.ndarray, cam_to_cam: dict[str, np.ndarray], vel
     inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & (u < width) & (v < height)
     u, v, depth = u[inside].astype(int), v[inside].astype(int), depth[inside]
     out = np.zeros((height, width), dtype=np.float32)
-    order = np.argsort(-depth, kind="stable")  # far first, so the nearest point is written last
-    out[v[order], u[order]] = depth[order]
+    # nearest point per pixel, explicitly: sort by (pixel, depth) and keep each pixel's first
+    pixel = v * width + u
+    order = np.lexsort((depth, pixel))
+    first = np.unique(pixel[order], return_index=True)[1]
+    keep = order[first]
+    out[v[keep], u[keep]] = depth[keep]
     return out
 
 

@@ -4,15 +4,9 @@ Each ``evaluate_*`` function takes a prediction function (numpy in, numpy out) s
 scores a trained model, a classical baseline or another tool's saved outputs. Results carry
 the protocol (split, crop, caps, scaling) next to the numbers.
 
-Baselines (classical, no learning; used as reference rows):
-
-* completion ``nearest``: every pixel takes the depth of the nearest LiDAR return (L2 distance,
-  via OpenCV's distance transform).
-* completion ``linear``: separable linear interpolation: along each image row between the
-  returns on that row (Velodyne scan lines are near-horizontal), then along each column between
-  the rows filled so far; what is still empty (above the top scan line, beyond the outermost
-  returns) takes the nearest filled value. No triangulation.
-* estimation ``mean``: a constant depth everywhere (the train-set mean, ``--mean-depth``).
+Baselines (classical, no learning; used as reference rows): the completion fills of
+:mod:`depthcli.baselines` (``nearest``, ``linear``, ``rowcol``, ``ipbasic``) and, for
+estimation, ``mean``: a constant depth everywhere (the train-set mean, ``--mean-depth``).
 """
 
 from __future__ import annotations
@@ -26,8 +20,8 @@ import numpy as np
 from . import data as datasets
 from .errors import DataError, InputError
 from .io import read_kitti_depth, read_rgb
-from .metrics import (COMPLETION_METRICS, ESTIMATION_METRICS, MetricAverager, completion_metrics,
-                      crop_mask, estimation_metrics, fill_zeros_nearest)
+from .metrics import (COMPLETION_METRICS, ESTIMATION_METRICS, ESTIMATION_PROTOCOLS, MetricAverager,
+                      completion_metrics, crop_mask, estimation_metrics)
 
 EstimateFn = Callable[[Sequence[np.ndarray]], list[np.ndarray]]  # H x W x 3 uint8 -> H x W metres
 CompleteFn = Callable[[Sequence[np.ndarray]], list[np.ndarray]]  # H x W metres (0 = none) -> metres
@@ -52,41 +46,6 @@ class EvalResult:
 # ----------------------------------------------------------------------------- baselines
 
 
-def nearest_fill(sparse_m: np.ndarray) -> np.ndarray:
-    """``H x W`` sparse metres (0 = none) -> dense metres by nearest-neighbour fill."""
-    return fill_zeros_nearest(sparse_m).astype(np.float32)
-
-
-def _interp_lines(values: np.ndarray) -> np.ndarray:
-    """Linear interpolation along axis 1 between the non-zero entries of each line (rows of ``values``)."""
-    out = values.copy()
-    positions = np.arange(values.shape[1])
-    for line, row in enumerate(values):
-        known = np.flatnonzero(row > 0)
-        if len(known) >= 2:
-            span = slice(known[0], known[-1] + 1)
-            out[line, span] = np.interp(positions[span], known, row[known])
-    return out
-
-
-def linear_fill(sparse_m: np.ndarray) -> np.ndarray:
-    """Separable linear interpolation of a LiDAR scan: rows, then columns, then nearest for the rest.
-
-    Args:
-        sparse_m: ``H x W`` metres, 0 = no return.
-
-    Returns:
-        ``H x W float32`` metres (all zero only if the input is).
-    """
-    sparse = np.asarray(sparse_m, dtype=np.float64)
-    rows_filled = _interp_lines(sparse)
-    both = _interp_lines(rows_filled.T).T
-    return fill_zeros_nearest(both).astype(np.float32)
-
-
-BASELINES: dict[str, Callable[[np.ndarray], np.ndarray]] = {"nearest": nearest_fill, "linear": linear_fill}
-
-
 def mean_depth_estimator(mean_depth_m: float) -> EstimateFn:
     """The 'train set mean' baseline: every pixel predicts ``mean_depth_m``."""
     return lambda rgbs: [np.full(rgb.shape[:2], mean_depth_m, dtype=np.float32) for rgb in rgbs]
@@ -96,42 +55,80 @@ def mean_depth_estimator(mean_depth_m: float) -> EstimateFn:
 
 
 def evaluate_estimation(estimate: EstimateFn, items: list[datasets.EigenItem], raw_root: Path,
-                        crop: str = "garg", median_scaling: bool = False, gt_kind: str = "velodyne",
+                        crop: str | None = None, median_scaling: bool = False, protocol: str = "eigen",
                         progress: ProgressFn | None = None) -> EvalResult:
-    """Eigen-protocol metrics (SPEC section 6) over ``items``.
+    """Eigen-split metrics over ``items``, under ``protocol`` (``eigen`` or ``eigen_benchmark``).
 
-    Ground truth is the projected velodyne scan (``velodyne``) or the annotated PNG
-    (``annotated``); valid pixels ``1e-3 < gt < 80`` m inside ``crop``; the prediction is
-    clamped to ``[1e-3, 80]`` m; per-image metrics averaged over images.
+    Ground truth is each item's projected velodyne scan or annotated PNG (whichever the index
+    found); valid pixels and the default crop come from the protocol
+    (:data:`depthcli.metrics.ESTIMATION_PROTOCOLS`); the prediction is clamped to
+    ``[1e-3, 80]`` m; per-image metrics averaged over images.
 
     Raises:
         DataError: unreadable files, or a prediction whose size differs from the ground truth.
     """
+    rules = ESTIMATION_PROTOCOLS[protocol]
+    crop = rules.crop if crop is None else crop
     average = MetricAverager(ESTIMATION_METRICS)
+    gt_kinds = set()
     for number, item in enumerate(items):
         try:
             rgb = read_rgb(item.rgb)
         except InputError as exc:
             raise DataError(str(exc)) from None
         gt = datasets.read_eigen_gt(item, raw_root)
+        gt_kinds.add("annotated" if item.annotated is not None else "velodyne")
         pred = estimate([rgb])[0]
         if pred.shape != gt.shape:
             raise DataError(f"{item.rgb}: prediction is {pred.shape[1]}x{pred.shape[0]} but ground truth is "
                             f"{gt.shape[1]}x{gt.shape[0]}")
-        average.add(estimation_metrics(gt, pred, crop_mask(gt.shape, crop), median_scaling))
+        average.add(estimation_metrics(gt, pred, crop_mask(gt.shape, crop), median_scaling, rules.gt_range_m))
         if progress:
             progress(number + 1, len(items))
-    protocol = {
+    gt_kind = "/".join(sorted(gt_kinds)) or rules.gt_source
+    ground_truth = {"velodyne": "raw velodyne projected with KITTI calibration, depth = velodyne x, nearest point "
+                                "per pixel", "annotated": "KITTI annotated depth (data_depth_annotated)"}
+    return EvalResult(average.result(), average.count, average.skipped, _estimation_protocol(
+        rules, f"eigen test list ({len(items)} frames, {gt_kind} ground truth)",
+        ground_truth.get(gt_kind, gt_kind), crop, median_scaling))
+
+
+def _estimation_protocol(rules, split: str, ground_truth: str, crop: str, median_scaling: bool) -> dict[str, object]:
+    low, high = rules.gt_range_m
+    return {
         "task": "monocular depth estimation",
-        "split": f"eigen test ({len(items)} frames, {gt_kind} ground truth)",
-        "ground_truth": ("raw velodyne projected with KITTI calibration, depth = velodyne x, nearest point per pixel"
-                         if gt_kind == "velodyne" else "KITTI annotated depth (data_depth_annotated)"),
+        "protocol": f"{rules.name}: {rules.description}",
+        "split": split,
+        "ground_truth": ground_truth,
         "crop": crop,
-        "valid_gt_m": [1e-3, 80.0],
+        "valid_gt_m": f"{low:g} < gt < {high:g}",
         "pred_clamp_m": [1e-3, 80.0],
         "median_scaling": median_scaling,
+        "units": "Abs Rel, Sq Rel, RMSE log as fractions; RMSE in m; delta as fractions of pixels",
     }
-    return EvalResult(average.result(), average.count, average.skipped, protocol)
+
+
+def score_estimation_folders(pred_dir: Path, gt_dir: Path, crop: str | None = None, median_scaling: bool = False,
+                             protocol: str = "eigen", progress: ProgressFn | None = None) -> EvalResult:
+    """Eigen metrics of a folder of KITTI 16-bit PNG predictions against ground-truth PNGs.
+
+    Pairs by sorted file name (as the devkit does); metrics per image, then averaged.
+
+    Raises:
+        DataError: missing folders, a count mismatch, unreadable files, or a size mismatch.
+    """
+    rules = ESTIMATION_PROTOCOLS[protocol]
+    crop = rules.crop if crop is None else crop
+    pairs = pair_folders(pred_dir, gt_dir)
+    average = MetricAverager(ESTIMATION_METRICS)
+    for number, (pred_path, gt_path) in enumerate(pairs):
+        pred, gt = _read_pair(pred_path, gt_path)
+        average.add(estimation_metrics(gt, pred, crop_mask(gt.shape, crop), median_scaling, rules.gt_range_m))
+        if progress:
+            progress(number + 1, len(pairs))
+    return EvalResult(average.result(), average.count, average.skipped, _estimation_protocol(
+        rules, f"folders {pred_dir} vs {gt_dir} ({len(pairs)} frames)", f"KITTI 16-bit PNGs in {gt_dir}", crop,
+        median_scaling))
 
 
 # ----------------------------------------------------------------------------- completion
@@ -161,9 +158,10 @@ def _completion_protocol(split: str, frames: int) -> dict[str, object]:
         "task": "depth completion",
         "split": f"{split} ({frames} frames)",
         "protocol": "KITTI depth devkit: pixels with gt > 0, per-image metrics averaged over images",
-        "units": "RMSE/MAE mm, iRMSE/iMAE 1/km, log metrics on metres",
+        "units": "leaderboard units: RMSE/MAE mm, iRMSE/iMAE 1/km, SILog x 100, abs rel and sq rel in %; "
+                 "log MAE/RMSE on metres",
         "crop": "none",
-        "zero_predictions": "filled from the nearest non-zero prediction pixel",
+        "zero_predictions": "filled as the devkit's interpolateBackground does",
         "median_scaling": False,
     }
 
@@ -189,14 +187,21 @@ def score_folders(pred_dir: Path, gt_dir: Path, progress: ProgressFn | None = No
     pairs = pair_folders(pred_dir, gt_dir)
     average = MetricAverager(COMPLETION_METRICS)
     for number, (pred_path, gt_path) in enumerate(pairs):
-        try:
-            pred, gt = read_kitti_depth(pred_path), read_kitti_depth(gt_path)
-        except InputError as exc:
-            raise DataError(str(exc)) from None
-        if pred.shape != gt.shape:
-            raise DataError(f"{pred_path}: {pred.shape[1]}x{pred.shape[0]} but {gt_path} is {gt.shape[1]}x{gt.shape[0]}")
+        pred, gt = _read_pair(pred_path, gt_path)
         average.add(completion_metrics(gt, pred))
         if progress:
             progress(number + 1, len(pairs))
     return EvalResult(average.result(), average.count, average.skipped,
                       _completion_protocol(f"folders {pred_dir} vs {gt_dir}", len(pairs)))
+
+
+def _read_pair(pred_path: Path, gt_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a KITTI-encoded prediction and its ground truth, refusing a size mismatch."""
+    try:
+        pred, gt = read_kitti_depth(pred_path), read_kitti_depth(gt_path)
+    except InputError as exc:
+        raise DataError(str(exc)) from None
+    if pred.shape != gt.shape:
+        raise DataError(f"{pred_path}: {pred.shape[1]}x{pred.shape[0]} but {gt_path} is {gt.shape[1]}x{gt.shape[0]}; "
+                        "predictions must have the ground truth's size")
+    return pred, gt

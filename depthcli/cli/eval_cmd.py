@@ -26,7 +26,9 @@ ESTIMATION_COLUMNS = (("abs_rel", "Abs Rel"), ("sq_rel", "Sq Rel"), ("rmse", "RM
                       ("delta1", "δ < 1.25"), ("delta2", "δ < 1.25²"), ("delta3", "δ < 1.25³"))
 COMPLETION_COLUMNS = (("rmse_mm", "RMSE [mm]"), ("mae_mm", "MAE [mm]"), ("irmse_per_km", "iRMSE [1/km]"),
                       ("imae_per_km", "iMAE [1/km]"), ("log_mae", "log MAE"), ("log_rmse", "log RMSE"),
-                      ("silog", "SILog"), ("abs_rel", "abs rel"), ("sq_rel", "sq rel"))
+                      ("silog_x100", "SILog [x100]"), ("abs_rel_pct", "abs rel [%]"), ("sq_rel_pct", "sq rel [%]"))
+#: ``depthmt eval complete --baseline``; the fills live in depthcli.baselines (imported lazily: numpy/scipy)
+BASELINE_NAMES = ("nearest", "linear", "rowcol", "ipbasic")
 
 
 def _fmt(value: float, digits: int) -> str:
@@ -71,14 +73,22 @@ def eval_group() -> None:
 @click.option("--weights", default=None, metavar="NAME|PATH", help="Model to score [default: the manifest's default].")
 @click.option("--baseline", type=click.Choice(["mean"]), default=None, help="Score a constant-depth baseline instead.")
 @click.option("--mean-depth", type=float, default=None, metavar="M", help="Depth in metres for --baseline mean.")
-@click.option("--split-file", type=click.Path(path_type=Path), required=True,
+@click.option("--protocol", type=click.Choice(["eigen", "eigen_benchmark"]), default="eigen", show_default=True,
+              help="eigen: velodyne ground truth, 1e-3 < gt < 80 m, Garg crop; eigen_benchmark (monodepth2): annotated "
+                   "ground truth, gt > 0, no crop, no gt cap. Predictions are clamped to [1e-3, 80] m in both.")
+@click.option("--split-file", type=click.Path(path_type=Path),
               help="Eigen test list (697 lines like '2011_09_26/2011_09_26_drive_0002_sync 0000000069 l').")
-@click.option("--gt", "gt_kind", type=click.Choice(["velodyne", "annotated"]), default="velodyne", show_default=True,
-              help="velodyne: project raw scans (697 frames); annotated: KITTI annotated depth (652 frames).")
+@click.option("--gt-source", type=click.Choice(["velodyne", "annotated"]), default=None,
+              help="Ground truth: project raw scans (697 frames) or KITTI annotated depth (652) [default: the protocol's].")
 @click.option("--kitti-raw-root", type=click.Path(path_type=Path), help="KITTI raw root [$DEPTHMT_KITTI_RAW_ROOT].")
-@click.option("--kitti-root", type=click.Path(path_type=Path), help="KITTI depth root, for --gt annotated [$DEPTHMT_KITTI_ROOT].")
+@click.option("--kitti-root", type=click.Path(path_type=Path), help="KITTI depth root, for annotated ground truth [$DEPTHMT_KITTI_ROOT].")
 @click.option("--config", "data_config", type=click.Path(path_type=Path), help="JSON with the dataset roots.")
-@click.option("--crop", type=click.Choice(["garg", "eigen", "none"]), default="garg", show_default=True)
+@click.option("--pred", "pred_dir", type=click.Path(path_type=Path), default=None,
+              help="Score a folder of KITTI 16-bit PNG depth predictions (any tool's) instead, with --gt.")
+@click.option("--gt", "gt_dir", type=click.Path(path_type=Path), default=None,
+              help="Folder of ground-truth KITTI 16-bit PNGs for --pred, paired by sorted file name.")
+@click.option("--crop", type=click.Choice(["garg", "eigen", "none"]), default=None,
+              help="Evaluation crop [default: the protocol's: garg for eigen, none for eigen_benchmark].")
 @click.option("--median-scaling", is_flag=True, help="Per-image median scaling (for relative-depth models; off for metric ones).")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Score only the first N frames (quick checks).")
 @click.option("--device", default="auto", show_default=True)
@@ -86,15 +96,33 @@ def eval_group() -> None:
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the result as JSON.")
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
-def estimate_cmd(weights, baseline, mean_depth, split_file, gt_kind, kitti_raw_root, kitti_root, data_config, crop,
-                 median_scaling, limit, device, precision, json_path, quiet) -> None:
-    """Monocular depth on the Eigen split: the 7 metrics of the paper's Table 1."""
-    from ..data import index_eigen, read_eigen_list, resolve_roots
-    from ..evaluate import evaluate_estimation, mean_depth_estimator
+def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source, kitti_raw_root, kitti_root,
+                 data_config, pred_dir, gt_dir, crop, median_scaling, limit, device, precision, json_path, quiet) -> None:
+    """Monocular depth: the 7 metrics of the paper's Table 1, on the Eigen split or on folders of PNGs."""
+    from ..evaluate import evaluate_estimation, mean_depth_estimator, score_estimation_folders
+    from ..metrics import ESTIMATION_PROTOCOLS
 
+    title = "Monocular depth estimation"
+    if gt_dir is not None and str(gt_dir) in ("velodyne", "annotated") and not gt_dir.exists():
+        fail(f"--gt takes a ground-truth folder now; for the ground-truth source use --gt-source {gt_dir}", EXIT_USAGE)
+    if pred_dir is not None or gt_dir is not None:
+        if pred_dir is None or gt_dir is None:
+            fail("--pred and --gt go together: a folder of predictions and one of ground truth", EXIT_USAGE)
+        with _progress(quiet) as progress:
+            task = progress.add_task("eval", total=None)
+            result = score_estimation_folders(pred_dir, gt_dir, crop, median_scaling, protocol,
+                                              lambda done, total: progress.update(task, completed=done, total=total))
+        result.metrics = _clean(result.metrics)
+        _print_result(title, str(pred_dir), result, ESTIMATION_COLUMNS, 3, json_path)
+        return
+    if split_file is None:
+        fail("give --split-file (an Eigen-style list, with --kitti-raw-root) or --pred DIR --gt DIR", EXIT_USAGE)
+    from ..data import index_eigen, read_eigen_list, resolve_roots
+
+    gt_source = gt_source or ESTIMATION_PROTOCOLS[protocol].gt_source
     roots = resolve_roots(kitti_root, kitti_raw_root, None, data_config)
     frames = read_eigen_list(split_file)
-    items, report = index_eigen(frames, roots.kitti_raw_root, gt_kind, roots.kitti_root)
+    items, report = index_eigen(frames, roots.kitti_raw_root, gt_source, roots.kitti_root)
     console.print(f"data: {report.summary()}")
     items = items[:limit] if limit else items
     if baseline == "mean":
@@ -109,18 +137,22 @@ def estimate_cmd(weights, baseline, mean_depth, split_file, gt_kind, kitti_raw_r
         estimate = predictor.estimate
     with _progress(quiet) as progress:
         task = progress.add_task("eval", total=len(items))
-        result = evaluate_estimation(estimate, items, roots.kitti_raw_root, crop, median_scaling, gt_kind,
+        result = evaluate_estimation(estimate, items, roots.kitti_raw_root, crop, median_scaling, protocol,
                                      lambda done, total: progress.update(task, completed=done))
     result.metrics = _clean(result.metrics)
-    _print_result("Monocular depth estimation (Eigen split)", method, result, ESTIMATION_COLUMNS, 3, json_path)
+    _print_result(title, method, result, ESTIMATION_COLUMNS, 3, json_path)
 
 
 @eval_group.command("complete")
 @click.option("--weights", default=None, metavar="NAME|PATH", help="Model to score [default: the manifest's default].")
-@click.option("--baseline", type=click.Choice(["nearest", "linear"]), default=None,
-              help="Score a classical completion of the LiDAR input instead of a model.")
+@click.option("--baseline", type=click.Choice(BASELINE_NAMES), default=None,
+              help="Score a classical completion of the LiDAR input instead of a model: nearest return, linear "
+                   "(Delaunay; needs scipy), rowcol (separable row/column interpolation) or ipbasic (Ku et al. 2018).")
 @click.option("--kitti-root", type=click.Path(path_type=Path),
               help="KITTI depth root holding depth_selection/val_selection_cropped [$DEPTHMT_KITTI_ROOT].")
+@click.option("--val-dir", type=click.Path(path_type=Path), default=None,
+              help="A folder in the val_selection_cropped layout itself (image/, velodyne_raw/, groundtruth_depth/), "
+                   "e.g. a realval completion set; instead of --kitti-root.")
 @click.option("--config", "data_config", type=click.Path(path_type=Path), help="JSON with the dataset roots.")
 @click.option("--pred", "pred_dir", type=click.Path(path_type=Path), default=None,
               help="Score a folder of KITTI 16-bit PNG predictions instead (with --gt).")
@@ -131,11 +163,12 @@ def estimate_cmd(weights, baseline, mean_depth, split_file, gt_kind, kitti_raw_r
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the result as JSON.")
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
-def complete_cmd(weights, baseline, kitti_root, data_config, pred_dir, gt_dir, limit, device, precision,
+def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, gt_dir, limit, device, precision,
                  json_path, quiet) -> None:
     """Depth completion with the KITTI devkit protocol (the paper's Table 2, plus the devkit's other metrics)."""
+    from ..baselines import BASELINES
     from ..data import index_val_selection, resolve_roots
-    from ..evaluate import BASELINES, evaluate_completion, score_folders
+    from ..evaluate import evaluate_completion, score_folders
 
     with _progress(quiet) as progress:
         task = progress.add_task("eval", total=None)
@@ -148,8 +181,10 @@ def complete_cmd(weights, baseline, kitti_root, data_config, pred_dir, gt_dir, l
                 fail("--pred and --gt go together: a folder of predictions and one of ground truth", EXIT_USAGE)
             method, result = str(pred_dir), score_folders(pred_dir, gt_dir, step)
         else:
-            roots = resolve_roots(kitti_root, None, None, data_config)
-            samples, report = index_val_selection(roots.kitti_root)
+            if val_dir is not None:
+                samples, report = index_val_selection(val_dir, layout="folder")
+            else:
+                samples, report = index_val_selection(resolve_roots(kitti_root, None, None, data_config).kitti_root)
             console.print(f"data: {report.summary()}")
             samples = samples[:limit] if limit else samples
             if baseline is not None:

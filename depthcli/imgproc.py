@@ -1,0 +1,43 @@
+"""Image filters on numpy depth maps (OpenCV), for the classical completion baselines.
+
+Besides ``io`` (files), this is the one module that calls OpenCV: the rest of the package sees
+plain ``H x W float32`` arrays in metres.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import cv2
+import numpy as np
+
+
+@functools.lru_cache(maxsize=None)
+def kernel(shape: str, size: int) -> np.ndarray:
+    """``size x size uint8`` structuring element: ``full`` (all ones) or ``diamond`` (L1 ball)."""
+    if shape == "full":
+        return np.ones((size, size), np.uint8)
+    if shape == "diamond":
+        offsets = np.abs(np.arange(size) - size // 2)
+        return (offsets[:, None] + offsets[None, :] <= size // 2).astype(np.uint8)
+    raise ValueError(f"unknown kernel shape {shape!r}; use 'full' or 'diamond'")
+
+
+def dilate(image: np.ndarray, shape: str, size: int) -> np.ndarray:
+    """Grey-value dilation (a max filter over the kernel) of a ``float32`` image."""
+    return cv2.dilate(np.ascontiguousarray(image, np.float32), kernel(shape, size))
+
+
+def morph_close(image: np.ndarray, size: int) -> np.ndarray:
+    """Morphological closing (dilation, then erosion) with a full ``size x size`` kernel."""
+    return cv2.morphologyEx(np.ascontiguousarray(image, np.float32), cv2.MORPH_CLOSE, kernel("full", size))
+
+
+def median_blur_5(image: np.ndarray) -> np.ndarray:
+    """5x5 median filter of a ``float32`` image (OpenCV supports float only up to 5x5)."""
+    return cv2.medianBlur(np.ascontiguousarray(image, np.float32), 5)
+
+
+def gaussian_blur_5(image: np.ndarray) -> np.ndarray:
+    """5x5 Gaussian blur, sigma derived from the size as OpenCV does (sigma 1.1)."""
+    return cv2.GaussianBlur(np.ascontiguousarray(image, np.float32), (5, 5), 0)
