@@ -9,7 +9,8 @@ folder (or uses ``--sets DIR`` built before), then scores with the same code as
 ``depthmt eval complete --val-dir`` (devkit protocol: RMSE / MAE in mm on the held-out returns)
 and ``depthmt eval estimate`` (Eigen protocol, velodyne ground truth, Garg crop, no median
 scaling). Also prints, per model, the median |output - input| at the input returns of the
-completion sets ("kept", mm): how well the model respects the measurements it was given.
+completion sets ("kept", mm) with ``keep_input=False``: how well DG itself respects the
+measurements it was given (``depthmt complete`` keeps them in its output by default).
 """
 
 from __future__ import annotations
@@ -65,12 +66,14 @@ def main() -> None:
         sets = args.sets or build_sets(args.realval, Path(tmp) / "sets")
         weights = args.weights or ([] if args.no_default else [None])
         methods: dict[str, tuple] = {}
+        raw_dg: dict[str, object] = {}  # DG's own output at the returns, for the "kept" figure
         if not args.no_baselines:
             for name, fill in BASELINES.items():
                 methods[name] = (lambda sparses, fill=fill: [fill(s) for s in sparses], None)
         for name in weights:
             predictor = load_model(name, "cpu", "fp32")
             methods[str(name or "default")] = (predictor.complete, predictor.estimate)
+            raw_dg[str(name or "default")] = lambda xs, p=predictor: p.complete(xs, keep_input=False)
         results: dict[str, dict] = {}
         for method, (complete, estimate) in methods.items():
             row = results.setdefault(method, {})
@@ -79,7 +82,7 @@ def main() -> None:
                 metrics = evaluate_completion(complete, samples, split=protocol).metrics
                 row[protocol] = {"rmse_mm": metrics["rmse_mm"], "mae_mm": metrics["mae_mm"]}
                 if estimate is not None:
-                    row[protocol]["kept_mm"] = kept_error_mm(complete, samples)
+                    row[protocol]["kept_mm"] = kept_error_mm(raw_dg[method], samples)
             if estimate is not None:
                 items, _ = index_eigen(read_eigen_list(sets / "estimation" / "split.txt"),
                                        sets / "estimation" / "kitti_raw")
@@ -97,7 +100,7 @@ def main() -> None:
             print(f"| {method} | " + " | ".join(cells) + " |")
     kept = {m: r for m, r in results.items() if "kept_mm" in r.get(PROTOCOLS[0], {})}
     if kept:
-        print("\nMedian |output - input| at the input returns, mm\n")
+        print("\nMedian |DG output - input| at the input returns (keep_input=False), mm\n")
         print("| method | " + " | ".join(PROTOCOLS) + " |")
         print("|---|" + "---|" * len(PROTOCOLS))
         for method, row in kept.items():

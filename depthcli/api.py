@@ -93,13 +93,16 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
     return out[0] if single else out
 
 
-def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto"):
+def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto",
+             keep_input: bool = True):
     """Dense depth from sparse LiDAR depth: DG alone (no RGB needed).
 
     Args:
         inputs: ``H x W float32`` metres with 0 = no measurement, a 16-bit PIL image or a
             KITTI depth PNG / ``.npy`` path (value / 256 = metres), or a list of these.
         weights, device, batch_size, precision: as for :func:`estimate`.
+        keep_input: keep the measured depth at the input's returns (default); False gives
+            DG's own output there too.
 
     Returns:
         ``H x W float32`` metres in (0, max_depth_m] (a list for a list input).
@@ -111,5 +114,5 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
     single = not isinstance(inputs, (list, tuple))
     items = [inputs] if single else list(inputs)
     arrays = [as_sparse(item, f"input {i}") for i, item in enumerate(items)]
-    out = _predictor(weights, device, precision).complete(arrays, batch_size)
+    out = _predictor(weights, device, precision).complete(arrays, batch_size, keep_input)
     return out[0] if single else out

@@ -31,6 +31,9 @@ class ModelConfig:
         min_depth_m: lower bound of the dense outputs, in metres (outputs are > 0).
         arch: ``"full"`` (SG -> DG, the paper's model) or ``"single"`` (the paper's SN
             ablation: one SG-shaped network that regresses dense depth from RGB).
+        dg_input: ``"sparse"`` (the paper's DG: one sparse-depth channel in, depth out) or
+            ``"fill"`` (DG sees a pyramid fill of its input, the validity mask and the fill
+            level, and predicts a residual on the fill; see ``models.pyramid_fill``).
     """
 
     base_width: int = 16
@@ -41,6 +44,7 @@ class ModelConfig:
     max_depth_m: float = DEFAULT_MAX_DEPTH_M
     min_depth_m: float = DEFAULT_MIN_DEPTH_M
     arch: str = "full"
+    dg_input: str = "sparse"
 
     def __post_init__(self) -> None:
         if self.base_width < 1 or self.max_width < self.base_width:
@@ -51,6 +55,8 @@ class ModelConfig:
             raise ValueError("need 0 < min_depth_m < max_depth_m")
         if self.arch not in ("full", "single"):
             raise ValueError(f"arch must be 'full' or 'single', got {self.arch!r}")
+        if self.dg_input not in ("sparse", "fill"):
+            raise ValueError(f"dg_input must be 'sparse' or 'fill', got {self.dg_input!r}")
 
     @property
     def stride(self) -> int:

@@ -147,11 +147,20 @@ class DepthPredictor:
         """
         return self._batched(rgbs, batch_size, rgb_to_tensor, self._estimate, "replicate")
 
-    def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4) -> list[np.ndarray]:
-        """Depth completion. ``sparses``: validated ``H x W float32`` metres, 0 = no measurement."""
+    def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4, keep_input: bool = True) -> list[np.ndarray]:
+        """Depth completion. ``sparses``: validated ``H x W float32`` metres, 0 = no measurement.
+
+        Args:
+            keep_input: the output holds the measured depth wherever the input has a return
+                (a return is a measurement; DG's answer there is an estimate of it). False
+                returns DG's own output everywhere.
+        """
         if not self.can_complete:
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
-        return self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
+        outs = self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
+        if keep_input:
+            outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
+        return outs
 
 
 def use_all_cores() -> int:

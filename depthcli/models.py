@@ -6,8 +6,10 @@ Names follow the paper (Atapour-Abarghouei & Breckon, 3DV 2019, section 3):
   measure are pushed towards 0). Encoder/decoder; every layer is conv + BatchNorm +
   LeakyReLU(0.2); a skip connection joins every pair of corresponding encoder/decoder layers.
 * **DG**, the *dense generator*: sparse depth -> dense depth ``y_d``. Same shape as SG, but each
-  encoder layer is a residual block. Its only input is one sparse-depth channel (0 = no
-  measurement), so it completes LiDAR scans on its own, with no RGB.
+  encoder layer is a residual block. Its only input is depth (0 = no measurement), so it
+  completes LiDAR scans on its own, with no RGB. The paper's DG reads the sparse channel as it
+  is (``dg_input="sparse"``); ``dg_input="fill"`` first fills it with :func:`pyramid_fill` and
+  predicts a residual on that fill, which makes it indifferent to the input's density.
 * **D_S / D_R**, conditional DCGAN-style discriminators that see (RGB, depth) pairs; used only
   by training.
 
@@ -27,6 +29,8 @@ from .config import ModelConfig
 LEAKY_SLOPE = 0.2
 #: initial output of SG and DG as a fraction of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
 INIT_DEPTH_FRACTION = 0.1875
+#: a fill-input DG's residual is ``conv * max_depth_m * RESIDUAL_SCALE`` (a unit conv output = 8 m at 80 m)
+RESIDUAL_SCALE = 0.1
 
 
 class ConvBNAct(nn.Sequential):
@@ -105,7 +109,8 @@ class UNet(nn.Module):
         self.upsample = nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False)
         self.head = DepthHead(widths[0] + in_ch, config.min_depth_m, config.max_depth_m, init_depth_m)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def _features(self, x: torch.Tensor) -> torch.Tensor:
+        """The head's input: decoder features at full resolution, concatenated with ``x``."""
         skips = []
         y = x
         for layer in self.down:
@@ -114,7 +119,10 @@ class UNet(nn.Module):
         y = skips.pop()
         for layer in self.up:
             y = layer(torch.cat([self.upsample(y), skips.pop()], dim=1))
-        return self.head(torch.cat([self.upsample(y), x], dim=1))
+        return torch.cat([self.upsample(y), x], dim=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self._features(x))
 
 
 class SparseGenerator(UNet):
@@ -131,17 +139,75 @@ class SparseGenerator(UNet):
         return super().forward(rgb * 2.0 - 1.0)
 
 
+def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Fill every pixel from the measurements nearby: the coarse-to-fine push-pull of a depth map.
+
+    Level ``l`` averages the valid pixels of each ``2**l x 2**l`` block; a pixel takes the
+    finest level at which its block holds a measurement (measured pixels keep their value),
+    coarse levels being upsampled bilinearly so the fill is smooth where it is far from any
+    return. The result depends on where the returns are, not on how many there are.
+
+    Args:
+        sparse: ``B x 1 x H x W`` metres, 0 = none; H and W multiples of ``2**levels``.
+        levels: coarsest level.
+
+    Returns:
+        ``(fill B x 1 x H x W metres, level B x 1 x H x W in [0, 1])``: the fill, and the level
+        it came from divided by ``levels`` (0 at a measurement; a proxy of the distance to the
+        nearest return). Pixels of an image with no measurement at all get 0 and level 1.
+    """
+    valid = (sparse > 0).to(sparse.dtype)
+    sums, weights = [sparse * valid], [valid]
+    for _ in range(levels):
+        sums.append(nn.functional.avg_pool2d(sums[-1], 2) * 4)
+        weights.append(nn.functional.avg_pool2d(weights[-1], 2) * 4)
+    fill = sums[-1] / weights[-1].clamp(min=1e-6)
+    found = (weights[-1] > 0).to(sparse.dtype)
+    level = torch.full_like(fill, float(levels))
+    for index in range(levels - 1, -1, -1):
+        here = (weights[index] > 0).to(sparse.dtype)
+        up_fill = nn.functional.interpolate(fill, scale_factor=2, mode="bilinear", align_corners=False)
+        up_found = nn.functional.interpolate(found, scale_factor=2, mode="nearest")
+        up_level = nn.functional.interpolate(level, scale_factor=2, mode="nearest")
+        # bilinear upsampling mixes in empty coarse blocks (value 0): renormalise by the found mask
+        up_norm = nn.functional.interpolate(found, scale_factor=2, mode="bilinear", align_corners=False)
+        up_fill = up_fill / up_norm.clamp(min=1e-6) * up_found
+        value = sums[index] / weights[index].clamp(min=1e-6)
+        fill = here * value + (1 - here) * up_fill
+        level = here * index + (1 - here) * up_level
+        found = torch.maximum(here, up_found)
+    return fill, level / levels
+
+
 class DenseGenerator(UNet):
-    """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres."""
+    """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres.
+
+    ``config.dg_input == "sparse"``: the paper's DG, the sparse channel in, depth out.
+    ``"fill"``: the input is ``[pyramid fill, validity mask, fill level]`` and the output is the
+    fill plus a learned residual (zero at initialisation, so a new DG already answers the fill).
+    """
 
     def __init__(self, config: ModelConfig):
-        super().__init__(1, config, residual=True, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
+        self.fill_input = config.dg_input == "fill"
+        super().__init__(3 if self.fill_input else 1, config, residual=True,
+                         init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
         self.max_depth_m = config.max_depth_m
+        self.min_depth_m = config.min_depth_m
+        self.levels = config.num_levels
+        if self.fill_input:
+            nn.init.zeros_(self.head.conv.weight)
+            nn.init.zeros_(self.head.conv.bias)
 
     def forward(self, sparse: torch.Tensor) -> torch.Tensor:
         # the depth heads answer in fp32; under reduced precision DG computes in its own dtype
         sparse = sparse.to(self.head.conv.weight.dtype)
-        return super().forward(sparse / self.max_depth_m)
+        if not self.fill_input:
+            return super().forward(sparse / self.max_depth_m)
+        fill, level = pyramid_fill(sparse.float(), self.levels)
+        x = torch.cat([fill / self.max_depth_m, (sparse > 0).float(), level], dim=1).to(sparse.dtype)
+        features = self._features(x)
+        residual = self.head.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
+        return (fill + residual).clamp(self.min_depth_m, self.max_depth_m)
 
 
 class DepthModel(nn.Module):

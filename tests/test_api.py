@@ -58,3 +58,13 @@ def test_model_object_and_missing_default(tiny_weights, no_default_manifest):
     np.testing.assert_allclose(model.estimate([rgb])[0], estimate(rgb, weights=str(tiny_weights), device="cpu"))
     with pytest.raises(WeightsError, match="no default weights"):
         estimate(rgb)
+
+
+def test_complete_keeps_the_measured_returns_unless_asked_not_to(tiny_weights, tmp_path):
+    sparse_m = write_sparse_png(tmp_path / "s.png", 24, 40)
+    returns = sparse_m > 0
+    kept = complete(sparse_m, weights=str(tiny_weights), device="cpu")
+    np.testing.assert_array_equal(kept[returns], sparse_m[returns])
+    raw = complete(sparse_m, weights=str(tiny_weights), device="cpu", keep_input=False)
+    assert not np.allclose(raw[returns], sparse_m[returns])  # an untrained DG does not reproduce its input
+    np.testing.assert_array_equal(raw[~returns], kept[~returns])

@@ -44,7 +44,8 @@ def test_estimate_is_dg_of_sg_and_folding_keeps_outputs(predictor, tiny_model):
         sparse = tiny_model.sg(x)
         completed = tiny_model.dg(sparse)[0, 0].numpy()
     np.testing.assert_allclose(predictor.estimate([rgb])[0], expected, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(predictor.complete([sparse[0, 0].numpy()])[0], completed, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(predictor.complete([sparse[0, 0].numpy()], keep_input=False)[0], completed,
+                               rtol=1e-4, atol=1e-4)
     folded = fold_batchnorm(DepthPredictor(tiny_model, "cpu").model)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
 
@@ -97,3 +98,44 @@ def test_fp16_is_refused_on_cpu(tiny_model):
 
     with pytest.raises(DepthmtError, match="fp16"):
         DepthPredictor(tiny_model, "cpu", "fp16")
+
+
+def test_pyramid_fill_keeps_measurements_fills_everything_and_ignores_density():
+    from depthcli.models import pyramid_fill
+
+    sparse = torch.zeros(1, 1, 16, 16)
+    sparse[0, 0, 2, 3], sparse[0, 0, 12, 10] = 10.0, 30.0
+    fill, level = pyramid_fill(sparse, 4)
+    assert fill[0, 0, 2, 3] == 10.0 and fill[0, 0, 12, 10] == 30.0 and level[0, 0, 2, 3] == 0
+    assert (fill > 0).all() and ((fill >= 10.0 - 1e-5) & (fill <= 30.0 + 1e-5)).all()  # an average of the returns
+    assert level[0, 0, 7, 7] > level[0, 0, 2, 2] > 0  # farther from a return -> coarser level
+    # a constant scene gives the same fill at any density
+    for density in (0.02, 0.3, 1.0):
+        mask = torch.rand(1, 1, 32, 32, generator=torch.Generator().manual_seed(1)) < density
+        mask[0, 0, 0, 0] = True
+        const = torch.where(mask, torch.tensor(7.0), torch.tensor(0.0))
+        torch.testing.assert_close(pyramid_fill(const, 5)[0], torch.full((1, 1, 32, 32), 7.0))
+    empty_fill, empty_level = pyramid_fill(torch.zeros(1, 1, 8, 8), 3)
+    assert (empty_fill == 0).all() and (empty_level == 1).all()
+
+
+def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual():
+    import dataclasses
+
+    from depthcli.models import DenseGenerator, pyramid_fill
+
+    config = dataclasses.replace(PRESETS["tiny"], dg_input="fill")
+    dg = DenseGenerator(config)
+    sparse = torch.zeros(2, 1, 16, 24)
+    sparse[:, :, ::4, ::3] = torch.rand(2, 1, 4, 8) * 20 + 5
+    torch.testing.assert_close(dg(sparse), pyramid_fill(sparse, config.num_levels)[0])
+    target = torch.full_like(sparse, 12.0)
+    optimiser = torch.optim.Adam(dg.parameters(), lr=1e-2)
+    first = None
+    for _ in range(30):
+        loss = (dg(sparse) - target).abs().mean()
+        first = first if first is not None else loss.item()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    assert loss.item() < 0.5 * first

@@ -50,7 +50,7 @@ def _options(fn):
 
 
 def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
-         overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None) -> int:
+         overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None, keep_input=True) -> int:
     # Decode / encode threads share the cores with torch's OpenMP threads; spinning OpenMP
     # workers would starve them (measured: small bf16 end to end 1.6x slower on 2 busy cores).
     # Read by libgomp when torch is first imported (below); an explicit setting wins.
@@ -86,7 +86,7 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     else:
         def read(path):
             return as_sparse(path, max_pixels=max_pixels)
-        predict = (lambda arrays: predictor.complete(arrays, batch_size)) if predictor else None
+        predict = (lambda arrays: predictor.complete(arrays, batch_size, keep_input)) if predictor else None
 
     max_depth_m = predictor.config.max_depth_m if predictor else 80.0
     encoders = batch.make_encoders(formats, max_depth_m, png_compression)
@@ -141,6 +141,8 @@ def estimate_cmd(**kwargs) -> None:
 
 @click.command("complete")
 @_options
+@click.option("--keep-input/--no-keep-input", default=True, show_default=True,
+              help="Keep the measured depth at the input's returns in the output (--no-keep-input: DG's answer there too).")
 @handle_errors
 def complete_cmd(**kwargs) -> None:
     """Complete sparse LiDAR depth (KITTI 16-bit PNGs, value / 256 = metres, 0 = none).
