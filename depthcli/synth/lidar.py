@@ -1,8 +1,8 @@
 """A Velodyne HDL-64E model and its projection into the camera (KITTI ``velodyne_raw``).
 
-The 64 lasers sit in two blocks like the real sensor: 32 upper lasers from +2.0 to about -8.3
-degrees (1/3 degree apart) and 32 lower lasers from about -8.8 to -24.9 degrees (1/2 degree
-apart), each with a small fixed calibration offset. Beams are cast from the LiDAR's own position,
+The 64 lasers sit in two blocks like the real sensor (:func:`depthcli.sensors.beam_elevations_deg`:
+32 upper lasers from +2.0 to about -8.3 degrees, 1/3 degree apart, and 32 lower lasers from about
+-8.8 to -24.9 degrees, 1/2 degree apart), each with a small fixed calibration offset. Beams are cast from the LiDAR's own position,
 so points the camera cannot see (behind a pole, under a car) still land in the image, as in real
 velodyne_raw. Only the azimuth window that can reach the camera's field of view is cast.
 """
@@ -13,12 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..sensors import N_BEAMS, beam_elevations_deg
 from . import raycast
 from .rig import Camera, RigPose
-
-N_BEAMS = 64
-UPPER_TOP_DEG, UPPER_BOTTOM_DEG = 2.0, -8.33
-LOWER_TOP_DEG, LOWER_BOTTOM_DEG = -8.83, -24.9
 #: azimuth step, degrees. The HDL-64E datasheet gives 0.08 deg at 5 Hz; KITTI spun it at 10 Hz,
 #: which doubles the step (~0.17 deg, about 2000 points per laser per turn, ~120k points per scan).
 AZIMUTH_STEP_DEG = 0.08 * 10 / 5
@@ -50,9 +47,7 @@ class Lidar:
 
 def make_lidar(rng: np.random.Generator, azimuth_step_deg: float = AZIMUTH_STEP_DEG) -> Lidar:
     """An HDL-64E with per-laser calibration offsets drawn from ``rng``."""
-    upper = np.linspace(UPPER_TOP_DEG, UPPER_BOTTOM_DEG, N_BEAMS // 2)
-    lower = np.linspace(LOWER_TOP_DEG, LOWER_BOTTOM_DEG, N_BEAMS // 2)
-    elevations = np.concatenate([upper, lower]) + rng.normal(0, BEAM_OFFSET_DEG, N_BEAMS)
+    elevations = beam_elevations_deg() + rng.normal(0, BEAM_OFFSET_DEG, N_BEAMS)
     elevations = np.sort(elevations)[::-1]
     n_az = int(round(2 * AZIMUTH_WINDOW_DEG / azimuth_step_deg)) + 1
     azimuths = np.deg2rad(-AZIMUTH_WINDOW_DEG + azimuth_step_deg * np.arange(n_az))

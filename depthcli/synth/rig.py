@@ -18,10 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-KITTI_WIDTH, KITTI_HEIGHT = 1242, 375  #: full KITTI colour image, pixels
-KITTI_FX, KITTI_FY, KITTI_CX, KITTI_CY = 721.5377, 721.5377, 609.5593, 172.854  #: SPEC section 7
-CROP_WIDTH, CROP_HEIGHT = 1216, 352  #: val_selection_cropped size at the full resolution
-LIDAR_HEIGHT_M = 1.73  #: Velodyne above the road
+from ..sensors import (CROP_HEIGHT, CROP_WIDTH, KITTI_CX, KITTI_CY, KITTI_FX, KITTI_FY,
+                       KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M)
 
 # KITTI 2011_09_26 calibration (public calib files of the raw dataset)
 VELO_TO_CAM_R = np.array([[7.533745e-03, -9.999714e-01, -6.166020e-04],
