@@ -283,8 +283,15 @@ def run(
         return report
     for folder in {p.parent for job in todo for p in plan.outputs[job.src].values()}:
         io.remove_stale_temps(folder)  # left by a killed earlier run on this host
-
     workers = workers or max(2, min(4, os.cpu_count() or 2))
+    with io.opencv_for_workers():  # decoding runs in our own threads: OpenCV's pool would only contend
+        _pipeline(todo, plan, read, predict, encoders, batch_size, overwrite, done, workers)
+    return report
+
+
+def _pipeline(todo: list[Job], plan: Plan, read, predict, encoders: dict[str, Encoder], batch_size: int,
+              overwrite: bool, done: Callable[..., None], workers: int) -> None:
+    """The body of :func:`run`: decode ahead in a thread pool, batch equal sizes, predict, encode."""
     lookahead = max(2 * batch_size, 8)
 
     def load(job: Job):
@@ -355,4 +362,3 @@ def run(
             flush(key)
         for future in writes:
             future.result()
-    return report

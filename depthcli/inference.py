@@ -7,6 +7,7 @@ and runs it under ``torch.inference_mode``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import warnings
 from collections import defaultdict
@@ -90,8 +91,8 @@ class DepthPredictor:
         compile: run the networks through ``torch.compile``; if compiling fails, warn once and
             run eagerly (same results).
 
-    On CPU the predictor uses every core the process may run on, unless ``OMP_NUM_THREADS``
-    is set (see :func:`use_all_cores`).
+    The predictor leaves torch's process-wide thread count alone; a program that owns the
+    process (the CLI) may widen it with :func:`all_cores`.
     """
 
     def __init__(self, model: DepthModel, device: str | torch.device = "auto", precision: str = "auto",
@@ -100,8 +101,6 @@ class DepthPredictor:
         self.dtype = pick_precision(precision, self.device)
         self.config: ModelConfig = model.config
         self.source = source
-        if self.device.type == "cpu":
-            use_all_cores()
         prepared = fold_batchnorm(_copy_eval(model))
         self.model = prepared.to(self.device, dtype=self.dtype, memory_format=torch.channels_last)
         self._estimate = self.model.estimate
@@ -154,23 +153,37 @@ class DepthPredictor:
         return self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
 
 
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
 def use_all_cores() -> int:
     """Let torch use every core this process may run on, unless ``OMP_NUM_THREADS`` is set.
 
     torch's default already follows the core count on most machines, but not inside some
-    containers and cgroups; setting it once keeps a predictor from running on one core.
+    containers and cgroups. Process-wide and not undone: for scripts that own the process
+    (benchmarks); code that returns to a caller uses :func:`all_cores`.
 
     Returns:
         The number of intra-op threads now in use.
     """
-    if not os.environ.get("OMP_NUM_THREADS"):
-        try:
-            cores = len(os.sched_getaffinity(0))
-        except AttributeError:  # not Linux
-            cores = os.cpu_count() or 1
-        if torch.get_num_threads() != cores:
-            torch.set_num_threads(cores)
+    if not os.environ.get("OMP_NUM_THREADS") and torch.get_num_threads() != _usable_cores():
+        torch.set_num_threads(_usable_cores())
     return torch.get_num_threads()
+
+
+@contextlib.contextmanager
+def all_cores():
+    """Within the block, :func:`use_all_cores`; torch's previous thread count is restored on exit."""
+    before = torch.get_num_threads()
+    try:
+        yield use_all_cores()
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
 
 
 class _CompiledOrEager:

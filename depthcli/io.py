@@ -14,6 +14,7 @@ file is only replaced when the caller asks for it.
 
 from __future__ import annotations
 
+import contextlib
 import io as _io
 import os
 import socket
@@ -25,12 +26,6 @@ import cv2
 import numpy as np
 
 from .errors import InputError
-
-cv2.setNumThreads(1)  # decoding runs in our own worker threads; nested pools only contend
-try:  # keep libpng/libjpeg chatter off the user's terminal; we report errors ourselves
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-except AttributeError:  # pragma: no cover - very old OpenCV builds
-    pass
 
 KITTI_DEPTH_SCALE = 256.0  #: KITTI depth PNG value per metre
 VKITTI_DEPTH_SCALE = 100.0  #: Virtual KITTI depth PNG value per metre (centimetres)
@@ -48,6 +43,28 @@ DEFAULT_PNG_COMPRESSION = 1
 
 class DepthFormatWarning(UserWarning):
     """A depth file is readable but looks wrong (e.g. an 8-bit map stored as 16-bit)."""
+
+
+@contextlib.contextmanager
+def opencv_for_workers(threads: int = 1):
+    """Within the block: OpenCV uses ``threads`` threads and prints no libpng/libjpeg chatter.
+
+    For callers that decode in their own worker threads or processes (batch prediction, the
+    training loader), where OpenCV's own pool would only contend. Both settings are
+    process-wide, so they are restored on exit; importing this module changes neither.
+    """
+    old_threads = cv2.getNumThreads()
+    logging = getattr(getattr(cv2, "utils", None), "logging", None)
+    old_level = logging.getLogLevel() if logging is not None else None
+    cv2.setNumThreads(threads)
+    if logging is not None:  # we report unreadable files ourselves
+        logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(old_threads)
+        if logging is not None:
+            logging.setLogLevel(old_level)
 
 
 # ----------------------------------------------------------------------------- reading
@@ -378,17 +395,18 @@ def atomic_write(path: str | os.PathLike, data: bytes, overwrite: bool = False) 
 
 
 _TMP_SUFFIX = ".tmp"
-_UMASK_AT_IMPORT = os.umask(0o022)
-os.umask(_UMASK_AT_IMPORT)
+#: assumed where the umask cannot be read (no ``/proc``): the usual default, giving 0o644 files
+FALLBACK_UMASK = 0o022
 
 
 def new_file_mode() -> int:
     """``0o666`` less the process umask: the mode a plain ``open(path, "w")`` would create.
 
-    The umask is read from ``/proc/self/status`` where there is one (setting it to read it
-    would race with writer threads); elsewhere the value at import is used.
+    The umask is read from ``/proc/self/status`` (Linux). It is never read with ``os.umask``:
+    that sets it, which races with other threads creating files. Where there is no ``/proc``
+    (macOS, Windows), :data:`FALLBACK_UMASK` is assumed.
     """
-    umask = _UMASK_AT_IMPORT
+    umask = FALLBACK_UMASK
     try:
         with open("/proc/self/status", encoding="ascii") as status:
             for line in status:

@@ -16,7 +16,7 @@ from depthcli import inference
 from depthcli.batch import Job, UsageError, parse_shard, shard
 from depthcli.cli import main
 from depthcli.inference import DepthPredictor
-from tests.conftest import write_rgb_png
+from tests.helpers import write_rgb_png
 
 
 def _jobs(count: int) -> list[Job]:
@@ -78,18 +78,17 @@ def test_cli_bad_shard_exits_2(tmp_path, tiny_weights):
     assert "--shard" in result.output
 
 
-def test_predictor_uses_all_cores_unless_omp_num_threads_is_set(monkeypatch, tiny_model):
+def test_all_cores_uses_every_core_unless_omp_num_threads_is_set(monkeypatch):
     before = torch.get_num_threads()
     try:
         monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
         torch.set_num_threads(1)
-        DepthPredictor(tiny_model, device="cpu", precision="fp32")
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        assert torch.get_num_threads() == cores
+        with inference.all_cores():
+            cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+            assert torch.get_num_threads() == cores
         monkeypatch.setenv("OMP_NUM_THREADS", "1")
-        torch.set_num_threads(1)
-        DepthPredictor(tiny_model, device="cpu", precision="fp32")
-        assert torch.get_num_threads() == 1
+        with inference.all_cores():
+            assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
 

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
-from typing import NoReturn
+import warnings
+from typing import Callable, NoReturn
 
 import click
 from rich.console import Console
@@ -46,3 +48,18 @@ def handle_errors(fn):
             fail("interrupted; outputs written so far are complete, rerun to continue", 130)
 
     return wrapper
+
+
+@contextlib.contextmanager
+def warnings_as_lines(show: Callable[[str], None], *always: type[Warning]):
+    """Within the block, every warning is shown as ``show(str(message))`` (one line, no source).
+
+    ``always`` lists warning categories to show every time, not once per place. The previous
+    ``warnings.showwarning`` and filters come back on exit, so a caller of the command (a test,
+    a program using ``CliRunner``) keeps its own.
+    """
+    with warnings.catch_warnings():
+        for category in always:
+            warnings.simplefilter("always", category)
+        warnings.showwarning = lambda message, *args, **kwargs: show(str(message))
+        yield

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import os
 import time
-import warnings
 from pathlib import Path
 
 import click
 from rich.text import Text
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from .common import EXIT_OK, EXIT_SOME_FAILED, console, error_line, handle_errors
+from .common import EXIT_OK, EXIT_SOME_FAILED, console, error_line, handle_errors, warnings_as_lines
 
 DEFAULT_OUTPUT = "depthmt-out"
 #: 50 MP: far beyond driving cameras (KITTI is 0.47 MP) yet safe for the small model's memory
@@ -57,6 +56,7 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from .. import batch, io
     from ..api import as_rgb, as_sparse
+    from ..inference import all_cores
 
     formats = list(dict.fromkeys(formats or ("png16",)))
     extensions = io.RGB_EXTENSIONS if task == "estimate" else io.DEPTH_EXTENSIONS
@@ -91,18 +91,16 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     max_depth_m = predictor.config.max_depth_m if predictor else 80.0
     encoders = batch.make_encoders(formats, max_depth_m, png_compression)
 
-    # format warnings (e.g. an 8-bit depth map stored as 16-bit) go to the console, one line each
-    warnings.simplefilter("always", io.DepthFormatWarning)
-    warnings.showwarning = lambda message, *args, **kwargs: console.print(
-        Text.assemble(("warning: ", "yellow"), str(message)))
-
     start = time.perf_counter()
     progress = Progress(
         TextColumn(f"[bold]{task}[/]"), BarColumn(), MofNCompleteColumn(),
         TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), console=console, disable=quiet,
         transient=False,
     )
-    with progress:
+    # format warnings (e.g. an 8-bit depth map stored as 16-bit) go to the console, one line each;
+    # torch may use every core while this command runs (both restored when it returns)
+    show = lambda message: console.print(Text.assemble(("warning: ", "yellow"), message))  # noqa: E731
+    with progress, warnings_as_lines(show, io.DepthFormatWarning), all_cores():
         bar = progress.add_task(task, total=len(the_plan.jobs), rate="")
         processed = [0]
 
