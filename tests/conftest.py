@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 
 
@@ -51,22 +49,6 @@ def tiny_weights(tmp_path_factory, tiny_model, tiny_config) -> Path:
     path = tmp_path_factory.mktemp("weights") / "tiny.pt"
     save_checkpoint(path, tiny_config, tiny_model.state_dict(), meta={"note": "test"})
     return path
-
-
-def write_rgb_png(path: Path, height: int, width: int, seed: int = 0) -> np.ndarray:
-    rgb = np.random.default_rng(seed).integers(0, 256, (height, width, 3), dtype=np.uint8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    assert cv2.imwrite(str(path), rgb[:, :, ::-1])
-    return rgb
-
-
-def write_sparse_png(path: Path, height: int, width: int, seed: int = 0, density: float = 0.05) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    value = (rng.uniform(2, 60, (height, width)) * 256).astype(np.uint16)
-    value[rng.uniform(size=(height, width)) > density] = 0
-    path.parent.mkdir(parents=True, exist_ok=True)
-    assert cv2.imwrite(str(path), value)
-    return value.astype(np.float32) / 256
 
 
 @pytest.fixture

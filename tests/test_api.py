@@ -8,7 +8,7 @@ from PIL import Image
 
 from depthcli import complete, estimate, load_model
 from depthcli.errors import InputError, WeightsError
-from tests.conftest import write_rgb_png, write_sparse_png
+from tests.helpers import write_rgb_png, write_sparse_png
 
 
 def test_estimate_accepts_arrays_pil_paths_and_lists(tiny_weights, tmp_path):

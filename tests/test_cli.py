@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 
 from depthcli.cli import main
-from tests.conftest import write_rgb_png, write_sparse_png
+from tests.helpers import write_rgb_png, write_sparse_png
 
 
 def run(*args):

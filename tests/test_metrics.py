@@ -14,7 +14,7 @@ from depthcli.cli import main
 from depthcli.errors import DataError
 from depthcli.evaluate import linear_fill, nearest_fill, pair_folders, score_folders
 from depthcli.io import write_kitti_depth
-from tests.test_data import make_eigen, make_val_selection
+from tests.helpers import make_eigen, make_val_selection
 
 
 def test_estimation_metrics_hand_computed():

@@ -23,7 +23,7 @@ from depthcli import io
 from depthcli.cli import main
 from depthcli.errors import InputError, ManifestError
 from depthcli.weights import Manifest
-from tests.conftest import write_rgb_png, write_sparse_png
+from tests.helpers import write_rgb_png, write_sparse_png
 
 
 def run(*args):
