@@ -13,19 +13,15 @@ train=$work/synth_train test=$work/synth_test
 depthmt synth "$train" --scenes 24 --frames 25 --seed 1000 --no-preview -q
 depthmt synth "$test" --scenes 4 --frames 22 --seed 90000 --no-preview -q
 
-# L1 + smoothness for steps 0-1499, then the two discriminators join (weight 1); cosine lr decay
-depthmt train --data kitti,vkitti --kitti-root "$train/kitti" --kitti-raw-root "$train/kitti_raw" \
-  --vkitti-root "$train/vkitti" --config-preset small --crop 256x384 -b 4 --steps 2100 \
-  --lr 5e-4 --lr-schedule cosine --w-adv 1 --adv-start 1500 \
-  --val-every 300 --ckpt-every 100 --log-every 10 --workers 1 --device cpu \
-  --augment --dg-sparse-weight 100 --seed 0 --out "$work/runs/default2"
-# then 1200 more steps: the same command with --steps 3300 --resume auto (exact continuation;
+# examples/train_default.json holds the training options: L1 + smoothness for steps 0-1499, then
+# the two discriminators join (weight 1); cosine lr decay; 2100 steps
+here=$(cd "$(dirname "$0")" && pwd)
+roots=(--kitti-root "$train/kitti" --kitti-raw-root "$train/kitti_raw" --vkitti-root "$train/vkitti")
+depthmt train --config "$here/train_default.json" "${roots[@]}" --config-preset small --out "$work/runs/default2"
+# then 1200 more steps: the same options with --steps 3300 --resume auto (exact continuation;
 # the cosine schedule now spans 3300 steps, so the lr restarts at its step-2100 value, 1.5e-4)
-depthmt train --data kitti,vkitti --kitti-root "$train/kitti" --kitti-raw-root "$train/kitti_raw" \
-  --vkitti-root "$train/vkitti" --config-preset small --crop 256x384 -b 4 --steps 3300 \
-  --lr 5e-4 --lr-schedule cosine --w-adv 1 --adv-start 1500 \
-  --val-every 300 --ckpt-every 100 --log-every 10 --workers 1 --device cpu \
-  --augment --dg-sparse-weight 100 --seed 0 --out "$work/runs/default2" --resume auto
+depthmt train --config "$here/train_default.json" "${roots[@]}" --config-preset small --out "$work/runs/default2" \
+  --steps 3300 --resume auto
 
 # Eigen-format list of every held-out KITTI-style frame (velodyne ground truth)
 for drive in "$test"/kitti_raw/2000_01_01/*_sync; do

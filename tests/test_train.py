@@ -14,15 +14,15 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from depthcli import losses
 from depthcli import train as train_module
 from depthcli.cli import main
 from depthcli.config import PRESETS
 from depthcli.data import DataRoots
 from depthcli.errors import DataError
-from depthcli.train import TrainConfig, TrainingStopped, train
+from depthcli.models import DepthModel, Discriminator
+from depthcli.train import TrainConfig, TrainingStopped, losses, train
 from depthcli.weights import read_checkpoint, read_sidecar
-from tests.test_data import make_kitti, make_val_selection, make_vkitti2
+from tests.helpers import make_kitti, make_val_selection, make_vkitti2
 
 CROP = (32, 64)
 
@@ -41,6 +41,13 @@ def config(out: Path, **overrides) -> TrainConfig:
                 val_every=1000, ckpt_every=2, val_frames=1)
     base.update(overrides)
     return TrainConfig(**base)
+
+
+def options_file(folder: Path, **fields) -> Path:
+    """A ``--config`` file of training options (no ``out``: the command line gives it)."""
+    path = folder / "options.json"
+    path.write_text(json.dumps(fields))
+    return path
 
 
 def model_tensors(path: Path) -> dict:
@@ -106,7 +113,7 @@ def test_sg_loss_returns_keeps_sg_dense_where_all_collapses_it_to_zero(tmp_path,
 
     samples, _ = index_kitti_completion(roots.kitti_root, roots.kitti_raw_root, "train")
     frame = read_frame(samples[0], 80.0)
-    model = train_module.DepthModel(PRESETS["tiny"])
+    model = DepthModel(PRESETS["tiny"])
     model.load_state_dict(model_tensors(tmp_path / "run" / "final.pt"))
     model.eval()
     with torch.no_grad():
@@ -132,9 +139,9 @@ def test_adv_start_trains_the_discriminators_only_from_that_step(tmp_path, trees
     # the model is built first under the same seed, then the discriminators: at step 3 they are untouched
     saved = read_checkpoint(tmp_path / "late" / "ckpt.pt", None)["discriminators"]
     torch.manual_seed(0)
-    train_module.DepthModel(PRESETS["tiny"])
-    fresh = train_module.nn.ModuleDict({"d_s": train_module.Discriminator(PRESETS["tiny"]),
-                                        "d_r": train_module.Discriminator(PRESETS["tiny"])}).state_dict()
+    DepthModel(PRESETS["tiny"])
+    fresh = torch.nn.ModuleDict({"d_s": Discriminator(PRESETS["tiny"]),
+                                        "d_r": Discriminator(PRESETS["tiny"])}).state_dict()
     assert all(torch.equal(saved[key], fresh[key]) for key in fresh)
     train(config(tmp_path / "late", steps=5, adv_start=3, ckpt_every=1000), PRESETS["tiny"], trees, resume="auto")
     log = steps_logged()
@@ -208,6 +215,7 @@ def test_outputs_load_in_the_predictor_and_the_manifest_entry_parses(tmp_path, t
     manifest = Manifest.parse(json.dumps({"format_version": 1, "default": "run", "weights": entry}))
     assert manifest.entries["run"].sha256 == read_sidecar(tmp_path / "run" / "final.pt")
     assert "loss_dg_sparse" in (tmp_path / "run" / "log.jsonl").read_text()
+    assert TrainConfig.read(tmp_path / "run" / "train_config.json") == cfg
 
 
 def test_ablations_single_arch_and_kitti_only(tmp_path, trees):
@@ -221,7 +229,7 @@ def test_ablations_single_arch_and_kitti_only(tmp_path, trees):
 
 def test_ctrl_c_saves_and_nan_stops_keeping_the_last_good_checkpoint(tmp_path, trees, monkeypatch):
     calls = {"n": 0}
-    real_smoothness = train_module.smoothness
+    real_smoothness = losses.smoothness
 
     def interrupt_on_third(*args):
         calls["n"] += 1
@@ -229,13 +237,13 @@ def test_ctrl_c_saves_and_nan_stops_keeping_the_last_good_checkpoint(tmp_path, t
             raise KeyboardInterrupt
         return real_smoothness(*args)
 
-    monkeypatch.setattr(train_module, "smoothness", interrupt_on_third)
+    monkeypatch.setattr(losses, "smoothness", interrupt_on_third)
     result = train(config(tmp_path / "run", ckpt_every=100), PRESETS["tiny"], trees)
     assert result == {"status": "interrupted", "step": 2, "final": None, "val": {}}
     assert read_checkpoint(tmp_path / "run" / "ckpt.pt", None)["step"] == 2
     assert not (tmp_path / "run" / "final.pt").exists()
 
-    monkeypatch.setattr(train_module, "smoothness", lambda *args: torch.tensor(float("nan")))
+    monkeypatch.setattr(losses, "smoothness", lambda *args: torch.tensor(float("nan")))
     with pytest.raises(TrainingStopped, match="non-finite loss at step 3"):
         train(config(tmp_path / "run"), PRESETS["tiny"], trees, resume="auto")
     assert read_checkpoint(tmp_path / "run" / "ckpt.pt", None)["step"] == 2
@@ -253,7 +261,7 @@ def test_ddp_two_cpu_processes(tmp_path, trees):
                "-m", "depthcli", "train", "--out", str(tmp_path / "ddp"), "--kitti-root", str(trees.kitti_root),
                "--kitti-raw-root", str(trees.kitti_raw_root), "--vkitti-root", str(trees.vkitti_root),
                "--config-preset", "tiny", "--crop", "32x64", "--steps", "2", "-b", "1", "--workers", "0",
-               "--device", "cpu", "--log-every", "1", "--val-every", "2", "--val-frames", "1", "-q"]
+               "--device", "cpu", "--config", str(options_file(tmp_path, log_every=1, val_every=2, val_frames=1)), "-q"]
     done = subprocess.run(command, capture_output=True, text=True, timeout=180, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     log = [json.loads(line) for line in (tmp_path / "ddp" / "log.jsonl").read_text().splitlines()]
@@ -292,7 +300,7 @@ def test_cli_train_then_eval_and_estimate(tmp_path, trees):
 def test_a_corrupt_dataset_file_stops_or_is_skipped_as_chosen(tmp_path, trees):
     import shutil
 
-    from depthcli.data import BadFileWarning
+    from depthcli.train.data import BadFileWarning
 
     broken = DataRoots(tmp_path / "kitti", trees.kitti_raw_root, tmp_path / "vk")
     shutil.copytree(trees.kitti_root, broken.kitti_root)
@@ -317,7 +325,7 @@ def test_sigkill_during_training_then_resume_continues(tmp_path, trees):
     args = ["-m", "depthcli", "train", "--out", str(out), "--kitti-root", str(trees.kitti_root),
             "--kitti-raw-root", str(trees.kitti_raw_root), "--vkitti-root", str(trees.vkitti_root),
             "--config-preset", "tiny", "--crop", "32x64", "-b", "1", "--workers", "0", "--device", "cpu",
-            "--ckpt-every", "1", "--val-every", "1000", "--val-frames", "1", "-q"]
+            "--config", str(options_file(tmp_path, ckpt_every=1, val_every=1000, val_frames=1)), "-q"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen([sys.executable, *args, "--steps", "400"], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -89,7 +89,8 @@ def eval_group() -> None:
 def estimate_cmd(weights, baseline, mean_depth, split_file, gt_kind, kitti_raw_root, kitti_root, data_config, crop,
                  median_scaling, limit, device, precision, json_path, quiet) -> None:
     """Monocular depth on the Eigen split: the 7 metrics of the paper's Table 1."""
-    from ..data import index_eigen, read_eigen_list, resolve_roots
+    from ..data import resolve_roots
+    from ..eigen import index_eigen, read_eigen_list
     from ..evaluate import evaluate_estimation, mean_depth_estimator
 
     roots = resolve_roots(kitti_root, kitti_raw_root, None, data_config)

@@ -5,13 +5,14 @@ from __future__ import annotations
 import json
 import os
 import sys
-import warnings
 from pathlib import Path
 
 import click
+from click.core import ParameterSource
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from .common import EXIT_USAGE, console, fail, handle_errors
+from ..train.config import AMP_CHOICES, LOSS_SETS, LR_SCHEDULES, defaults
+from .common import EXIT_USAGE, console, fail, handle_errors, warnings_as_lines
 
 
 def _crop(value: str) -> tuple[int, int]:
@@ -20,6 +21,22 @@ def _crop(value: str) -> tuple[int, int]:
     except ValueError:
         raise click.BadParameter(f"'{value}' is not HxW, e.g. 256x512") from None
     return height, width
+
+
+def _train_config(ctx: click.Context, config_file: Path | None, out: Path | None, flags: dict):
+    """TrainConfig defaults, then the --config file, then the flags the user actually typed."""
+    from ..train import TrainConfig
+
+    overrides = {}
+    for name, value in flags.items():
+        if ctx.get_parameter_source(name) is ParameterSource.COMMANDLINE:
+            field, convert = _TO_FIELD.get(name, (name, lambda v: v))
+            overrides[field] = convert(value)
+    if out is not None:
+        overrides["out"] = str(out)
+    if config_file is not None:
+        return TrainConfig.read(config_file, **overrides)
+    return TrainConfig.from_dict(overrides)
 
 
 def _model_config(preset: str, model_config_file: Path | None, arch: str):
@@ -39,84 +56,80 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
         fail(f"model config: {exc}", EXIT_USAGE)
 
 
+_DEFAULTS = defaults()
+_CROP_DEFAULT = "x".join(str(v) for v in _DEFAULTS["crop_hw"])
+#: click parameter -> (TrainConfig field, conversion of the flag's value)
+_TO_FIELD = {
+    "data_spec": ("data", lambda value: tuple(d.strip() for d in value.split(",") if d.strip())),
+    "crop": ("crop_hw", _crop),
+}
+
+
 @click.command("train")
-@click.option("--out", "out", type=click.Path(path_type=Path), required=True, metavar="RUN_DIR",
-              help="Run folder: ckpt.pt, log.jsonl, final.pt (+ .sha256), manifest_entry.json.")
-@click.option("--data", "data_spec", default="kitti,vkitti", show_default=True, metavar="kitti|vkitti|kitti,vkitti",
-              help="Training domains; 'kitti' alone is the paper's FN/R ablation.")
+@click.option("--out", "out", type=click.Path(path_type=Path), default=None, metavar="RUN_DIR",
+              help="Run folder: train_config.json, ckpt.pt, log.jsonl, final.pt (+ .sha256), manifest_entry.json "
+                   "[required unless the --config file has 'out'].")
+@click.option("--config", "config_file", type=click.Path(path_type=Path, exists=True, dir_okay=False), metavar="FILE",
+              help="JSON of training options (TrainConfig fields, e.g. a run's train_config.json); the flags "
+                   "given on the command line override it. Options without a flag are set here.")
+@click.option("--roots", "roots_file", type=click.Path(path_type=Path), metavar="FILE",
+              help="JSON with the dataset roots: kitti_root / kitti_raw_root / vkitti_root.")
 @click.option("--kitti-root", type=click.Path(path_type=Path), help="KITTI depth completion root [$DEPTHMT_KITTI_ROOT].")
 @click.option("--kitti-raw-root", type=click.Path(path_type=Path), help="KITTI raw root (RGB) [$DEPTHMT_KITTI_RAW_ROOT].")
 @click.option("--vkitti-root", type=click.Path(path_type=Path), help="Virtual KITTI 1.3.1 or 2 root [$DEPTHMT_VKITTI_ROOT].")
-@click.option("--config", "data_config", type=click.Path(path_type=Path),
-              help="JSON with kitti_root / kitti_raw_root / vkitti_root.")
 @click.option("--config-preset", type=click.Choice(["tiny", "small", "paper"]), default="small", show_default=True,
               help="Model size.")
 @click.option("--model-config", type=click.Path(path_type=Path, exists=True, dir_okay=False),
               help="JSON of ModelConfig fields, applied over the preset.")
 @click.option("--arch", type=click.Choice(["full", "single"]), default=None,
               help="full = SG -> DG (paper); single = the SN ablation [default: the preset's].")
-@click.option("--losses", type=click.Choice(["l1", "l1+adv", "all"]), default="all", show_default=True,
-              help="Loss ablation: L1 only, L1 + adversarial, or all (+ smoothness).")
-@click.option("--sg-loss", type=click.Choice(["returns", "all"]), default="returns", show_default=True,
-              help="Where L1(SG(x), y_s) is taken: at scan returns only, or at every pixel (eq. 1 as printed; "
-                   "SG then collapses to ~0 output).")
-@click.option("--w-sg", type=float, default=150.0, show_default=True, help="Weight of L1(SG(x), y_s).")
-@click.option("--w-dg", type=float, default=100.0, show_default=True, help="Weight of masked L1(DG(SG(x)), y_d).")
-@click.option("--w-adv", type=float, default=10.0, show_default=True, help="Weight of the adversarial terms.")
-@click.option("--adv-start", type=click.IntRange(min=0), default=0, show_default=True, metavar="STEP",
-              help="First step with the discriminators and the adversarial term (0 = from the start, the paper).")
-@click.option("--w-smooth", type=float, default=1.0, show_default=True, help="Weight of edge-aware smoothness.")
-@click.option("--dg-sparse-weight", type=float, default=100.0, show_default=True,
-              help="Extra masked L1(DG(y_s), y_d): trains DG on LiDAR-like input directly, for complete "
-                   "(0 = paper).")
-@click.option("--synthetic-ratio", type=click.FloatRange(0, 1), default=0.5, show_default=True,
-              help="Probability that a sample is drawn from Virtual KITTI.")
-@click.option("--steps", type=click.IntRange(min=1), default=10000, show_default=True, help="Total optimiser steps.")
-@click.option("-b", "--batch-size", type=click.IntRange(min=1), default=4, show_default=True, help="Per process.")
-@click.option("--crop", "crop", default="256x512", show_default=True, metavar="HxW", help="Random training crop.")
-@click.option("--lr", type=float, default=1e-4, show_default=True, help="Adam learning rate (betas 0.5, 0.999).")
-@click.option("--lr-schedule", type=click.Choice(["constant", "cosine"]), default="constant", show_default=True,
+@click.option("--data", "data_spec", default=",".join(_DEFAULTS["data"]), show_default=True,
+              metavar="kitti|vkitti|kitti,vkitti", help="Training domains; 'kitti' alone is the paper's FN/R ablation.")
+@click.option("--steps", type=click.IntRange(min=1), default=_DEFAULTS["steps"], show_default=True,
+              help="Total optimiser steps.")
+@click.option("-b", "--batch-size", type=click.IntRange(min=1), default=_DEFAULTS["batch_size"], show_default=True,
+              help="Per process.")
+@click.option("--crop", "crop", default=_CROP_DEFAULT, show_default=True, metavar="HxW", help="Random training crop.")
+@click.option("--lr", type=float, default=_DEFAULTS["lr"], show_default=True, help="Adam learning rate.")
+@click.option("--lr-schedule", type=click.Choice(LR_SCHEDULES), default=_DEFAULTS["lr_schedule"], show_default=True,
               help="constant (paper) or cosine decay from --lr to 0 over --steps.")
-@click.option("--no-flip", is_flag=True, help="Disable random horizontal flips.")
-@click.option("--on-bad-file", type=click.Choice(["stop", "skip"]), default="stop", show_default=True,
-              help="An unreadable dataset file: stop the run naming it, or report it once and train on other frames.")
-@click.option("--augment", is_flag=True,
+@click.option("--losses", type=click.Choice(LOSS_SETS), default=_DEFAULTS["losses"], show_default=True,
+              help="Loss ablation: L1 only, L1 + adversarial, or all (+ smoothness).")
+@click.option("--w-adv", type=float, default=_DEFAULTS["w_adv"], show_default=True,
+              help="Weight of the adversarial terms.")
+@click.option("--adv-start", type=click.IntRange(min=0), default=_DEFAULTS["adv_start"], show_default=True,
+              metavar="STEP", help="First step with the discriminators and the adversarial term (0 = the paper).")
+@click.option("--augment/--no-augment", default=_DEFAULTS["augment"], show_default=True,
               help="Camera (exposure, white balance, noise, blur, JPEG) and LiDAR (dropout, scan-line removal, "
                    "range noise) augmentation for transfer to real sensors; off = the paper's recipe.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--log-every", type=click.IntRange(min=1), default=10, show_default=True)
-@click.option("--val-every", type=click.IntRange(min=1), default=500, show_default=True)
-@click.option("--val-frames", type=click.IntRange(min=0), default=20, show_default=True, help="Per domain.")
-@click.option("--ckpt-every", type=click.IntRange(min=1), default=500, show_default=True)
+@click.option("--seed", type=int, default=_DEFAULTS["seed"], show_default=True)
+@click.option("--device", default=_DEFAULTS["device"], show_default=True, metavar="auto|cpu|cuda|mps")
+@click.option("--amp", type=click.Choice(AMP_CHOICES), default=_DEFAULTS["amp"], help="Mixed precision (CUDA only).")
+@click.option("--workers", type=click.IntRange(min=0), default=_DEFAULTS["workers"], show_default=True,
+              help="Data-loading processes.")
 @click.option("--resume", default=None, metavar="PATH|auto", help="Continue from a checkpoint (auto: RUN_DIR/ckpt.pt if any).")
-@click.option("--device", default="auto", show_default=True, metavar="auto|cpu|cuda|mps")
-@click.option("--amp", type=click.Choice(["bf16", "fp16"]), default=None, help="Mixed precision (CUDA only).")
-@click.option("--workers", type=click.IntRange(min=0), default=2, show_default=True, help="Data-loading processes.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar; the JSONL log is still written.")
 @handle_errors
-def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_config, config_preset, model_config,
-              arch, losses, sg_loss, w_sg, w_dg, w_adv, adv_start, w_smooth, dg_sparse_weight, synthetic_ratio,
-              steps, batch_size, crop, lr, lr_schedule, no_flip, augment, on_bad_file, seed, log_every, val_every,
-              val_frames, ckpt_every, resume, device, amp, workers, quiet) -> None:
+def train_cmd(out, config_file, roots_file, kitti_root, kitti_raw_root, vkitti_root, config_preset, model_config,
+              arch, resume, quiet, **flags) -> None:
     """Train SG + DG (paper section 3) on KITTI depth completion and/or Virtual KITTI.
 
     \b
       depthmt train --data kitti,vkitti --kitti-root K --kitti-raw-root R --vkitti-root V --out runs/a
+      depthmt train --config examples/train_default.json --out runs/a ...   options from a file
       depthmt train --out runs/a --resume auto ...            continue a run exactly
       torchrun --nproc-per-node 4 -m depthcli train ...       data-parallel (rank 0 logs and saves)
+
+    Loss weights (w_sg, w_dg, w_smooth, dg_sparse_weight), sg_loss, synthetic_ratio, flip,
+    on_bad_file, log_every / val_every / ckpt_every, val_frames and Adam's betas are set in the
+    --config file; docs/training.md lists every option.
     """
     from ..data import resolve_roots
-    from ..train import TrainConfig, train
+    from ..train import train
 
-    cfg = TrainConfig(
-        out=str(out), data=tuple(d.strip() for d in data_spec.split(",") if d.strip()), steps=steps,
-        batch_size=batch_size, crop_hw=_crop(crop), synthetic_ratio=synthetic_ratio, losses=losses, sg_loss=sg_loss,
-        w_sg=w_sg, w_dg=w_dg, w_adv=w_adv, adv_start=adv_start, w_smooth=w_smooth, dg_sparse_weight=dg_sparse_weight,
-        lr=lr, lr_schedule=lr_schedule, flip=not no_flip, augment=augment, on_bad_file=on_bad_file, seed=seed,
-        log_every=log_every, val_every=val_every, val_frames=val_frames, ckpt_every=ckpt_every,
-        workers=workers, device=device, amp=amp,
-    )
-    roots = resolve_roots(kitti_root, kitti_raw_root, vkitti_root, data_config)
+    cfg = _train_config(click.get_current_context(), config_file, out, flags)
+    out = Path(cfg.out)
+    roots = resolve_roots(kitti_root, kitti_raw_root, vkitti_root, roots_file)
     progress = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeRemainingColumn(), console=console, transient=False,
                         disable=quiet or os.environ.get("RANK", "0") != "0")  # torchrun: rank 0 reports
@@ -145,9 +158,8 @@ def train_cmd(out, data_spec, kitti_root, kitti_raw_root, vkitti_root, data_conf
             elif payload["final"]:
                 console.print(f"done: {payload['final']} (+ .sha256), manifest entry {out / 'manifest_entry.json'}")
 
-    with progress:
-        # skipped dataset files (--on-bad-file skip) are reported as one line each, also from loader workers
-        warnings.showwarning = lambda message, *args, **kwargs: print(f"warning: {message}", file=sys.stderr)
+    # skipped dataset files (--on-bad-file skip) are reported as one line each, also from loader workers
+    with progress, warnings_as_lines(lambda message: print(f"warning: {message}", file=sys.stderr)):
         result = train(cfg, _model_config(config_preset, model_config, arch), roots, resume, on_event)
     if result["status"] == "interrupted":
         sys.exit(130)

@@ -1,4 +1,4 @@
-"""The paper's loss terms (section 3), as pure functions of tensors.
+"""The paper's loss terms (section 3) and the discriminators' objective, as pure functions of tensors.
 
 Normalisation (so that the paper's weights 150 / 100 / 10 / 1 keep comparable meaning at any
 depth range): depth differences are divided by ``max_depth_m`` (80 m), so an L1 term of 0.01
@@ -65,3 +65,26 @@ def weighted_bce(logits: torch.Tensor, is_real: bool, sample_weight: torch.Tenso
     target = torch.full_like(logits, 1.0 if is_real else 0.0)
     per_sample = F.binary_cross_entropy_with_logits(logits, target, reduction="none").flatten(1).mean(1)
     return (per_sample * sample_weight).sum() / sample_weight.sum().clamp_min(1.0)
+
+
+def discriminator_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor, sample_weight: torch.Tensor) -> torch.Tensor:
+    """One discriminator's objective: ``0.5 * (BCE(real, 1) + BCE(fake, 0))`` over its domain's samples.
+
+    ``real_logits`` score ``(x, y_d)``, ``fake_logits`` score ``(x, G(x))``; both ``B x 1 x h x w``.
+    D_S gets ``sample_weight`` = 1 for synthetic samples, D_R for real ones (:func:`weighted_bce`).
+    """
+    return 0.5 * (weighted_bce(real_logits, True, sample_weight) + weighted_bce(fake_logits, False, sample_weight))
+
+
+def adversarial_loss(logits_s: torch.Tensor, logits_r: torch.Tensor, synthetic: torch.Tensor) -> torch.Tensor:
+    """The generator's adversarial term: fool D_S on synthetic samples and D_R on real ones.
+
+    ``logits_s`` / ``logits_r``: D_S / D_R on ``(x, G(x))``, ``B x 1 x h x w``; ``synthetic``: ``B``
+    float, 1 = Virtual KITTI.
+    """
+    return weighted_bce(logits_s, True, synthetic) + weighted_bce(logits_r, True, 1.0 - synthetic)
+
+
+def weighted_sum(terms: dict[str, torch.Tensor], weights: dict[str, float]) -> torch.Tensor:
+    """``sum(weights[name] * term)`` over the terms present (eq. 7 of the paper, with its weights)."""
+    return sum(weights[name] * value for name, value in terms.items())

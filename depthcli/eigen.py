@@ -1,0 +1,176 @@
+"""The Eigen test split (697 frames of KITTI raw): its list file, its files, its ground truth.
+
+Ground truth is the raw velodyne scan projected into the camera (:func:`velodyne_to_depth`,
+the monodepth convention) or, with ``gt="annotated"``, the KITTI depth completion annotated
+map of the same frame (652 of the 697 frames have one). See ``docs/evaluation.md``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from .data import ENV_ROOTS, IndexReport, require_dir, rgb_path
+from .errors import DataError, InputError
+from .io import read_calib_file, read_kitti_depth, read_rgb, read_text_lines, read_velodyne_points
+
+
+@dataclass(frozen=True)
+class EigenFrame:
+    """One line of the Eigen test list: ``2011_09_26/2011_09_26_drive_0002_sync 0000000069 l``."""
+
+    date: str
+    drive: str
+    frame: str
+    camera: int  # 2 (left, ``l``) or 3 (right, ``r``)
+
+    @property
+    def name(self) -> str:
+        return f"{self.drive}_{self.frame}_image_0{self.camera}"
+
+
+_EIGEN_LINE = re.compile(r"^(\d{4}_\d{2}_\d{2})/(\S+_sync) (\d+) ([lr])$")
+
+
+def read_eigen_list(path: Path) -> list[EigenFrame]:
+    """Parse an Eigen split list file.
+
+    Raises:
+        DataError: missing file, or a line not of the form ``<date>/<drive> <frame> l|r``.
+    """
+    try:
+        lines = read_text_lines(path)
+    except InputError as exc:
+        raise DataError(f"{exc}; pass the Eigen test list with --split-file") from None
+    frames = []
+    for number, line in enumerate(lines, 1):
+        match = _EIGEN_LINE.match(line)
+        if not match:
+            raise DataError(f"{path}:{number}: '{line}' is not '<date>/<date>_drive_<id>_sync <frame> l|r'")
+        date, drive, frame, side = match.groups()
+        frames.append(EigenFrame(date, drive, f"{int(frame):010d}", 2 if side == "l" else 3))
+    if not frames:
+        raise DataError(f"{path}: empty split list")
+    return frames
+
+
+def velodyne_to_depth(points: np.ndarray, cam_to_cam: dict[str, np.ndarray], velo_to_cam: dict[str, np.ndarray],
+                      camera: int, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Project a velodyne scan into camera ``camera`` (2 or 3): the Eigen-split ground truth.
+
+    ``P = P_rect_0c @ R_rect_00 @ [R|T]``; points with x < 0 are dropped; pixel =
+    round(u, v) - 1 (monodepth / MATLAB parity); points outside the image are dropped; where
+    several points hit a pixel the nearest wins; depth = the velodyne forward coordinate x.
+
+    Args:
+        points: ``N x 4`` float32 (x, y, z, reflectance).
+        shape: ``(H, W)``; default from ``S_rect_0c`` in the calibration.
+
+    Returns:
+        ``H x W float32`` metres, 0 where no point projects.
+    """
+    velo_to_cam_4 = np.eye(4)
+    velo_to_cam_4[:3, :3] = velo_to_cam["R"].reshape(3, 3)
+    velo_to_cam_4[:3, 3] = velo_to_cam["T"].reshape(3)
+    rect = np.eye(4)
+    rect[:3, :3] = cam_to_cam["R_rect_00"].reshape(3, 3)
+    projection = cam_to_cam[f"P_rect_0{camera}"].reshape(3, 4) @ rect @ velo_to_cam_4
+    if shape is None:
+        width, height = cam_to_cam[f"S_rect_0{camera}"].astype(int)
+        shape = (int(height), int(width))
+    height, width = shape
+    pts = np.asarray(points, dtype=np.float64)[:, :4].copy()
+    pts = pts[pts[:, 0] >= 0]
+    pts[:, 3] = 1.0
+    image = pts @ projection.T
+    with np.errstate(divide="ignore", invalid="ignore"):  # x == 0 points land at infinity: dropped below
+        u = np.round(image[:, 0] / image[:, 2]) - 1
+        v = np.round(image[:, 1] / image[:, 2]) - 1
+    depth = pts[:, 0]
+    inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & (u < width) & (v < height)
+    u, v, depth = u[inside].astype(int), v[inside].astype(int), depth[inside]
+    out = np.zeros((height, width), dtype=np.float32)
+    order = np.argsort(-depth, kind="stable")  # far first, so the nearest point is written last
+    out[v[order], u[order]] = depth[order]
+    return out
+
+
+@dataclass(frozen=True)
+class EigenItem:
+    """Files of one Eigen test frame; ground truth from ``velodyne`` (a .bin) or ``annotated`` (a PNG)."""
+
+    frame: EigenFrame
+    rgb: Path
+    velodyne: Path | None
+    annotated: Path | None
+
+
+def index_eigen(frames: Iterable[EigenFrame], raw_root: Path, gt: str = "velodyne",
+                kitti_root: Path | None = None) -> tuple[list[EigenItem], IndexReport]:
+    """Find the files of an Eigen split. ``gt='annotated'`` keeps frames with annotated ground truth (652 of 697).
+
+    Raises:
+        DataError: a root is missing, or no frame has all its files.
+    """
+    raw_root = require_dir(raw_root, "KITTI raw root", "--kitti-raw-root", ENV_ROOTS["kitti_raw_root"])
+    if gt == "annotated":
+        kitti_root = require_dir(kitti_root, "KITTI depth completion root (annotated ground truth)",
+                                  "--kitti-root", ENV_ROOTS["kitti_root"])
+    report = IndexReport(f"eigen ({gt} ground truth)", raw_root)
+    items = []
+    for frame in frames:
+        drive_dir = raw_root / frame.date / frame.drive
+        camera = f"image_0{frame.camera}"
+        rgb = rgb_path(drive_dir / camera / "data", frame.frame)
+        if rgb is None:
+            report.drop("without RGB", drive_dir / camera / "data" / f"{frame.frame}.png")
+            continue
+        if gt == "annotated":
+            candidates = [kitti_root / "data_depth_annotated" / split / frame.drive / "proj_depth" / "groundtruth"
+                          / camera / f"{frame.frame}.png" for split in ("train", "val")]
+            found = next((c for c in candidates if c.is_file()), None)
+            if found is None:
+                report.drop("without annotated ground truth", kitti_root / "data_depth_annotated" / "{train,val}"
+                            / frame.drive / "proj_depth" / "groundtruth" / camera / f"{frame.frame}.png")
+                continue
+            items.append(EigenItem(frame, rgb, None, found))
+        else:
+            velodyne = drive_dir / "velodyne_points" / "data" / f"{frame.frame}.bin"
+            if not velodyne.is_file():
+                report.drop("without velodyne scan", velodyne)
+                continue
+            items.append(EigenItem(frame, rgb, velodyne, None))
+    report.usable = len(items)
+    if not items:
+        raise DataError(f"{report.summary()}: no usable frame; check --kitti-raw-root (and --kitti-root for "
+                        "--gt annotated)")
+    return items, report
+
+
+def read_eigen_gt(item: EigenItem, raw_root: Path) -> np.ndarray:
+    """Ground truth of an Eigen frame, ``H x W float32`` metres (0 = none).
+
+    Raises:
+        DataError: unreadable scan / calibration / PNG.
+    """
+    try:
+        if item.annotated is not None:
+            return read_kitti_depth(item.annotated)
+        date_dir = raw_root / item.frame.date
+        cam_to_cam = read_calib_file(date_dir / "calib_cam_to_cam.txt")
+        velo_to_cam = read_calib_file(date_dir / "calib_velo_to_cam.txt")
+        points = read_velodyne_points(item.velodyne)
+    except InputError as exc:
+        raise DataError(str(exc)) from None
+    for key in ("R_rect_00", f"P_rect_0{item.frame.camera}"):
+        if key not in cam_to_cam:
+            raise DataError(f"{date_dir / 'calib_cam_to_cam.txt'}: no '{key}' entry")
+    for key in ("R", "T"):
+        if key not in velo_to_cam:
+            raise DataError(f"{date_dir / 'calib_velo_to_cam.txt'}: no '{key}' entry")
+    shape = None if f"S_rect_0{item.frame.camera}" in cam_to_cam else read_rgb(item.rgb).shape[:2]
+    return velodyne_to_depth(points, cam_to_cam, velo_to_cam, item.frame.camera, shape)

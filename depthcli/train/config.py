@@ -1,0 +1,167 @@
+"""Training options: one frozen dataclass, saved as ``train_config.json`` in every run folder.
+
+:class:`TrainConfig` is the single source of every default: ``depthmt train`` takes its flag
+defaults from it, and ``depthmt train --config FILE`` loads a JSON file of its fields (any
+subset; flags given on the command line override the file).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import DataError
+
+LOSS_SETS = ("l1", "l1+adv", "all")
+SG_LOSSES = ("returns", "all")
+LR_SCHEDULES = ("constant", "cosine")
+DATA_CHOICES = ("kitti", "vkitti")
+AMP_CHOICES = ("bf16", "fp16")
+ON_BAD_FILE = ("stop", "skip")
+CONFIG_NAME = "train_config.json"  #: written into the run folder
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything about a run except the model's shape (:class:`ModelConfig`) and the data roots.
+
+    Loss weights are the paper's (150, 100, 10, 1). ``sg_loss`` says where eq. 1 compares SG's
+    output with ``y_s``: ``"returns"`` (default) only at pixels where the scan has a return,
+    ``"all"`` at every pixel, as eq. 1 is printed. With random real scan masks the target is 0 at
+    ~95 % of pixels, so under ``"all"`` the per-pixel L1 optimum is 0 and SG collapses to ~0
+    output, leaving DG nothing to estimate from. ``dg_sparse_weight`` > 0 (default 100) adds an
+    L1 term ``|DG(y_s) - y_d|`` (masked), training DG on the LiDAR-like input it gets in
+    ``depthmt complete``; 0 keeps the paper's recipe (DG trained only through SG's output).
+
+    Other fields: ``data`` training domains; ``crop_hw`` random crop (pixels); ``synthetic_ratio``
+    probability that a sample is drawn from Virtual KITTI; ``adv_start`` first step with the
+    discriminators; ``beta1, beta2`` Adam's; ``flip`` random horizontal flips; ``augment`` camera
+    and LiDAR augmentation (:mod:`depthcli.augment`); ``on_bad_file`` ``stop`` or ``skip`` an
+    unreadable dataset file; ``*_every`` in steps; ``val_frames`` per domain; ``workers``
+    data-loading processes; ``amp`` ``bf16`` / ``fp16`` (CUDA) or None.
+    """
+
+    out: str
+    data: tuple[str, ...] = DATA_CHOICES
+    steps: int = 10000
+    batch_size: int = 4
+    crop_hw: tuple[int, int] = (256, 512)
+    synthetic_ratio: float = 0.5
+    losses: str = "all"
+    sg_loss: str = "returns"
+    w_sg: float = 150.0
+    w_dg: float = 100.0
+    w_adv: float = 10.0
+    w_smooth: float = 1.0
+    adv_start: int = 0
+    dg_sparse_weight: float = 100.0
+    lr: float = 1e-4
+    lr_schedule: str = "constant"
+    beta1: float = 0.5
+    beta2: float = 0.999
+    flip: bool = True
+    augment: bool = False
+    on_bad_file: str = "stop"
+    seed: int = 0
+    log_every: int = 10
+    val_every: int = 500
+    val_frames: int = 20
+    ckpt_every: int = 500
+    workers: int = 2
+    device: str = "auto"
+    amp: str | None = None
+
+    def __post_init__(self) -> None:
+        choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("lr_schedule", LR_SCHEDULES),
+                   ("on_bad_file", ON_BAD_FILE))
+        for name, allowed in choices:
+            if getattr(self, name) not in allowed:
+                raise DataError(f"--{name.replace('_', '-')} must be one of {', '.join(allowed)}, "
+                                f"got '{getattr(self, name)}'")
+        if not self.data or any(d not in DATA_CHOICES for d in self.data):
+            raise DataError(f"--data must be kitti, vkitti or kitti,vkitti, got '{','.join(self.data)}'")
+        if not 0.0 <= self.synthetic_ratio <= 1.0:
+            raise DataError(f"--synthetic-ratio must be in [0, 1], got {self.synthetic_ratio}")
+        if self.amp not in (None, *AMP_CHOICES):
+            raise DataError(f"--amp must be bf16 or fp16, got '{self.amp}'")
+        if self.adv_start < 0:
+            raise DataError(f"--adv-start must be >= 0, got {self.adv_start}")
+        if self.steps < 1 or self.batch_size < 1:
+            raise DataError("--steps and --batch-size must be >= 1")
+        if len(self.crop_hw) != 2:
+            raise DataError(f"crop_hw must be [height, width], got {list(self.crop_hw)}")
+
+    @property
+    def use_adv(self) -> bool:
+        return self.losses in ("l1+adv", "all") and self.w_adv > 0
+
+    @property
+    def use_smooth(self) -> bool:
+        return self.losses == "all" and self.w_smooth > 0
+
+    def adv_at(self, step: int) -> bool:
+        """Whether step ``step`` (0-based) trains the discriminators and has the adversarial term."""
+        return self.use_adv and step >= self.adv_start
+
+    def lr_at(self, step: int) -> float:
+        """Learning rate of step ``step`` (0-based): constant (paper) or cosine from ``lr`` to 0.
+
+        A pure function of the step, so a resumed run follows the same schedule exactly.
+        """
+        if self.lr_schedule == "cosine":
+            return self.lr * 0.5 * (1.0 + math.cos(math.pi * step / self.steps))
+        return self.lr
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types (tuples become lists); :meth:`from_dict` reads it back."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        """Build from a dict (e.g. parsed JSON), refusing unknown keys (a typo must not be ignored).
+
+        Raises:
+            DataError: an unknown key, no ``out``, or a value the checks above refuse.
+        """
+        known = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise DataError(f"unknown training config keys: {', '.join(unknown)} (known: {', '.join(known)})")
+        if not data.get("out"):
+            raise DataError("training config has no 'out' (the run folder); pass --out RUN_DIR")
+        fields = dict(data)
+        for name in ("data", "crop_hw"):
+            if name in fields:
+                fields[name] = tuple(fields[name])
+        return cls(**fields)
+
+    @classmethod
+    def read(cls, path: str | Path, **overrides: Any) -> "TrainConfig":
+        """Load a JSON file (a run folder's ``train_config.json``, or by hand); ``overrides`` win.
+
+        Raises:
+            DataError: unreadable file, not a JSON object, or a bad field.
+        """
+        path = Path(path)
+        try:
+            fields = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DataError(f"{path}: cannot read training config JSON ({exc})") from None
+        if not isinstance(fields, dict):
+            raise DataError(f"{path}: training config must be a JSON object of TrainConfig fields")
+        try:
+            return cls.from_dict({**fields, **overrides})
+        except DataError as exc:
+            raise DataError(f"{path}: {exc}") from None
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2) + "\n"
+
+
+def defaults() -> dict[str, Any]:
+    """Field name -> default value (``out`` has none): what the CLI shows and starts from."""
+    return {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}

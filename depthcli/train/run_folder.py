@@ -1,0 +1,133 @@
+"""The run folder of ``depthmt train``: what a run writes, and reading it back to resume.
+
+``RUN_DIR/``:
+
+* ``train_config.json``: the :class:`~depthcli.train.config.TrainConfig` of the latest start
+  (``depthmt train --config RUN_DIR/train_config.json`` repeats the run);
+* ``ckpt.pt`` (+ ``.sha256``): the latest checkpoint, the same plain dict that
+  :mod:`depthcli.weights` reads for inference (``config`` + ``model``) plus the training state
+  (optimisers, discriminators, step, RNG, the training config);
+* ``log.jsonl``: one JSON object per logged step and per validation;
+* ``final.pt`` (+ ``.sha256``): the finished weights, without training state;
+* ``manifest_entry.json``: a ``{name: entry}`` object ready for ``weights_manifest.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import IO, Any
+
+import torch
+
+from ..config import ModelConfig
+from ..errors import DataError
+from ..io import atomic_write
+from ..weights import read_checkpoint, read_sidecar, save_checkpoint
+from .config import CONFIG_NAME, TrainConfig
+from .data import Splits
+
+CHECKPOINT_NAME, FINAL_NAME, LOG_NAME, ENTRY_NAME = "ckpt.pt", "final.pt", "log.jsonl", "manifest_entry.json"
+WEIGHTS_LICENSE = "MIT (weights); the training data's own terms apply (KITTI, Virtual KITTI: CC BY-NC-SA 3.0)"
+
+
+def read_resume_checkpoint(out: Path, resume: str | None) -> dict[str, Any] | None:
+    """The checkpoint to continue from: ``resume`` is None, a path, or ``"auto"`` (``out/ckpt.pt`` if any).
+
+    Raises:
+        DataError: an explicit path that does not exist.
+    """
+    path = out / CHECKPOINT_NAME if resume == "auto" else Path(resume) if resume else None
+    if path is not None and path.is_file():
+        return read_checkpoint(path, read_sidecar(path))
+    if path is not None and resume != "auto":
+        raise DataError(f"{path}: checkpoint to resume from not found; use --resume auto to start fresh")
+    return None
+
+
+def write_config(out: Path, cfg: TrainConfig) -> Path:
+    """Write ``train_config.json`` (replacing the previous start's)."""
+    path = out / CONFIG_NAME
+    atomic_write(path, cfg.to_json().encode("utf-8"), overwrite=True)
+    return path
+
+
+def open_log(out: Path, start_step: int) -> IO[str]:
+    """``log.jsonl`` for appending; on resume, first drop the records of steps after ``start_step``.
+
+    A run killed after its last checkpoint logged steps that will now be redone.
+    """
+    path = out / LOG_NAME
+    if start_step > 0 and path.is_file():
+        kept = [line for line in path.read_text(encoding="utf-8").splitlines()
+                if line.strip() and json.loads(line).get("step", 0) <= start_step]
+        path.write_text("".join(line + "\n" for line in kept), encoding="utf-8")
+    return open(path, "a", encoding="utf-8")
+
+
+def rng_state(device: torch.device) -> dict[str, torch.Tensor]:
+    state = {"torch": torch.get_rng_state()}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def set_rng_state(state: dict[str, torch.Tensor], device: torch.device) -> None:
+    torch.set_rng_state(state["torch"])
+    if device.type == "cuda" and "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def save(path: Path, step: int, cfg: TrainConfig, model_config: ModelConfig, splits: Splits, state,
+         device: torch.device, training_state: bool = True) -> str:
+    """Write a checkpoint of ``state`` (a :class:`~depthcli.train.loop.TrainState`) at ``step``.
+
+    Returns:
+        The file's SHA-256 (also written to its ``.sha256`` side file).
+    """
+    meta = {"train_config": cfg.to_dict(), "data": data_description(splits), "step": step}
+    extra = {}
+    if training_state:
+        extra = {"optimizers": {"g": state.opt_g.state_dict(), "d": state.opt_d.state_dict()},
+                 "discriminators": state.discriminators.state_dict(), "rng": rng_state(device),
+                 "train_config": cfg.to_dict()}
+    return save_checkpoint(path, model_config, state.model.state_dict(), step=step, meta=meta, **extra)
+
+
+def write_final(out: Path, step: int, cfg: TrainConfig, model_config: ModelConfig, splits: Splits, state,
+                device: torch.device, val: dict[str, dict[str, float]]) -> Path:
+    """Write ``final.pt`` (weights only) and ``manifest_entry.json``; returns the ``final.pt`` path."""
+    final = out / FINAL_NAME
+    sha256 = save(final, step, cfg, model_config, splits, state, device, training_state=False)
+    entry = manifest_entry(out.name, final, sha256, model_config, splits, val)
+    (out / ENTRY_NAME).write_text(json.dumps(entry, indent=2) + "\n", encoding="utf-8")
+    return final
+
+
+def data_description(splits: Splits) -> str:
+    """e.g. ``kitti train (/data/kitti): 85898 frames; vkitti 2 (/data/vkitti): 21260 frames``."""
+    return "; ".join(report.summary() for report in splits.reports)
+
+
+def manifest_entry(name: str, final: Path, sha256: str, model_config: ModelConfig, splits: Splits,
+                   val: dict[str, dict[str, float]]) -> dict[str, dict]:
+    """A ``{name: entry}`` object ready to paste into ``weights_manifest.json``'s ``weights``.
+
+    ``file`` is a content-addressed name: copy ``final.pt`` to ``$DEPTHMT_HOME/<file>``.
+    """
+    metrics = {domain: {k: (None if isinstance(v, float) and math.isnan(v) else round(v, 6)) for k, v in m.items()}
+               for domain, m in val.items()}
+    return {
+        name: {
+            "file": f"depthmt-{name}-{sha256[:8]}.pt",
+            "sha256": sha256,
+            "size": final.stat().st_size,
+            "urls": [],
+            "config": model_config.to_dict(),
+            "trained_on": data_description(splits),
+            "metrics": {"validation": metrics},
+            "license": WEIGHTS_LICENSE,
+            "description": f"depthmt train run '{name}'; copy {final} to $DEPTHMT_HOME under 'file'",
+        }
+    }
