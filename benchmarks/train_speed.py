@@ -21,7 +21,8 @@ import torch
 
 from depthcli.config import PRESETS
 from depthcli.data import DataRoots
-from depthcli.io import atomic_write, encode_vkitti_depth, write_kitti_depth, write_rgb
+from depthcli.atomic import atomic_write
+from depthcli.io import encode_vkitti_depth, write_kitti_depth, write_rgb
 from depthcli.train import TrainConfig, train
 
 DRIVE = "2011_09_26_drive_0001_sync"

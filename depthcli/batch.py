@@ -5,7 +5,7 @@ progress. Reading (decode) and writing (encode) run in worker threads and overla
 
 Guarantees:
 
-* every output is written atomically (see :func:`depthcli.io.atomic_write`), never over an
+* every output is written atomically (see :func:`depthcli.atomic.atomic_write`), never over an
   existing file unless ``overwrite`` is set;
 * a bad input is reported by name and the rest of the batch goes on;
 * two inputs that would map to the same output file are detected before any work starts.
@@ -25,6 +25,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from . import io
+from .atomic import atomic_write, remove_stale_temps
 from .errors import DepthmtError, InputError
 
 FORMATS = ("png16", "npy", "color")
@@ -282,7 +283,7 @@ def run(
     if not todo:
         return report
     for folder in {p.parent for job in todo for p in plan.outputs[job.src].values()}:
-        io.remove_stale_temps(folder)  # left by a killed earlier run on this host
+        remove_stale_temps(folder)  # left by a killed earlier run on this host
     workers = workers or max(2, min(4, os.cpu_count() or 2))
     with io.opencv_for_workers():  # decoding runs in our own threads: OpenCV's pool would only contend
         _pipeline(todo, plan, read, predict, encoders, batch_size, overwrite, done, workers)
@@ -310,7 +311,7 @@ def _pipeline(todo: list[Job], plan: Plan, read, predict, encoders: dict[str, En
                 if out.exists() and not overwrite:
                     continue
                 out.parent.mkdir(parents=True, exist_ok=True)
-                wrote_any |= io.atomic_write(out, encode(depth_m), overwrite)
+                wrote_any |= atomic_write(out, encode(depth_m), overwrite)
             done(job.src, "written" if wrote_any else "skipped")
         except OSError as exc:
             done(job.src, "failed", f"{job.src}: cannot write output ({exc.strerror or exc})")

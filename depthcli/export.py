@@ -26,7 +26,7 @@ from torch import nn
 
 from .errors import DepthmtError
 from .inference import _copy_eval, fold_batchnorm
-from .io import atomic_write
+from .atomic import atomic_write
 from .models import DepthModel
 
 FORMATS = ("torchscript", "onnx")

@@ -39,7 +39,7 @@ from typing import Any, Callable
 
 from .config import ModelConfig
 from .errors import ManifestError, WeightsError
-from .io import atomic_write, new_file_mode
+from .atomic import atomic_write, new_file_mode
 
 CHECKPOINT_FORMAT = "depthmt-checkpoint"
 CHECKPOINT_VERSION = 1

@@ -11,7 +11,8 @@ import cv2
 import numpy as np
 
 from depthcli import data
-from depthcli.io import atomic_write, encode_vkitti_depth, write_kitti_depth, write_rgb
+from depthcli.atomic import atomic_write
+from depthcli.io import encode_vkitti_depth, write_kitti_depth, write_rgb
 
 def write_rgb_png(path: Path, height: int, width: int, seed: int = 0) -> np.ndarray:
     rgb = np.random.default_rng(seed).integers(0, 256, (height, width, 3), dtype=np.uint8)

@@ -12,6 +12,7 @@ import pytest
 from PIL import Image
 
 from depthcli import io
+from depthcli.atomic import atomic_write
 from depthcli.errors import InputError
 
 
@@ -136,8 +137,8 @@ def test_npy_and_color_outputs(tmp_path):
 def test_written_files_get_the_mode_open_would_give(tmp_path, umask):
     old = os.umask(umask)
     try:
-        io.atomic_write(tmp_path / "a.bin", b"x")
-        io.atomic_write(tmp_path / "b.bin", b"x", overwrite=True)
+        atomic_write(tmp_path / "a.bin", b"x")
+        atomic_write(tmp_path / "b.bin", b"x", overwrite=True)
         (tmp_path / "plain.bin").write_bytes(b"x")
     finally:
         os.umask(old)
@@ -148,9 +149,9 @@ def test_written_files_get_the_mode_open_would_give(tmp_path, umask):
 
 def test_atomic_write_never_clobbers_unless_asked(tmp_path):
     path = tmp_path / "out.bin"
-    assert io.atomic_write(path, b"first")
-    assert not io.atomic_write(path, b"second")
+    assert atomic_write(path, b"first")
+    assert not atomic_write(path, b"second")
     assert path.read_bytes() == b"first"
-    assert io.atomic_write(path, b"third", overwrite=True)
+    assert atomic_write(path, b"third", overwrite=True)
     assert path.read_bytes() == b"third"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.bin"]  # no temporary files left

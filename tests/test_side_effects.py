@@ -9,7 +9,7 @@ import warnings
 import torch
 from click.testing import CliRunner
 
-from depthcli import io
+from depthcli import atomic, io
 from depthcli.cli import main
 from depthcli.inference import DepthPredictor, all_cores
 from tests.helpers import write_rgb_png
@@ -41,8 +41,8 @@ def test_importing_the_package_changes_no_process_setting():
 
 
 def test_new_file_mode_reads_the_umask_without_setting_it(monkeypatch):
-    monkeypatch.setattr(io.os, "umask", lambda mask: (_ for _ in ()).throw(AssertionError("umask set")))
-    assert io.new_file_mode() & 0o600 == 0o600
+    monkeypatch.setattr(atomic.os, "umask", lambda mask: (_ for _ in ()).throw(AssertionError("umask set")))
+    assert atomic.new_file_mode() & 0o600 == 0o600
 
 
 def test_new_file_mode_without_proc_falls_back_to_the_usual_umask(monkeypatch):
@@ -54,7 +54,7 @@ def test_new_file_mode_without_proc_falls_back_to_the_usual_umask(monkeypatch):
         return real_open(path, *args, **kwargs)
 
     monkeypatch.setattr("builtins.open", no_proc)
-    assert io.new_file_mode() == 0o666 & ~io.FALLBACK_UMASK == 0o644
+    assert atomic.new_file_mode() == 0o666 & ~atomic.FALLBACK_UMASK == 0o644
 
 
 def test_opencv_settings_are_restored_after_the_block():

@@ -348,7 +348,7 @@ def test_sigkill_during_training_then_resume_continues(tmp_path, trees):
 
 
 def test_a_save_killed_midway_leaves_the_previous_checkpoint(tmp_path, monkeypatch):
-    from depthcli import io as io_module
+    from depthcli import atomic as io_module
     from depthcli.weights import save_checkpoint
 
     model = torch.nn.Conv2d(1, 1, 1)

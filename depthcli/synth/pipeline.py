@@ -22,6 +22,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .. import io
+from ..atomic import atomic_write
 from . import lidar as lidar_mod
 from . import raycast, render, rig, writer
 from .scene import (CAR_BODY, CAR_CABIN, FACADE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL, Scene,
@@ -383,7 +384,7 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     if preview:
         write_preview(settings, out / "preview.png")
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
-    io.atomic_write(out / "stats.json", (json.dumps(stats, indent=2) + "\n").encode(), overwrite=True)
+    atomic_write(out / "stats.json", (json.dumps(stats, indent=2) + "\n").encode(), overwrite=True)
     return stats
 
 

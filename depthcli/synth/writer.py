@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import io
+from ..atomic import atomic_write
 
 SYNTH_DATE = "2000_01_01"  #: recording "date" of the synthetic KITTI-style drives (not a real KITTI date)
 CAMERA = "image_02"
@@ -85,7 +85,7 @@ class VkittiPaths:
 def write(path: Path, data: bytes) -> None:
     """Atomic write that creates parent folders and replaces an existing file."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    io.atomic_write(path, data, overwrite=True)
+    atomic_write(path, data, overwrite=True)
 
 
 def vkitti_intrinsic_text(n_frames: int, K: np.ndarray) -> str:

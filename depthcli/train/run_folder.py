@@ -23,7 +23,7 @@ import torch
 
 from ..config import ModelConfig
 from ..errors import DataError
-from ..io import atomic_write
+from ..atomic import atomic_write
 from ..weights import read_checkpoint, read_sidecar, save_checkpoint
 from .config import CONFIG_NAME, TrainConfig
 from .data import Splits
