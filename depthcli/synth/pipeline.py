@@ -24,7 +24,7 @@ import numpy as np
 from .. import io
 from ..atomic import atomic_write
 from . import lidar as lidar_mod
-from . import raycast, render, rig, writer
+from . import raycast, render, rig, texture, writer
 from .scene import (CAR_BODY, CAR_CABIN, FACADE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL, Scene,
                     make_scene)
 
@@ -119,7 +119,7 @@ class _Frame:
                                              self.camera.width, self.camera.height)
         self.hits = raycast.cast(self.origin, self.dirs, self.geometry, self.bounds)
         self.surface = render.Surface(self.scene, self.geometry, self.hits, self.origin, self.dirs)
-        self.albedo = render.albedo(self.scene, self.surface)
+        self.albedo = texture.albedo(self.scene, self.surface)
         self.sky = self.hits.prim == raycast.SKY_ID
         self.depth_m = np.where(self.sky, 0.0, self.hits.t).astype(np.float32)  # camera z-depth
 

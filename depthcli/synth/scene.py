@@ -167,6 +167,25 @@ def _jitter(rng, colour, amount=0.08):
     return np.clip(np.asarray(colour) * (1 + rng.uniform(-amount, amount, 3)), 0, 1)
 
 
+@dataclass(frozen=True)
+class _Street:
+    """The layout numbers that every part of a street is placed by."""
+
+    x_start: float
+    x_end: float
+    road_half: float
+    sidewalk_w: float
+    urban: float
+    side: list  #: side streets: (x from, x to, which side: 0 left, 1 right, 2 both)
+
+    def in_side_street(self, x0: float, x1: float, side_sign: float) -> bool:
+        for a, c, which in self.side:
+            if which == 2 or (which == 0 and side_sign > 0) or (which == 1 and side_sign < 0):
+                if x0 < c and x1 > a:
+                    return True
+        return False
+
+
 def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = None) -> Scene:
     """Build a random street for a drive of ``n_frames`` frames.
 
@@ -193,108 +212,14 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
         side.append((x, x + width, rng.integers(0, 3)))  # which side: 0 left, 1 right, 2 both
         x += width + rng.uniform(60, 140)
     side_streets = np.array([(a, c) for a, c, _ in side], dtype=np.float64).reshape(-1, 2)
-
-    def in_side_street(x0, x1, side_sign):
-        for a, c, which in side:
-            if which == 2 or (which == 0 and side_sign > 0) or (which == 1 and side_sign < 0):
-                if x0 < c and x1 > a:
-                    return True
-        return False
+    street = _Street(x_start, x_end, road_half, sidewalk_w, urban, side)
 
     for sign in (1.0, -1.0):
-        kerb = road_half
-        outer = road_half + sidewalk_w
-        # sidewalk segments (raised by the kerb height), broken at side streets
-        x = x_start
-        while x < x_end:
-            x1 = min(x + SEGMENT_M, x_end)
-            if not in_side_street(x, x1, sign):
-                y0, y1 = sorted((sign * kerb, sign * outer))
-                b.box((x, y0, 0.0), (x1, y1, SIDEWALK_HEIGHT_M), SIDEWALK, _jitter(rng, (0.55, 0.54, 0.52), 0.05))
-            x = x1
-
-        # buildings: a front row with random setbacks and gaps, and a back row behind the gaps
-        setback_mean = rng.uniform(0.0, 5.0) * (1.2 - urban)
-        x = x_start + rng.uniform(-5, 5)
-        while x < x_end:
-            width = rng.uniform(8, 26)
-            gap = rng.uniform(0, 2) if rng.random() < urban else rng.uniform(2, 12)
-            x1 = x + width
-            if in_side_street(x - 2, x1 + 2, sign):
-                x = x1 + gap
-                continue
-            setback = max(0.0, setback_mean + rng.normal(0, 1.5))
-            depth = rng.uniform(10, 18)
-            height = rng.uniform(6, 12) + urban * rng.uniform(0, 16)
-            y_front = sign * (outer + setback)
-            y_back = sign * (outer + setback + depth)
-            y0, y1 = sorted((y_front, y_back))
-            colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
-            window_spacing = rng.uniform(1.8, 3.5)
-            floor_h = rng.uniform(2.8, 3.6)
-            style = float(rng.integers(0, 3))
-            b.box((x, y0, 0.0), (x1, y1, height), FACADE, colour, (window_spacing, floor_h, style, rng.uniform(0, 10)))
-            if setback > 1.5 and rng.random() < 0.6:  # front garden with a hedge or a low wall
-                hedge_h = rng.uniform(0.7, 1.6)
-                yh0, yh1 = sorted((sign * (outer + 0.2), sign * (outer + 0.2 + rng.uniform(0.5, 1.0))))
-                if rng.random() < 0.7:
-                    b.box((x, yh0, 0.0), (x1, yh1, hedge_h), HEDGE, _jitter(rng, (0.16, 0.32, 0.10), 0.2))
-                else:
-                    b.box((x, yh0, 0.0), (x1, yh1, min(hedge_h, 1.0)), WALL, _jitter(rng, (0.6, 0.58, 0.55)))
-            if setback > 3 and rng.random() < 0.5:
-                _tree(b, rng, (x + x1) / 2 + rng.uniform(-3, 3), sign * (outer + setback * 0.5))
-            x = x1 + gap
-        # back row, visible through gaps and side streets
-        x = x_start
-        while x < x_end + 60:
-            width = rng.uniform(15, 40)
-            y_front = sign * (outer + rng.uniform(25, 45))
-            y0, y1 = sorted((y_front, y_front + sign * 15))
-            height = rng.uniform(8, 20) + urban * rng.uniform(0, 15)
-            colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
-            b.box((x, y0, 0.0), (x + width, y1, height), FACADE, colour,
-                  (rng.uniform(1.8, 3.5), rng.uniform(2.8, 3.6), float(rng.integers(0, 3)), rng.uniform(0, 10)))
-            x += width + rng.uniform(0, 6)
-
-        # street furniture on the sidewalk: poles, signs, trees
-        x = x_start + rng.uniform(0, 10)
-        while x < x_end:
-            y = sign * (kerb + 0.45)
-            if not in_side_street(x - 1, x + 1, sign):
-                kind = rng.random()
-                if kind < 0.35:
-                    height = rng.uniform(5, 8)
-                    b.cylinder(x, y, rng.uniform(0.07, 0.12), 0.0, height, POLE, _jitter(rng, (0.45, 0.46, 0.48)))
-                    if rng.random() < 0.7:  # lamp head reaching over the road
-                        b.box((x - 0.15, min(y, y - sign * 1.2), height - 0.2), (x + 0.15, max(y, y - sign * 1.2), height),
-                              POLE, (0.35, 0.35, 0.37))
-                elif kind < 0.6:
-                    b.cylinder(x, y, 0.04, 0.0, 2.6, POLE, (0.55, 0.56, 0.58))
-                    size = rng.uniform(0.5, 0.8)
-                    b.box((x - 0.03, y - size / 2, 2.0), (x + 0.03, y + size / 2, 2.0 + size), SIGN,
-                          SIGN_COLOURS[rng.integers(len(SIGN_COLOURS))])
-                elif kind < 0.6 + 0.4 * (1.2 - urban):
-                    _tree(b, rng, x, sign * (kerb + rng.uniform(0.6, sidewalk_w - 0.6)))
-            x += rng.uniform(8, 25)
-
-    # cars: parked along both kerbs, oncoming traffic, and traffic ahead in the ego lane
-    if parking:
-        for sign in (1.0, -1.0):
-            x = x_start + rng.uniform(0, 6)
-            density = rng.uniform(0.35, 0.85)
-            while x < x_end:
-                length = rng.uniform(3.8, 4.9)
-                if rng.random() < density and not in_side_street(x - 1, x + length + 1, sign):
-                    y_c = sign * (road_half - rng.uniform(1.0, 1.25))
-                    _car(b, rng, x, y_c, length, 0.0)
-                x += length + rng.uniform(0.8, 3.0)
-    n_oncoming = rng.integers(1, 5)
-    for _ in range(n_oncoming):
-        x0 = rng.uniform(10, x_end)
-        _car(b, rng, x0, LANE_WIDTH_M / 2 + rng.uniform(-0.3, 0.3), rng.uniform(3.8, 4.9), -rng.uniform(0.8, 1.8))
-    if rng.random() < 0.5:
-        # never slower than the ego car, so it cannot be caught up with on a long drive
-        _car(b, rng, rng.uniform(12, 30), -LANE_WIDTH_M / 2, rng.uniform(3.8, 4.9), speed * rng.uniform(1.0, 1.1))
+        _sidewalks(b, rng, street, sign)
+        _buildings(b, rng, street, sign)
+        _back_row(b, rng, street, sign)
+        _street_furniture(b, rng, street, sign)
+    _traffic(b, rng, street, parking, speed)
 
     geometry, box_speed, material, colour, param = b.build()
     base_pitch, base_roll = rng.normal(0, np.deg2rad(0.4)), rng.normal(0, np.deg2rad(0.3))
@@ -310,6 +235,113 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
         ego_x0_m=0.0, ego_y_m=-LANE_WIDTH_M / 2 + float(rng.uniform(-0.2, 0.2)), ego_speed_mpf=speed,
         pitch_rad=pitch, roll_rad=roll, yaw_rad=yaw, noise=smooth_noise(rng),
     )
+
+
+def _sidewalks(b: _Builder, rng, street: _Street, sign: float) -> None:
+    """Sidewalk segments on side ``sign`` (raised by the kerb height), broken at side streets."""
+    kerb, outer = street.road_half, street.road_half + street.sidewalk_w
+    x = street.x_start
+    while x < street.x_end:
+        x1 = min(x + SEGMENT_M, street.x_end)
+        if not street.in_side_street(x, x1, sign):
+            y0, y1 = sorted((sign * kerb, sign * outer))
+            b.box((x, y0, 0.0), (x1, y1, SIDEWALK_HEIGHT_M), SIDEWALK, _jitter(rng, (0.55, 0.54, 0.52), 0.05))
+        x = x1
+
+
+def _buildings(b: _Builder, rng, street: _Street, sign: float) -> None:
+    """The front row of buildings with random setbacks and gaps; front gardens, hedges, trees."""
+    urban, outer = street.urban, street.road_half + street.sidewalk_w
+    setback_mean = rng.uniform(0.0, 5.0) * (1.2 - urban)
+    x = street.x_start + rng.uniform(-5, 5)
+    while x < street.x_end:
+        width = rng.uniform(8, 26)
+        gap = rng.uniform(0, 2) if rng.random() < urban else rng.uniform(2, 12)
+        x1 = x + width
+        if street.in_side_street(x - 2, x1 + 2, sign):
+            x = x1 + gap
+            continue
+        setback = max(0.0, setback_mean + rng.normal(0, 1.5))
+        depth = rng.uniform(10, 18)
+        height = rng.uniform(6, 12) + urban * rng.uniform(0, 16)
+        y_front = sign * (outer + setback)
+        y_back = sign * (outer + setback + depth)
+        y0, y1 = sorted((y_front, y_back))
+        colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
+        window_spacing = rng.uniform(1.8, 3.5)
+        floor_h = rng.uniform(2.8, 3.6)
+        style = float(rng.integers(0, 3))
+        b.box((x, y0, 0.0), (x1, y1, height), FACADE, colour, (window_spacing, floor_h, style, rng.uniform(0, 10)))
+        if setback > 1.5 and rng.random() < 0.6:  # front garden with a hedge or a low wall
+            hedge_h = rng.uniform(0.7, 1.6)
+            yh0, yh1 = sorted((sign * (outer + 0.2), sign * (outer + 0.2 + rng.uniform(0.5, 1.0))))
+            if rng.random() < 0.7:
+                b.box((x, yh0, 0.0), (x1, yh1, hedge_h), HEDGE, _jitter(rng, (0.16, 0.32, 0.10), 0.2))
+            else:
+                b.box((x, yh0, 0.0), (x1, yh1, min(hedge_h, 1.0)), WALL, _jitter(rng, (0.6, 0.58, 0.55)))
+        if setback > 3 and rng.random() < 0.5:
+            _tree(b, rng, (x + x1) / 2 + rng.uniform(-3, 3), sign * (outer + setback * 0.5))
+        x = x1 + gap
+
+
+def _back_row(b: _Builder, rng, street: _Street, sign: float) -> None:
+    """A second row of buildings, visible through gaps and side streets."""
+    outer = street.road_half + street.sidewalk_w
+    x = street.x_start
+    while x < street.x_end + 60:
+        width = rng.uniform(15, 40)
+        y_front = sign * (outer + rng.uniform(25, 45))
+        y0, y1 = sorted((y_front, y_front + sign * 15))
+        height = rng.uniform(8, 20) + street.urban * rng.uniform(0, 15)
+        colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
+        b.box((x, y0, 0.0), (x + width, y1, height), FACADE, colour,
+              (rng.uniform(1.8, 3.5), rng.uniform(2.8, 3.6), float(rng.integers(0, 3)), rng.uniform(0, 10)))
+        x += width + rng.uniform(0, 6)
+
+
+def _street_furniture(b: _Builder, rng, street: _Street, sign: float) -> None:
+    """Poles (with lamp heads), signs and trees on the sidewalk."""
+    kerb = street.road_half
+    x = street.x_start + rng.uniform(0, 10)
+    while x < street.x_end:
+        y = sign * (kerb + 0.45)
+        if not street.in_side_street(x - 1, x + 1, sign):
+            kind = rng.random()
+            if kind < 0.35:
+                height = rng.uniform(5, 8)
+                b.cylinder(x, y, rng.uniform(0.07, 0.12), 0.0, height, POLE, _jitter(rng, (0.45, 0.46, 0.48)))
+                if rng.random() < 0.7:  # lamp head reaching over the road
+                    b.box((x - 0.15, min(y, y - sign * 1.2), height - 0.2), (x + 0.15, max(y, y - sign * 1.2), height),
+                          POLE, (0.35, 0.35, 0.37))
+            elif kind < 0.6:
+                b.cylinder(x, y, 0.04, 0.0, 2.6, POLE, (0.55, 0.56, 0.58))
+                size = rng.uniform(0.5, 0.8)
+                b.box((x - 0.03, y - size / 2, 2.0), (x + 0.03, y + size / 2, 2.0 + size), SIGN,
+                      SIGN_COLOURS[rng.integers(len(SIGN_COLOURS))])
+            elif kind < 0.6 + 0.4 * (1.2 - street.urban):
+                _tree(b, rng, x, sign * (kerb + rng.uniform(0.6, street.sidewalk_w - 0.6)))
+        x += rng.uniform(8, 25)
+
+
+def _traffic(b: _Builder, rng, street: _Street, parking: bool, speed: float) -> None:
+    """Cars parked along both kerbs, oncoming traffic, and traffic ahead in the ego lane."""
+    if parking:
+        for sign in (1.0, -1.0):
+            x = street.x_start + rng.uniform(0, 6)
+            density = rng.uniform(0.35, 0.85)
+            while x < street.x_end:
+                length = rng.uniform(3.8, 4.9)
+                if rng.random() < density and not street.in_side_street(x - 1, x + length + 1, sign):
+                    y_c = sign * (street.road_half - rng.uniform(1.0, 1.25))
+                    _car(b, rng, x, y_c, length, 0.0)
+                x += length + rng.uniform(0.8, 3.0)
+    n_oncoming = rng.integers(1, 5)
+    for _ in range(n_oncoming):
+        x0 = rng.uniform(10, street.x_end)
+        _car(b, rng, x0, LANE_WIDTH_M / 2 + rng.uniform(-0.3, 0.3), rng.uniform(3.8, 4.9), -rng.uniform(0.8, 1.8))
+    if rng.random() < 0.5:
+        # never slower than the ego car, so it cannot be caught up with on a long drive
+        _car(b, rng, rng.uniform(12, 30), -LANE_WIDTH_M / 2, rng.uniform(3.8, 4.9), speed * rng.uniform(1.0, 1.1))
 
 
 def _tree(b: _Builder, rng, x, y):
