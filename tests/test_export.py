@@ -84,7 +84,9 @@ def test_export_refuses_existing_file_without_overwrite(tmp_path, tiny_weights):
     assert result.exit_code == 2 and "--overwrite" in result.output
     assert out.read_bytes() == b"keep me"
     assert CliRunner().invoke(main, args + ["--overwrite"]).exit_code == 0
-    assert torch.jit.load(str(out)) is not None
+    assert out.read_bytes() != b"keep me"
+    exported = torch.jit.load(str(out))  # the replaced file is a working model, not just any file
+    assert exported(torch.rand(1, 3, 20, 28)).shape == (1, 1, 20, 28)
 
 
 def test_single_network_model_cannot_export_complete():

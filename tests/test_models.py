@@ -66,8 +66,32 @@ def test_gradients_reach_sg_through_dg(tiny_config):
 
 
 def test_discriminator_sees_rgb_and_depth(tiny_config):
-    logits = Discriminator(tiny_config)(torch.rand(2, 3, 32, 64), torch.rand(2, 1, 32, 64) * 80)
-    assert logits.shape[:2] == (2, 1) and logits.shape[2] < 32
+    rgb, depth = torch.rand(2, 3, 32, 64, requires_grad=True), (torch.rand(2, 1, 32, 64) * 80).requires_grad_()
+    logits = Discriminator(tiny_config)(rgb, depth)
+    assert logits.shape[:2] == (2, 1) and logits.shape[2] < 32  # a patch map, not one score
+    logits.sum().backward()
+    assert rgb.grad.abs().sum() > 0 and depth.grad.abs().sum() > 0  # both inputs reach the score
+
+
+def test_discriminator_learns_to_tell_two_depth_maps_apart(tiny_config):
+    from depthcli.train.losses import discriminator_loss
+
+    torch.manual_seed(0)
+    disc = Discriminator(tiny_config).train()
+    optimiser = torch.optim.Adam(disc.parameters(), lr=1e-2)
+    rgb = torch.rand(4, 3, 32, 32)
+    rows = torch.linspace(60.0, 5.0, 32).view(1, 1, 32, 1).expand(4, 1, 32, 32)  # road-like: far at the top
+    real, fake = rows.clone(), rows.flip(2)  # the same values upside down
+    weight = torch.ones(4)
+    for _ in range(30):
+        logits = disc(torch.cat([rgb, rgb]), torch.cat([real, fake]))
+        loss = discriminator_loss(*logits.chunk(2), weight)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    disc.eval()
+    with torch.no_grad():
+        assert disc(rgb, real).mean() > 0 > disc(rgb, fake).mean()
 
 
 def test_single_arch_is_the_sn_ablation(tiny_config):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -21,6 +22,7 @@ from PIL import Image
 
 from depthcli import io
 from depthcli.cli import main
+from depthcli.config import ModelConfig
 from depthcli.errors import InputError, ManifestError
 from depthcli.weights import Manifest
 from tests.helpers import write_rgb_png, write_sparse_png
@@ -155,6 +157,36 @@ def test_unwritable_output_folder(tmp_path, tiny_weights):
         locked.chmod(0o700)
 
 
+def test_unwritable_output_folder_without_needing_a_non_root_user(tmp_path, tiny_weights, monkeypatch):
+    import depthcli.batch
+
+    good = tmp_path / "good"
+    write_rgb_png(good / "a.png", 8, 8)
+    out = tmp_path / "out"
+    real_access = os.access
+    monkeypatch.setattr(depthcli.batch.os, "access", lambda path, mode: False if Path(path) == out else real_access(path, mode))
+    result = run("estimate", good, "-o", out, "--weights", tiny_weights)
+    assert result.exit_code == 2 and f"{out}: output folder is not writable" in result.output
+    assert "Traceback" not in result.output
+
+
+def test_a_write_refused_midway_fails_those_files_in_one_line_each(tmp_path, tiny_weights, monkeypatch):
+    import depthcli.batch
+
+    good = tmp_path / "good"
+    for name in ("a.png", "b.png"):
+        write_rgb_png(good / name, 8, 8)
+
+    def refuse(path, data, overwrite=False):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(depthcli.batch, "atomic_write", refuse)
+    result = run("estimate", good, "-o", tmp_path / "out", "--weights", tiny_weights)
+    assert result.exit_code == 1, result.output
+    assert result.output.count("cannot write output (Permission denied)") == 2
+    assert "Traceback" not in result.output and not list((tmp_path / "out").rglob("*.png"))
+
+
 def test_collisions_are_found_before_any_work(tmp_path, tiny_weights):
     root = tmp_path / "in"
     write_rgb_png(root / "frame.png", 8, 8)
@@ -200,6 +232,7 @@ def _make_folder(root: Path, count: int, size=(96, 160)) -> None:
         write_rgb_png(root / f"{i:04d}.png", *size, seed=i)
 
 
+@pytest.mark.slow
 def test_sigkill_mid_run_leaves_no_partial_file_and_rerun_completes(tmp_path, tiny_weights):
     root, out = tmp_path / "in", tmp_path / "out"
     total = 200
@@ -260,6 +293,7 @@ def mutated(draw, seeds):
     return bytes(data)
 
 
+@pytest.mark.fuzz
 @_FUZZ
 @given(st.one_of(st.binary(max_size=2048), mutated(_SEEDS)))
 def test_fuzz_rgb_decoder_raises_only_input_error(data):
@@ -270,6 +304,7 @@ def test_fuzz_rgb_decoder_raises_only_input_error(data):
     assert rgb.dtype == np.uint8 and rgb.ndim == 3 and rgb.shape[2] == 3
 
 
+@pytest.mark.fuzz
 @_FUZZ
 @given(st.one_of(st.binary(max_size=2048), mutated([_DEPTH_SEED] + _SEEDS)))
 def test_fuzz_depth_decoder_raises_only_input_error(data):
@@ -305,6 +340,7 @@ def manifests(draw):
     return json.dumps(doc)
 
 
+@pytest.mark.fuzz
 @_FUZZ
 @given(st.one_of(_json.map(json.dumps), manifests(), st.text(max_size=200)))
 def test_fuzz_manifest_parser_raises_only_manifest_error(text):
@@ -312,4 +348,10 @@ def test_fuzz_manifest_parser_raises_only_manifest_error(text):
         manifest = Manifest.parse(text, "fuzz.json")
     except ManifestError:
         return
-    assert all(entry.name in manifest.entries for entry in manifest.entries.values())
+    # whatever gets through is usable as documented: the parser let nothing malformed in
+    assert manifest.default is None or manifest.default in manifest.entries
+    for name, entry in manifest.entries.items():
+        assert entry.name == name and isinstance(entry.config, ModelConfig)
+        assert isinstance(entry.trained_on, str) and isinstance(entry.license, str) and isinstance(entry.metrics, dict)
+        if entry.file is not None:
+            assert re.fullmatch(r"[0-9a-f]{64}", entry.sha256) and isinstance(entry.size, int) and entry.size > 0

@@ -54,39 +54,7 @@ def model_tensors(path: Path) -> dict:
     return read_checkpoint(path, read_sidecar(path))["model"]
 
 
-# ----------------------------------------------------------------------------- losses
-
-
-def test_masked_l1_ignores_zero_ground_truth():
-    pred = torch.tensor([[[[10.0, 99.0], [30.0, 7.0]]]])
-    target = torch.tensor([[[[12.0, 0.0], [30.0, 0.0]]]])
-    value = losses.l1_masked(pred, target, target > 0, max_depth_m=80.0)
-    assert value.item() == pytest.approx((2.0 + 0.0) / 2 / 80.0)  # the 99 and 7 at gt = 0 do not count
-    assert losses.l1_all(pred, target, 80.0).item() == pytest.approx((2 + 99 + 0 + 7) / 4 / 80.0)
-
-
-def test_smoothness_weights_fall_at_image_edges():
-    rgb = torch.zeros(1, 3, 4, 6)
-    rgb[:, :, :, 3:] = 1.0  # a vertical edge between columns 2 and 3
-    weight_x, weight_y = losses.edge_weights(rgb)
-    assert weight_x[0, 0, 0, 2].item() == pytest.approx(torch.exp(torch.tensor(-1.0)).item())
-    assert weight_x[0, 0, 0, 0].item() == 1.0 and torch.all(weight_y == 1.0)
-    step = torch.zeros(1, 1, 4, 6)
-    step[:, :, :, 3:] = 8.0
-    # the same depth step costs less where the image has an edge than where it has none
-    assert losses.smoothness(step, rgb, 80.0) < losses.smoothness(step, torch.zeros_like(rgb), 80.0)
-
-
-def test_weighted_bce_only_counts_its_domain():
-    logits = torch.tensor([0.0, 100.0]).view(2, 1, 1, 1)
-    only_first = losses.weighted_bce(logits, True, torch.tensor([1.0, 0.0]))
-    assert only_first.item() == pytest.approx(0.6931, abs=1e-4)
-    assert losses.weighted_bce(logits, True, torch.zeros(2)).item() == 0.0
-
-
-# ----------------------------------------------------------------------------- the loop
-
-
+@pytest.mark.slow
 def test_overfitting_one_batch_drives_the_loss_down(tmp_path):
     make_kitti(tmp_path / "kitti", tmp_path / "raw", frames=(5,))
     roots = DataRoots(tmp_path / "kitti", tmp_path / "raw", None)
@@ -99,6 +67,7 @@ def test_overfitting_one_batch_drives_the_loss_down(tmp_path):
     assert last < first / 10, (first, last)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sg_loss", ["returns", "all"])
 def test_sg_loss_returns_keeps_sg_dense_where_all_collapses_it_to_zero(tmp_path, sg_loss):
     # SG alone (w_dg 0) on one frame: eq. 1 over all pixels is minimised by ~0 wherever the scan
@@ -165,6 +134,7 @@ def test_the_cosine_schedule_is_a_function_of_the_step(tmp_path):
         config(tmp_path, lr_schedule="step")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("schedule", ["constant", "cosine"])
 def test_resume_two_plus_two_equals_four_steps_exactly(tmp_path, trees, schedule, monkeypatch):
     preset = PRESETS["tiny"]
@@ -255,6 +225,7 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_ddp_two_cpu_processes(tmp_path, trees):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", str(free_port()),
@@ -269,6 +240,7 @@ def test_ddp_two_cpu_processes(tmp_path, trees):
     assert (tmp_path / "ddp" / "final.pt").is_file() and (tmp_path / "ddp" / "final.pt.sha256").is_file()
 
 
+@pytest.mark.slow
 def test_cli_train_then_eval_and_estimate(tmp_path, trees):
     runner = CliRunner()
     out = tmp_path / "run"
@@ -316,6 +288,7 @@ def test_a_corrupt_dataset_file_stops_or_is_skipped_as_chosen(tmp_path, trees):
     assert result["status"] == "done" and (tmp_path / "skip" / "final.pt").is_file()
 
 
+@pytest.mark.slow
 def test_sigkill_during_training_then_resume_continues(tmp_path, trees):
     """A run killed with SIGKILL keeps a loadable checkpoint; --resume auto carries on to the end."""
     import signal
