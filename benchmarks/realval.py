@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from depthcli.baselines import BASELINES
-from depthcli.data import index_eigen, index_val_selection, read_eigen_list
+from depthcli.data import index_val_selection
+from depthcli.eigen import index_eigen, read_eigen_list
 from depthcli.evaluate import evaluate_completion, evaluate_estimation, mean_depth_estimator
 from depthcli.io import read_kitti_depth
 

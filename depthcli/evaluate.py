@@ -17,7 +17,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import data as datasets
+from .data import DepthSample
+from .eigen import EigenItem, read_eigen_gt
 from .errors import DataError, InputError
 from .io import read_kitti_depth, read_rgb
 from .metrics import (COMPLETION_METRICS, ESTIMATION_METRICS, ESTIMATION_PROTOCOLS, MetricAverager,
@@ -54,7 +55,7 @@ def mean_depth_estimator(mean_depth_m: float) -> EstimateFn:
 # ----------------------------------------------------------------------------- estimation
 
 
-def evaluate_estimation(estimate: EstimateFn, items: list[datasets.EigenItem], raw_root: Path,
+def evaluate_estimation(estimate: EstimateFn, items: list[EigenItem], raw_root: Path,
                         crop: str | None = None, median_scaling: bool = False, protocol: str = "eigen",
                         progress: ProgressFn | None = None) -> EvalResult:
     """Eigen-split metrics over ``items``, under ``protocol`` (``eigen`` or ``eigen_benchmark``).
@@ -76,7 +77,7 @@ def evaluate_estimation(estimate: EstimateFn, items: list[datasets.EigenItem], r
             rgb = read_rgb(item.rgb)
         except InputError as exc:
             raise DataError(str(exc)) from None
-        gt = datasets.read_eigen_gt(item, raw_root)
+        gt = read_eigen_gt(item, raw_root)
         gt_kinds.add("annotated" if item.annotated is not None else "velodyne")
         pred = estimate([rgb])[0]
         if pred.shape != gt.shape:
@@ -134,7 +135,7 @@ def score_estimation_folders(pred_dir: Path, gt_dir: Path, crop: str | None = No
 # ----------------------------------------------------------------------------- completion
 
 
-def evaluate_completion(complete: CompleteFn, samples: list[datasets.DepthSample],
+def evaluate_completion(complete: CompleteFn, samples: list[DepthSample],
                         progress: ProgressFn | None = None, split: str = "val_selection_cropped") -> EvalResult:
     """KITTI devkit metrics of ``complete`` run on each sample's velodyne_raw input."""
     average = MetricAverager(COMPLETION_METRICS)

@@ -7,30 +7,24 @@ Conventions (see the README's "Formats" section):
 * KITTI depth PNGs are single-channel uint16, ``metres = value / 256``, 0 = invalid.
 * Virtual KITTI depth PNGs are single-channel uint16 centimetres, 65535 = sky / no hit.
 
-Every writer is atomic: bytes go to a temporary file in the target folder which is then
-renamed into place, so a killed process never leaves a partial output, and an existing
-file is only replaced when the caller asks for it.
+Every writer is atomic (:func:`depthcli.atomic.atomic_write`): bytes go to a temporary file in
+the target folder which is then renamed into place, so a killed process never leaves a partial
+output, and an existing file is only replaced when the caller asks for it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import io as _io
 import os
-import socket
-import tempfile
 import warnings
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from .atomic import atomic_write
 from .errors import InputError
-
-cv2.setNumThreads(1)  # decoding runs in our own worker threads; nested pools only contend
-try:  # keep libpng/libjpeg chatter off the user's terminal; we report errors ourselves
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-except AttributeError:  # pragma: no cover - very old OpenCV builds
-    pass
 
 KITTI_DEPTH_SCALE = 256.0  #: KITTI depth PNG value per metre
 VKITTI_DEPTH_SCALE = 100.0  #: Virtual KITTI depth PNG value per metre (centimetres)
@@ -48,6 +42,28 @@ DEFAULT_PNG_COMPRESSION = 1
 
 class DepthFormatWarning(UserWarning):
     """A depth file is readable but looks wrong (e.g. an 8-bit map stored as 16-bit)."""
+
+
+@contextlib.contextmanager
+def opencv_for_workers(threads: int = 1):
+    """Within the block: OpenCV uses ``threads`` threads and prints no libpng/libjpeg chatter.
+
+    For callers that decode in their own worker threads or processes (batch prediction, the
+    training loader), where OpenCV's own pool would only contend. Both settings are
+    process-wide, so they are restored on exit; importing this module changes neither.
+    """
+    old_threads = cv2.getNumThreads()
+    logging = getattr(getattr(cv2, "utils", None), "logging", None)
+    old_level = logging.getLogLevel() if logging is not None else None
+    cv2.setNumThreads(threads)
+    if logging is not None:  # we report unreadable files ourselves
+        logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(old_threads)
+        if logging is not None:
+            logging.setLogLevel(old_level)
 
 
 # ----------------------------------------------------------------------------- reading
@@ -337,115 +353,6 @@ def encode_rgb_jpeg(rgb: np.ndarray, quality: int = 95) -> bytes:
 
 
 # ----------------------------------------------------------------------------- writing
-
-
-def atomic_write(path: str | os.PathLike, data: bytes, overwrite: bool = False) -> bool:
-    """Write ``data`` to ``path`` atomically.
-
-    The bytes go to a temporary file in the same folder, which is then renamed into place
-    (``overwrite=True``) or hard-linked there only if ``path`` does not exist yet
-    (``overwrite=False``), so two processes never clobber each other's files and a killed
-    process leaves at most a hidden ``.*.tmp`` file, never a partial output.
-
-    Returns:
-        True when written; False when ``path`` existed and ``overwrite`` is False.
-    """
-    path = Path(path)
-    if not overwrite and path.exists():
-        return False
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.{_tmp_tag()}.", suffix=_TMP_SUFFIX, dir=path.parent)
-    try:
-        os.fchmod(fd, new_file_mode())  # mkstemp makes 0600; outputs get what open() would give
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        if overwrite:
-            os.replace(tmp_name, path)
-            return True
-        try:
-            os.link(tmp_name, path)
-        except FileExistsError:
-            return False
-        except OSError:  # filesystems without hard links: best effort no-clobber
-            if path.exists():
-                return False
-            os.replace(tmp_name, path)
-        return True
-    finally:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-
-
-_TMP_SUFFIX = ".tmp"
-_UMASK_AT_IMPORT = os.umask(0o022)
-os.umask(_UMASK_AT_IMPORT)
-
-
-def new_file_mode() -> int:
-    """``0o666`` less the process umask: the mode a plain ``open(path, "w")`` would create.
-
-    The umask is read from ``/proc/self/status`` where there is one (setting it to read it
-    would race with writer threads); elsewhere the value at import is used.
-    """
-    umask = _UMASK_AT_IMPORT
-    try:
-        with open("/proc/self/status", encoding="ascii") as status:
-            for line in status:
-                if line.startswith("Umask:"):
-                    umask = int(line.split()[1], 8)
-                    break
-    except (OSError, ValueError):
-        pass
-    return 0o666 & ~umask
-
-
-def _tmp_tag() -> str:
-    """Host and process id in temporary names, so stale files of dead processes can be found."""
-    return f"depthmt-{socket.gethostname().replace('.', '_')}-{os.getpid()}"
-
-
-def remove_stale_temps(folder: str | os.PathLike) -> int:
-    """Delete temporary files that a killed depthmt process on this host left in ``folder``.
-
-    Only files named by :func:`atomic_write` whose owning process no longer runs are removed,
-    so a concurrent run's files in progress are never touched.
-
-    Returns:
-        The number of files removed.
-    """
-    host = socket.gethostname().replace(".", "_")
-    removed = 0
-    try:
-        entries = list(os.scandir(folder))
-    except OSError:
-        return 0
-    for entry in entries:
-        name = entry.name
-        if not (name.startswith(".") and name.endswith(_TMP_SUFFIX) and f".depthmt-{host}-" in name):
-            continue
-        try:
-            pid = int(name.split(f".depthmt-{host}-", 1)[1].split(".", 1)[0])
-        except (IndexError, ValueError):
-            continue
-        if pid == os.getpid() or _pid_alive(pid):
-            continue
-        try:
-            os.unlink(entry.path)
-            removed += 1
-        except OSError:
-            pass
-    return removed
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def write_kitti_depth(path, depth_m: np.ndarray, overwrite: bool = False,

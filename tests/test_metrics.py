@@ -15,7 +15,7 @@ from depthcli.errors import DataError
 from depthcli.baselines import ipbasic_fill, linear_fill, nearest_fill, rowcol_fill
 from depthcli.evaluate import pair_folders, score_estimation_folders, score_folders
 from depthcli.io import write_kitti_depth
-from tests.test_data import make_eigen, make_val_selection
+from tests.helpers import make_eigen, make_val_selection
 
 
 def test_estimation_metrics_hand_computed():
@@ -265,7 +265,7 @@ def test_eval_estimate_scores_folders_of_pngs_per_image(tmp_path):
 
 
 def test_velodyne_projection_keeps_the_nearest_point_per_pixel_in_any_order():
-    from depthcli.data import velodyne_to_depth
+    from depthcli.eigen import velodyne_to_depth
 
     rng = np.random.default_rng(0)
     # many points on few pixels: camera = (-y, -z, x), P = [fx 0 cx 0; 0 fx cy 0; 0 0 1 0]

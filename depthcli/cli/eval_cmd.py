@@ -117,7 +117,8 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
         return
     if split_file is None:
         fail("give --split-file (an Eigen-style list, with --kitti-raw-root) or --pred DIR --gt DIR", EXIT_USAGE)
-    from ..data import index_eigen, read_eigen_list, resolve_roots
+    from ..data import resolve_roots
+    from ..eigen import index_eigen, read_eigen_list
 
     gt_source = gt_source or ESTIMATION_PROTOCOLS[protocol].gt_source
     roots = resolve_roots(kitti_root, kitti_raw_root, None, data_config)

@@ -22,8 +22,9 @@ from typing import Callable, Optional
 import numpy as np
 
 from .. import io
+from ..atomic import atomic_write
 from . import lidar as lidar_mod
-from . import raycast, render, rig, writer
+from . import raycast, render, rig, texture, writer
 from .scene import (CAR_BODY, CAR_CABIN, FACADE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL, Scene,
                     make_scene)
 
@@ -118,7 +119,7 @@ class _Frame:
                                              self.camera.width, self.camera.height)
         self.hits = raycast.cast(self.origin, self.dirs, self.geometry, self.bounds)
         self.surface = render.Surface(self.scene, self.geometry, self.hits, self.origin, self.dirs)
-        self.albedo = render.albedo(self.scene, self.surface)
+        self.albedo = texture.albedo(self.scene, self.surface)
         self.sky = self.hits.prim == raycast.SKY_ID
         self.depth_m = np.where(self.sky, 0.0, self.hits.t).astype(np.float32)  # camera z-depth
 
@@ -383,7 +384,7 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     if preview:
         write_preview(settings, out / "preview.png")
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
-    io.atomic_write(out / "stats.json", (json.dumps(stats, indent=2) + "\n").encode(), overwrite=True)
+    atomic_write(out / "stats.json", (json.dumps(stats, indent=2) + "\n").encode(), overwrite=True)
     return stats
 
 
