@@ -67,7 +67,8 @@ def as_sparse(item: Any, name: str = "<input>", max_pixels: int | None = None) -
     raise InputError(f"{name}: expected a numpy array, PIL image or path, got {type(item).__name__}")
 
 
-def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto"):
+def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto",
+             fx=None):
     """Monocular metric depth from RGB: SG then DG.
 
     Args:
@@ -78,6 +79,10 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
         batch_size: images of equal size run together in batches of this many.
         precision: ``auto`` (default: bf16 where the CPU / GPU has it natively, else fp32),
             ``fp32``, ``bf16`` or ``fp16`` (GPU).
+        fx: the camera's focal length in pixels, one for all inputs or a list (None: KITTI's
+            721.5 px). The model learned KITTI's camera; images of another focal length are
+            resized to it before the networks (see :mod:`depthcli.intrinsics`). Without it, a
+            camera of focal length f gets depths about ``721.5 / f`` times the truth.
 
     Returns:
         ``H x W float32`` metres in (0, max_depth_m] (a list for a list input).
@@ -89,7 +94,7 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
     single = not isinstance(inputs, (list, tuple))
     items = [inputs] if single else list(inputs)
     arrays = [as_rgb(item, f"input {i}") for i, item in enumerate(items)]
-    out = _predictor(weights, device, precision).estimate(arrays, batch_size)
+    out = _predictor(weights, device, precision).estimate(arrays, batch_size, fx)
     return out[0] if single else out
 
 

@@ -245,7 +245,7 @@ def make_encoders(formats: Sequence[str], max_depth_m: float, png_compression: i
 def run(
     plan: Plan,
     read: Callable[[Path], np.ndarray],
-    predict: Callable[[list[np.ndarray]], list[np.ndarray]],
+    predict: Callable[[list[np.ndarray], list[Path]], list[np.ndarray]],
     encoders: dict[str, Encoder],
     batch_size: int,
     overwrite: bool = False,
@@ -325,7 +325,7 @@ def _pipeline(todo: list[Job], plan: Plan, read, predict, encoders: dict[str, En
         def flush(key) -> None:
             batch = buckets.pop(key)
             try:
-                outs = predict([array for _, array in batch])
+                outs = predict([array for _, array in batch], [job.src for job, _ in batch])
             except (RuntimeError, MemoryError) as exc:  # e.g. out of memory on a huge image
                 for job, _ in batch:
                     done(job.src, "failed", f"{job.src}: the model failed on this image ({str(exc).splitlines()[0][:160]})")

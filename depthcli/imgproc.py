@@ -1,7 +1,8 @@
-"""Image filters on numpy depth maps (OpenCV), for the classical completion baselines.
+"""Image filters and resizing on numpy arrays (OpenCV): the classical completion baselines and
+the canonical-camera resize of :mod:`depthcli.intrinsics`.
 
 Besides ``io`` (files), this is the one module that calls OpenCV: the rest of the package sees
-plain ``H x W float32`` arrays in metres.
+plain ``H x W x 3 uint8`` RGB and ``H x W float32`` metres.
 """
 
 from __future__ import annotations
@@ -41,3 +42,15 @@ def median_blur_5(image: np.ndarray) -> np.ndarray:
 def gaussian_blur_5(image: np.ndarray) -> np.ndarray:
     """5x5 Gaussian blur, sigma derived from the size as OpenCV does (sigma 1.1)."""
     return cv2.GaussianBlur(np.ascontiguousarray(image, np.float32), (5, 5), 0)
+
+
+def resize_rgb(rgb: np.ndarray, scale: float) -> np.ndarray:
+    """``H x W x 3 uint8`` resized by ``scale`` (area averaging when shrinking, bilinear otherwise)."""
+    height, width = rgb.shape[:2]
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    return cv2.resize(rgb, size, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+
+
+def resize_depth(depth_m: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A dense ``float32`` depth map resized bilinearly to ``shape`` (H, W)."""
+    return cv2.resize(np.ascontiguousarray(depth_m, np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)

@@ -20,6 +20,8 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
+from .imgproc import resize_depth, resize_rgb
+from .intrinsics import canonical_scale
 from .models import ConvBNAct, DepthModel
 from .transforms import crop_to, depth_to_tensor, pad_to_stride, rgb_to_tensor, tensor_to_depth
 from .weights import ProgressFn, ResolvedWeights, load_resolved
@@ -138,13 +140,28 @@ class DepthPredictor:
                     results[i] = out
         return results  # type: ignore[return-value]
 
-    def estimate(self, rgbs: Sequence[np.ndarray], batch_size: int = 4) -> list[np.ndarray]:
+    def estimate(self, rgbs: Sequence[np.ndarray], batch_size: int = 4,
+                 fx: float | Sequence[float | None] | None = None) -> list[np.ndarray]:
         """Monocular depth. ``rgbs``: validated ``H x W x 3 uint8`` RGB arrays (sizes may differ).
+
+        Args:
+            fx: the camera's focal length in pixels (one for all, or one per image; None =
+                KITTI's). Each image is resized to KITTI's focal length before the networks
+                and its depth map resized back (:mod:`depthcli.intrinsics`).
 
         Returns:
             One ``H x W float32`` metre map per input, each in (0, max_depth_m].
+
+        Raises:
+            InputError: a focal length that is not positive or maps to an unusable size.
         """
-        return self._batched(rgbs, batch_size, rgb_to_tensor, self._estimate, "replicate")
+        focals = list(fx) if isinstance(fx, (list, tuple)) else [fx] * len(rgbs)
+        if len(focals) != len(rgbs):
+            raise DepthmtError(f"got {len(focals)} focal lengths for {len(rgbs)} images")
+        scales = [canonical_scale(f) for f in focals]
+        canonical = [rgb if scale == 1.0 else resize_rgb(rgb, scale) for rgb, scale in zip(rgbs, scales)]
+        outs = self._batched(canonical, batch_size, rgb_to_tensor, self._estimate, "replicate")
+        return [out if out.shape == rgb.shape[:2] else resize_depth(out, rgb.shape[:2]) for rgb, out in zip(rgbs, outs)]
 
     def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4, keep_input: bool = True) -> list[np.ndarray]:
         """Depth completion. ``sparses``: validated ``H x W float32`` metres, 0 = no measurement.

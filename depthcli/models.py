@@ -179,17 +179,50 @@ def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch
     return fill, level / levels
 
 
+def line_interpolation(depth: torch.Tensor, dim: int) -> torch.Tensor:
+    """Linear interpolation along ``dim`` between the measurements of each line; 0 outside them.
+
+    A pixel between two returns of its row (``dim=-1``) or column (``dim=-2``) gets the
+    linear blend of the two; pixels before the first or after the last return stay 0.
+
+    Args:
+        depth: ``B x 1 x H x W`` metres, 0 = none.
+    """
+    valid = depth > 0
+    size = depth.shape[dim]
+    shape = [1] * depth.dim()
+    shape[dim] = size
+    index = torch.arange(size, device=depth.device).view(shape).expand_as(depth)
+    before = torch.cummax(torch.where(valid, index, -1), dim=dim).values
+    after = size - 1 - torch.cummax(torch.where(valid, size - 1 - index, -1).flip(dim), dim=dim).values.flip(dim)
+    inside = (before >= 0) & (after < size)
+    low = torch.gather(depth, dim, before.clamp(0, size - 1))
+    high = torch.gather(depth, dim, after.clamp(0, size - 1))
+    span = (after - before).clamp(min=1).to(depth.dtype)
+    weight = (index - before).to(depth.dtype) / span
+    blend = low + (high - low) * weight
+    return torch.where(valid, depth, torch.where(inside, blend, torch.zeros_like(depth)))
+
+
+def rowcol_fill(depth: torch.Tensor) -> torch.Tensor:
+    """Separable interpolation: along rows between returns, then along columns (0 where neither reaches)."""
+    return line_interpolation(line_interpolation(depth, -1), -2)
+
+
 class DenseGenerator(UNet):
     """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres.
 
     ``config.dg_input == "sparse"``: the paper's DG, the sparse channel in, depth out.
-    ``"fill"``: the input is ``[pyramid fill, validity mask, fill level]`` and the output is the
-    fill plus a learned residual (zero at initialisation, so a new DG already answers the fill).
+    ``"fill"``: the input is ``[pyramid fill, row/column fill, validity mask, fill level]`` and
+    the output is the pyramid fill plus a learned residual (zero at initialisation, so a new DG
+    already answers the pyramid fill). The row/column fill (:func:`rowcol_fill`, pixels it does
+    not reach taking the pyramid fill) is the strongest classical completion where scan lines
+    are dense along the row; the network learns where to trust which.
     """
 
     def __init__(self, config: ModelConfig):
         self.fill_input = config.dg_input == "fill"
-        super().__init__(3 if self.fill_input else 1, config, residual=True,
+        super().__init__(4 if self.fill_input else 1, config, residual=True,
                          init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
         self.max_depth_m = config.max_depth_m
         self.min_depth_m = config.min_depth_m
@@ -204,7 +237,10 @@ class DenseGenerator(UNet):
         if not self.fill_input:
             return super().forward(sparse / self.max_depth_m)
         fill, level = pyramid_fill(sparse.float(), self.levels)
-        x = torch.cat([fill / self.max_depth_m, (sparse > 0).float(), level], dim=1).to(sparse.dtype)
+        lines = rowcol_fill(sparse.float())
+        lines = torch.where(lines > 0, lines, fill)
+        x = torch.cat([fill / self.max_depth_m, lines / self.max_depth_m, (sparse > 0).float(), level], dim=1)
+        x = x.to(sparse.dtype)
         features = self._features(x)
         residual = self.head.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
         return (fill + residual).clamp(self.min_depth_m, self.max_depth_m)

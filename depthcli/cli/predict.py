@@ -49,7 +49,8 @@ def _options(fn):
 
 
 def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
-         overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None, keep_input=True) -> int:
+         overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None, keep_input=True,
+         fx=None, intrinsics=None) -> int:
     # Decode / encode threads share the cores with torch's OpenMP threads; spinning OpenMP
     # workers would starve them (measured: small bf16 end to end 1.6x slower on 2 busy cores).
     # Read by libgomp when torch is first imported (below); an explicit setting wins.
@@ -80,13 +81,18 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
             raise batch.UsageError("these weights are a single-network model; they cannot complete depth")
 
     if task == "estimate":
+        focal_of = _focal_lengths(fx, intrinsics)
+        focals: dict[Path, float | None] = {}
+
         def read(path):
+            focals[path] = focal_of(path)  # a missing / bad intrinsics file fails this image only
             return as_rgb(path, max_pixels=max_pixels)
-        predict = (lambda arrays: predictor.estimate(arrays, batch_size)) if predictor else None
+        predict = (lambda arrays, sources: predictor.estimate(arrays, batch_size, [focals[s] for s in sources])
+                   ) if predictor else None
     else:
         def read(path):
             return as_sparse(path, max_pixels=max_pixels)
-        predict = (lambda arrays: predictor.complete(arrays, batch_size, keep_input)) if predictor else None
+        predict = (lambda arrays, sources: predictor.complete(arrays, batch_size, keep_input)) if predictor else None
 
     max_depth_m = predictor.config.max_depth_m if predictor else 80.0
     encoders = batch.make_encoders(formats, max_depth_m, png_compression)
@@ -125,8 +131,32 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     return EXIT_SOME_FAILED if report.failed else EXIT_OK
 
 
+def _focal_lengths(fx: float | None, intrinsics: Path | None):
+    """``path -> fx or None`` from ``--fx`` or ``--intrinsics FILE|DIR`` (DIR: ``<image stem>.txt``)."""
+    from ..intrinsics import canonical_scale, read_focal_length
+
+    if fx is not None and intrinsics is not None:
+        raise click.UsageError("give --fx or --intrinsics, not both")
+    if fx is not None:
+        canonical_scale(fx)  # refuse a bad value before any work
+        return lambda path: fx
+    if intrinsics is None:
+        return lambda path: None
+    if intrinsics.is_dir():
+        return lambda path: read_focal_length(intrinsics / f"{Path(path).stem}.txt")
+    focal = read_focal_length(intrinsics)
+    return lambda path: focal
+
+
 @click.command("estimate")
 @_options
+@click.option("--fx", type=float, default=None, metavar="PX",
+              help="The camera's focal length in pixels [default: KITTI's 721.5]. Images are resized to KITTI's "
+                   "focal length before the model, depth maps back; without it another camera's depth is off by "
+                   "about 721.5 / fx.")
+@click.option("--intrinsics", type=click.Path(path_type=Path, exists=True), default=None,
+              help="Focal length from a file (3x3 K as 9 numbers, or a KITTI calib file with P_rect_02 / P2) or a "
+                   "folder holding one such <image stem>.txt per image (like val_selection's intrinsics/).")
 @handle_errors
 def estimate_cmd(**kwargs) -> None:
     """Estimate metric depth from RGB images (PNG, JPEG, BMP, TIFF).
