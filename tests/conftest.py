@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+# torch's OpenMP workers spin at every barrier by default; on shared cores (CI, a busy machine) a
+# descheduled worker then costs a time slice per operation (measured on 2 cores at load average
+# ~4: a 40-step tiny training took 44-73 s spinning, 3.7 s with PASSIVE). libgomp reads this
+# when torch loads, so it is set before any test imports torch; subprocesses inherit it.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import pytest
 

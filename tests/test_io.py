@@ -1,4 +1,4 @@
-"""I/O round trips, conversions and refusals (SPEC section 1)."""
+"""I/O round trips, conversions and refusals (the formats of the README's "Formats" section)."""
 
 from __future__ import annotations
 

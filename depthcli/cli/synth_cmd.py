@@ -10,7 +10,7 @@ from rich.table import Table
 
 from .common import EXIT_USAGE, console, fail, handle_errors
 
-#: what the statistics mean, and the ranges real KITTI data shows (SPEC section 2, issue 3)
+#: what the statistics mean, and the ranges real KITTI data shows (see docs/synthetic-data.md)
 _STAT_ROWS = (
     ("velodyne_coverage_pct", "velodyne_raw coverage of crop pixels, %", "3.5-5.5"),
     ("visible_scan_lines", "visible scan lines (lasers with >= 20 points in the crop)", "~64"),

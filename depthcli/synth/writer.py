@@ -1,6 +1,7 @@
 """Output paths, exactly as the published KITTI and Virtual KITTI 2 trees name them.
 
-See SPEC sections 2 (KITTI depth completion), 3 (KITTI raw) and 4 (Virtual KITTI 2).
+The trees are listed in ``docs/synthetic-data.md`` (KITTI depth completion, KITTI raw, Virtual
+KITTI 2); ``tests/test_synth.py`` reads every file back with the loaders of real data.
 """
 
 from __future__ import annotations
