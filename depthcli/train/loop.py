@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -283,15 +282,9 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
         run.save(out / run.CHECKPOINT_NAME, step, cfg, model_config, splits, state, device)
         emit("checkpoint", {"step": step, "path": str(out / run.CHECKPOINT_NAME)})
 
-    log_file = None
     if main:
         run.write_config(out, cfg)
-        log_file = run.open_log(out, start_step)
-
-    def log(record: dict) -> None:
-        if log_file is not None:
-            log_file.write(json.dumps(record) + "\n")
-            log_file.flush()
+    log = run.Log(out, start_step, enabled=main)
 
     # -- the loop
     emit("start", {"start_step": start_step, "steps": cfg.steps, "reports": [r.summary() for r in splits.reports],
@@ -326,8 +319,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
         if main:
             save(step)
     finally:
-        if log_file is not None:
-            log_file.close()
+        log.close()
 
     # -- final weights and the manifest entry
     final = None

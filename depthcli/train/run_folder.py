@@ -53,17 +53,32 @@ def write_config(out: Path, cfg: TrainConfig) -> Path:
     return path
 
 
-def open_log(out: Path, start_step: int) -> IO[str]:
-    """``log.jsonl`` for appending; on resume, first drop the records of steps after ``start_step``.
+class Log:
+    """``log.jsonl``, one JSON object a line, flushed at once; ``enabled=False`` (ranks > 0) writes nothing.
 
-    A run killed after its last checkpoint logged steps that will now be redone.
+    On resume the records of steps after ``start_step`` are dropped first: a run killed after
+    its last checkpoint logged steps that will now be redone.
     """
-    path = out / LOG_NAME
-    if start_step > 0 and path.is_file():
-        kept = [line for line in path.read_text(encoding="utf-8").splitlines()
-                if line.strip() and json.loads(line).get("step", 0) <= start_step]
-        path.write_text("".join(line + "\n" for line in kept), encoding="utf-8")
-    return open(path, "a", encoding="utf-8")
+
+    def __init__(self, out: Path, start_step: int, enabled: bool = True):
+        self.file: IO[str] | None = None
+        if not enabled:
+            return
+        path = out / LOG_NAME
+        if start_step > 0 and path.is_file():
+            kept = [line for line in path.read_text(encoding="utf-8").splitlines()
+                    if line.strip() and json.loads(line).get("step", 0) <= start_step]
+            path.write_text("".join(line + "\n" for line in kept), encoding="utf-8")
+        self.file = open(path, "a", encoding="utf-8")
+
+    def __call__(self, record: dict) -> None:
+        if self.file is not None:
+            self.file.write(json.dumps(record) + "\n")
+            self.file.flush()
+
+    def close(self) -> None:
+        if self.file is not None:
+            self.file.close()
 
 
 def rng_state(device: torch.device) -> dict[str, torch.Tensor]:
