@@ -114,6 +114,19 @@ def test_simulated_scan_mask_density_and_empty_top():
     assert not mask[:100].any()
 
 
+def test_the_simulated_scan_has_the_synthetic_lidars_beams():
+    from depthcli import sensors
+    from depthcli.synth import lidar
+
+    mask = train_data.simulated_scan_mask((375, 1242), np.random.default_rng(0))
+    shift_deg = np.random.default_rng(0).uniform(-0.5, 0.5) * (sensors.UPPER_TOP_DEG - sensors.UPPER_BOTTOM_DEG) / 31
+    rows = np.rint(sensors.KITTI_CY - sensors.KITTI_FY * np.tan(np.deg2rad(sensors.beam_elevations_deg() + shift_deg)))
+    np.testing.assert_array_equal(np.nonzero(mask.any(axis=1))[0], np.unique(rows[(rows >= 0) & (rows < 375)]))
+    # the synthetic LiDAR is the same 64 nominal elevations plus small per-laser calibration offsets
+    synthetic = np.rad2deg(lidar.make_lidar(np.random.default_rng(1)).elevations_rad)
+    assert np.abs(synthetic - sensors.beam_elevations_deg()).max() < 5 * lidar.BEAM_OFFSET_DEG
+
+
 def test_velodyne_projection_known_pixels(tmp_path):
     split = make_eigen(tmp_path / "raw")
     frames = eigen.read_eigen_list(split)

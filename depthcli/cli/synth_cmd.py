@@ -8,6 +8,7 @@ import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from ..sensors import KITTI_HEIGHT, KITTI_WIDTH
 from .common import EXIT_USAGE, console, fail, handle_errors
 
 #: what the statistics mean, and the ranges real KITTI data shows (see docs/synthetic-data.md)
@@ -38,7 +39,7 @@ def _size(ctx, param, value: str) -> tuple:
 @click.option("--layout", type=click.Choice(["kitti", "vkitti", "both"]), default="both", show_default=True,
               help="kitti: KITTI depth completion + raw trees (camera look, LiDAR, annotated GT); "
                    "vkitti: Virtual KITTI 2 tree (clean render, dense depth).")
-@click.option("--size", default="1242x375", show_default=True, callback=_size, metavar="WxH",
+@click.option("--size", default=f"{KITTI_WIDTH}x{KITTI_HEIGHT}", show_default=True, callback=_size, metavar="WxH",
               help="Image size; intrinsics are scaled from KITTI's 1242x375 (crops too).")
 @click.option("--variations", default="clone,morning,sunset,overcast,fog,rain", show_default=True,
               help="Comma-separated Virtual KITTI variations to render.")

@@ -23,6 +23,7 @@ import numpy as np
 
 from .. import io
 from ..atomic import atomic_write
+from ..sensors import KITTI_HEIGHT, KITTI_WIDTH
 from . import lidar as lidar_mod
 from . import raycast, render, rig, texture, writer
 from .scene import (CAR_BODY, CAR_CABIN, FACADE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL, Scene,
@@ -315,7 +316,8 @@ def _write_scene_files(settings: Settings) -> None:
         writer.write(vc, velo_to_cam.encode())
 
 
-def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both", size: tuple = (1242, 375),
+def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
+             size: tuple = (KITTI_WIDTH, KITTI_HEIGHT),
              workers: int = 2, variations: tuple = render.VARIATIONS, progress: Optional[Callable] = None,
              preview: bool = True) -> dict:
     """Write a synthetic KITTI / Virtual KITTI 2 dataset under ``out`` and return its statistics.
