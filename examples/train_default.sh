@@ -34,9 +34,9 @@ done > "$work/test_split.txt"
 final=$work/runs/default2/final.pt
 depthmt eval estimate --weights "$final" --kitti-raw-root "$test/kitti_raw" --split-file "$work/test_split.txt" --crop garg --device cpu
 depthmt eval estimate --baseline mean --mean-depth 16.95 --kitti-raw-root "$test/kitti_raw" --split-file "$work/test_split.txt" --crop garg
-depthmt eval estimate --weights "$final" --gt annotated --kitti-root "$test/kitti" --kitti-raw-root "$test/kitti_raw" \
+depthmt eval estimate --weights "$final" --gt-source annotated --kitti-root "$test/kitti" --kitti-raw-root "$test/kitti_raw" \
   --split-file "$work/test_split.txt" --crop garg --device cpu
-depthmt eval estimate --baseline mean --mean-depth 16.95 --gt annotated --kitti-root "$test/kitti" \
+depthmt eval estimate --baseline mean --mean-depth 16.95 --gt-source annotated --kitti-root "$test/kitti" \
   --kitti-raw-root "$test/kitti_raw" --split-file "$work/test_split.txt" --crop garg
 depthmt eval complete --weights "$final" --kitti-root "$test/kitti" --device cpu
 depthmt eval complete --baseline nearest --kitti-root "$test/kitti"

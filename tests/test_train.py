@@ -19,6 +19,7 @@ from depthcli.cli import main
 from depthcli.config import PRESETS
 from depthcli.data import DataRoots
 from depthcli.errors import DataError
+from depthcli.inference import load_model
 from depthcli.models import DepthModel, Discriminator
 from depthcli.train import TrainConfig, TrainingStopped, losses, train
 from depthcli.weights import read_checkpoint, read_sidecar
@@ -337,3 +338,33 @@ def test_a_save_killed_midway_leaves_the_previous_checkpoint(tmp_path, monkeypat
     monkeypatch.undo()
     assert read_checkpoint(path, read_sidecar(path))["step"] == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.pt", "ckpt.pt.sha256"]
+
+
+def test_real_validation_frames_are_scored_at_each_validation_and_select_best(tmp_path, trees):
+    from tests.helpers import make_eigen
+
+    split = make_eigen(tmp_path / "real" / "kitti_raw", frames=((1, 5), (2, 6)))
+    (tmp_path / "real" / "split.txt").write_text(split.read_text())  # the list beside kitti_raw/, as realval writes it
+    runner = CliRunner()
+    out = tmp_path / "run"
+    result = runner.invoke(main, ["train", "--out", str(out), "--kitti-root", str(trees.kitti_root), "--kitti-raw-root",
+                                  str(trees.kitti_raw_root), "--data", "kitti", "--config-preset", "tiny",
+                                  "--crop", "32x64", "--steps", "4", "-b", "1", "--workers", "0", "--device", "cpu",
+                                  "--config", str(options_file(tmp_path, val_every=2, val_frames=1)),
+                                  "--real-val", str(tmp_path / "real" / "split.txt"), "--select-by", "real_abs_rel"])
+    assert result.exit_code == 0, result.output
+    assert "val step 2 real: estimate_abs_rel" in result.output
+    records = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    real = [r["val"]["real"] for r in records if "val" in r]
+    assert len(real) == 2 and all(0 <= r["estimate_abs_rel"] and 0 <= r["estimate_delta1"] <= 1 for r in real)
+    assert real[0].get("selected") == 1.0  # the first validation is the best so far
+    best = [r["estimate_abs_rel"] for r in real if r.get("selected")]
+    assert best[-1] == min(r["estimate_abs_rel"] for r in real)
+    assert (out / "best.pt").is_file() and load_model(str(out / "best.pt"), "cpu", "fp32").can_complete
+    config_file = json.loads((out / "train_config.json").read_text())
+    assert config_file["real_val"].endswith("split.txt") and config_file["select_by"] == "real_abs_rel"
+
+    result = runner.invoke(main, ["train", "--out", str(tmp_path / "r2"), "--kitti-root", str(trees.kitti_root),
+                                  "--kitti-raw-root", str(trees.kitti_raw_root), "--data", "kitti",
+                                  "--config-preset", "tiny", "--crop", "32x64", "--select-by", "real_abs_rel"])
+    assert result.exit_code == 2 and "--select-by needs --real-val" in result.output

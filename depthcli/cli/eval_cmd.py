@@ -82,7 +82,7 @@ def eval_group() -> None:
               help="Ground truth: project raw scans (697 frames) or KITTI annotated depth (652) [default: the protocol's].")
 @click.option("--kitti-raw-root", type=click.Path(path_type=Path), help="KITTI raw root [$DEPTHMT_KITTI_RAW_ROOT].")
 @click.option("--kitti-root", type=click.Path(path_type=Path), help="KITTI depth root, for annotated ground truth [$DEPTHMT_KITTI_ROOT].")
-@click.option("--config", "data_config", type=click.Path(path_type=Path), help="JSON with the dataset roots.")
+@click.option("--roots", "data_config", type=click.Path(path_type=Path), help="JSON file with the dataset roots (as for depthmt train --roots).")
 @click.option("--pred", "pred_dir", type=click.Path(path_type=Path), default=None,
               help="Score a folder of KITTI 16-bit PNG depth predictions (any tool's) instead, with --gt.")
 @click.option("--gt", "gt_dir", type=click.Path(path_type=Path), default=None,
@@ -154,7 +154,7 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
 @click.option("--val-dir", type=click.Path(path_type=Path), default=None,
               help="A folder in the val_selection_cropped layout itself (image/, velodyne_raw/, groundtruth_depth/), "
                    "e.g. a realval completion set; instead of --kitti-root.")
-@click.option("--config", "data_config", type=click.Path(path_type=Path), help="JSON with the dataset roots.")
+@click.option("--roots", "data_config", type=click.Path(path_type=Path), help="JSON file with the dataset roots (as for depthmt train --roots).")
 @click.option("--pred", "pred_dir", type=click.Path(path_type=Path), default=None,
               help="Score a folder of KITTI 16-bit PNG predictions instead (with --gt).")
 @click.option("--gt", "gt_dir", type=click.Path(path_type=Path), default=None, help="Ground-truth folder for --pred.")

@@ -62,6 +62,8 @@ _CROP_DEFAULT = "x".join(str(v) for v in _DEFAULTS["crop_hw"])
 _TO_FIELD = {
     "data_spec": ("data", lambda value: tuple(d.strip() for d in value.split(",") if d.strip())),
     "crop": ("crop_hw", _crop),
+    "real_val": ("real_val", str),
+    "real_val_root": ("real_val_root", str),
 }
 
 
@@ -107,6 +109,13 @@ _TO_FIELD = {
 @click.option("--amp", type=click.Choice(AMP_CHOICES), default=_DEFAULTS["amp"], help="Mixed precision (CUDA only).")
 @click.option("--workers", type=click.IntRange(min=0), default=_DEFAULTS["workers"], show_default=True,
               help="Data-loading processes.")
+@click.option("--real-val", type=click.Path(path_type=Path, exists=True, dir_okay=False), default=None, metavar="LIST",
+              help="Eigen-style list of real frames to validate on at every validation step (e.g. realval's "
+                   "estimation/split.txt); never trained on.")
+@click.option("--real-val-root", type=click.Path(path_type=Path), default=None, metavar="DIR",
+              help="KITTI raw root of --real-val's frames [default: LIST's folder/kitti_raw].")
+@click.option("--select-by", type=click.Choice(["real_abs_rel", "real_delta1"]), default=None,
+              help="Keep RUN_DIR/best.pt: the weights of the validation step best on this real-frame metric.")
 @click.option("--resume", default=None, metavar="PATH|auto", help="Continue from a checkpoint (auto: RUN_DIR/ckpt.pt if any).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar; the JSONL log is still written.")
 @handle_errors

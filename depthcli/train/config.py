@@ -22,6 +22,8 @@ LR_SCHEDULES = ("constant", "cosine")
 DATA_CHOICES = ("kitti", "vkitti")
 AMP_CHOICES = ("bf16", "fp16")
 ON_BAD_FILE = ("stop", "skip")
+#: checkpoint selection by real-frame validation: name -> (metric of the ``real`` domain, higher is better)
+SELECT_BY = {"real_abs_rel": ("estimate_abs_rel", False), "real_delta1": ("estimate_delta1", True)}
 CONFIG_NAME = "train_config.json"  #: written into the run folder
 
 
@@ -74,6 +76,9 @@ class TrainConfig:
     workers: int = 2
     device: str = "auto"
     amp: str | None = None
+    real_val: str | None = None
+    real_val_root: str | None = None
+    select_by: str | None = None
 
     def __post_init__(self) -> None:
         choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("lr_schedule", LR_SCHEDULES),
@@ -92,6 +97,10 @@ class TrainConfig:
             raise DataError(f"--adv-start must be >= 0, got {self.adv_start}")
         if self.steps < 1 or self.batch_size < 1:
             raise DataError("--steps and --batch-size must be >= 1")
+        if self.select_by not in (None, *SELECT_BY):
+            raise DataError(f"--select-by must be one of {', '.join(SELECT_BY)}, got '{self.select_by}'")
+        if self.select_by is not None and self.real_val is None:
+            raise DataError("--select-by needs --real-val LIST (the frames it selects by)")
         if len(self.crop_hw) != 2:
             raise DataError(f"crop_hw must be [height, width], got {list(self.crop_hw)}")
 

@@ -32,7 +32,7 @@ from . import losses
 from . import run_folder as run
 from .config import TrainConfig
 from .data import SampleDataset, StepBatches, build_splits
-from .validate import validate
+from .validate import Validator
 
 AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 
@@ -272,6 +272,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     state = TrainState.create(model_config, cfg, device)
     start_step = state.load(checkpoint, device) if checkpoint is not None else 0
     nets = prepare_step(state, cfg, world, device)
+    validator = Validator(cfg, model_config, splits, device, out) if main else None
     loader = torch.utils.data.DataLoader(
         SampleDataset(splits.sources, cfg, model_config.max_depth_m),
         batch_sampler=StepBatches(start_step, cfg.steps, cfg.batch_size, world.rank, world.world),
@@ -307,8 +308,8 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
                     t_last, steps_since = now, 0
                     log(record)
                     emit("step", record)
-                if main and splits.val and (done % cfg.val_every == 0 or done == cfg.steps):
-                    last_val = validate(state.model, splits.val, splits.sources, cfg.crop_hw, device)
+                if main and validator.due(done):
+                    last_val = validator.run(state, done)
                     log({"step": done, "val": last_val})
                     emit("val", {"step": done, "val": last_val})
                 if main and (done % cfg.ckpt_every == 0 or done == cfg.steps):

@@ -5,10 +5,15 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from pathlib import Path
+
 from ..data import DepthSample, read_frame, read_lidar_mask
+from ..eigen import EigenItem, index_eigen, read_eigen_list
+from ..errors import DataError
+from ..evaluate import evaluate_estimation
 from ..metrics import MetricAverager, completion_metrics, estimation_metrics
 from ..models import DepthModel
-from ..transforms import depth_to_tensor, rgb_to_tensor
+from ..transforms import crop_to, depth_to_tensor, pad_to_stride, rgb_to_tensor
 from .data import TrainSources, bottom_centre_crop, fit_to_shape, simulated_scan_mask, synthetic_sparse
 
 
@@ -55,3 +60,70 @@ def validate(model: DepthModel, val: dict[str, list[DepthSample]], sources: Trai
             results[domain].update({f"complete_{k}": v for k, v in complete.result().items()})
     model.train(was_training)
     return results
+
+
+def real_val_items(split_file: str | Path, raw_root: str | Path | None) -> tuple[list[EigenItem], Path]:
+    """The frames of a real validation list and their KITTI raw root (default: beside the list).
+
+    Raises:
+        DataError: a missing list or root, or no usable frame.
+    """
+    split_file = Path(split_file)
+    root = Path(raw_root) if raw_root else split_file.parent / "kitti_raw"
+    if not root.is_dir():
+        raise DataError(f"{root}: KITTI raw root of the real validation frames not found; pass --real-val-root")
+    items, _ = index_eigen(read_eigen_list(split_file), root)
+    return items, root
+
+
+@torch.no_grad()
+def validate_real(model: DepthModel, items: list[EigenItem], raw_root: Path,
+                  device: torch.device) -> dict[str, float]:
+    """Eigen-protocol estimation on real frames at full size: Abs Rel, Sq Rel, RMSE, RMSE log, delta."""
+    was_training = model.training
+    model.eval()
+
+    def estimate(rgbs):
+        batch, size = pad_to_stride(rgb_to_tensor(rgbs).to(device), model.config.stride, "replicate")
+        return [d[0].float().cpu().numpy() for d in crop_to(model.estimate(batch), size)]
+
+    metrics = evaluate_estimation(estimate, items, raw_root).metrics
+    model.train(was_training)
+    return {f"estimate_{k}": v for k, v in metrics.items()}
+
+
+class Validator:
+    """What a validation step does: held-out training-domain frames, real frames, selection.
+
+    ``run`` returns ``{domain: {metric: value}}`` (domain ``real`` for ``cfg.real_val``) and,
+    with ``cfg.select_by``, writes ``best.pt`` (weights only) whenever that metric improves.
+    """
+
+    BEST_NAME = "best.pt"
+
+    def __init__(self, cfg, model_config, splits, device: torch.device, out: Path):
+        self.cfg, self.model_config, self.splits, self.device, self.out = cfg, model_config, splits, device, out
+        self.real = real_val_items(cfg.real_val, cfg.real_val_root) if cfg.real_val else None
+        self.best: float | None = None
+
+    def due(self, done: int) -> bool:
+        return bool(self.splits.val or self.real) and (done % self.cfg.val_every == 0 or done == self.cfg.steps)
+
+    def run(self, state, step: int) -> dict[str, dict[str, float]]:
+        from . import run_folder
+        from .config import SELECT_BY
+
+        results = validate(state.model, self.splits.val, self.splits.sources, self.cfg.crop_hw, self.device) \
+            if self.splits.val else {}
+        if self.real is not None:
+            items, root = self.real
+            results["real"] = validate_real(state.model, items, root, self.device)
+        if self.cfg.select_by is not None:
+            metric, higher_is_better = SELECT_BY[self.cfg.select_by]
+            value = results["real"][metric]
+            if self.best is None or (value > self.best if higher_is_better else value < self.best):
+                self.best = value
+                run_folder.save(self.out / self.BEST_NAME, step, self.cfg, self.model_config, self.splits, state,
+                                self.device, training_state=False)
+                results["real"]["selected"] = 1.0
+        return results
