@@ -29,6 +29,8 @@ from .config import ModelConfig
 LEAKY_SLOPE = 0.2
 #: initial output of SG and DG as a fraction of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
 INIT_DEPTH_FRACTION = 0.1875
+#: a fill-input DG sees [pyramid fill, row/column fill, validity mask, fill level]
+FILL_INPUT_CHANNELS = 4
 #: a fill-input DG's residual is ``conv * max_depth_m * RESIDUAL_SCALE`` (a unit conv output = 8 m at 80 m)
 RESIDUAL_SCALE = 0.1
 
@@ -221,13 +223,14 @@ class DenseGenerator(UNet):
     """
 
     def __init__(self, config: ModelConfig):
-        self.fill_input = config.dg_input == "fill"
-        super().__init__(4 if self.fill_input else 1, config, residual=True,
+        fill_input = config.dg_input == "fill"
+        super().__init__(FILL_INPUT_CHANNELS if fill_input else 1, config, residual=True,
                          init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
+        self.fill_input = fill_input
         self.max_depth_m = config.max_depth_m
         self.min_depth_m = config.min_depth_m
         self.levels = config.num_levels
-        if self.fill_input:
+        if self.fill_input:  # the head's conv gives the residual (its bounded sigmoid output is not used)
             nn.init.zeros_(self.head.conv.weight)
             nn.init.zeros_(self.head.conv.bias)
 
