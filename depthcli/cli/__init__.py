@@ -23,6 +23,7 @@ COMMANDS = {
     "export": ("depthcli.cli.export_cmd", "export_cmd", "Export estimate / complete to TorchScript or ONNX (dynamic H x W)."),
     "synth": ("depthcli.cli.synth_cmd", "synth_cmd", "Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR."),
     "train": ("depthcli.cli.train_cmd", "train_cmd", "Train SG + DG with the paper's recipe (KITTI + Virtual KITTI)."),
+    "train-dg": ("depthcli.cli.train_dg_cmd", "train_dg_cmd", "Fit DG to raw LiDAR scans alone (held-out rings / points)."),
     "eval": ("depthcli.cli.eval_cmd", "eval_group", "Score on the Eigen split or the KITTI depth completion devkit protocol."),
 }
 

@@ -1,0 +1,75 @@
+"""``depthmt train-dg``: fit DG to raw LiDAR scans alone (self-supervised, held-out rings / points)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from .common import console, handle_errors
+from .train_cmd import _crop
+
+
+def _ints(value: str) -> tuple[int, ...]:
+    try:
+        steps = tuple(int(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        steps = ()
+    if not steps or min(steps) < 1:
+        raise click.BadParameter(f"'{value}': give comma-separated ring steps >= 1, e.g. 1,2,4")
+    return steps
+
+
+@click.command("train-dg")
+@click.option("--scans", "raw_roots", type=click.Path(path_type=Path, exists=True, file_okay=False), required=True,
+              multiple=True, metavar="RAW_ROOT",
+              help="KITTI raw layout: <date>/<drive>_sync/velodyne_points/data/*.bin + <date>/calib_*.txt; repeatable.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, metavar="RUN_DIR", help="Run folder (final.pt).")
+@click.option("--weights", default=None, metavar="NAME|PATH",
+              help="Starting weights: SG is copied, DG continues if it is a fill-input DG [default: the default].")
+@click.option("--steps", type=click.IntRange(min=1), default=2000, show_default=True)
+@click.option("-b", "--batch-size", type=click.IntRange(min=1), default=4, show_default=True)
+@click.option("--lr", type=float, default=1e-3, show_default=True, help="Adam learning rate (cosine to 0).")
+@click.option("--crop", default="256x512", show_default=True, metavar="HxW", help="Random crop from the scan's lower band.")
+@click.option("--ring-steps", default="1,2,2,4,4,8", show_default=True, metavar="K,...",
+              help="Input = every k-th ring of the scan, k drawn from these (your sensor's rings: 2,4 for a 32-beam one).")
+@click.option("--val-dir", "val_dirs", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
+              help="Folders in the val_selection_cropped layout to score (RMSE / MAE mm) during training; repeatable.")
+@click.option("--val-every", type=click.IntRange(min=1), default=500, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="auto", show_default=True)
+@click.option("-q", "--quiet", is_flag=True)
+@handle_errors
+def train_dg_cmd(raw_roots, out, weights, steps, batch_size, lr, crop, ring_steps, val_dirs, val_every, seed, device,
+                 quiet) -> None:
+    """Fit DG to a LiDAR's own scans, no ground truth needed.
+
+    Each step splits a scan into input rings / points and the held-out rest, and trains DG to
+    predict the held-out returns. The result (RUN_DIR/final.pt) keeps the starting weights' SG.
+
+    \b
+      depthmt train-dg --scans my_raw/ --out runs/dg --ring-steps 2,4 --steps 3000
+      depthmt complete my_scans/ -o dense/ --weights runs/dg/final.pt
+    """
+    from ..train.scans import ScanConfig, train_dg_on_scans
+
+    cfg = ScanConfig(out=str(out), steps=steps, batch_size=batch_size, lr=lr, crop_hw=_crop(crop),
+                     ring_steps=_ints(ring_steps), seed=seed, val_every=val_every)
+    progress = Progress(TextColumn("[bold]train-dg"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                        TimeRemainingColumn(), console=console, disable=quiet)
+    task = progress.add_task("train-dg", total=steps, info="")
+
+    def on_event(kind: str, payload: dict) -> None:
+        if kind == "start":
+            console.print(f"data: {payload['scans']} scans; starting from {payload['init']}; device {payload['device']}")
+        elif kind == "step":
+            progress.update(task, completed=payload["step"], info=f"loss {payload['loss']:.3f} m")
+        elif kind == "val":
+            console.print(f"val step {payload['step']}: " + "; ".join(
+                f"{name} RMSE {m['rmse_mm']:.0f} / MAE {m['mae_mm']:.0f} mm" for name, m in payload["val"].items()))
+        elif kind == "done":
+            console.print(f"done: {payload['final']} (+ .sha256)")
+
+    with progress:
+        train_dg_on_scans(cfg, raw_roots, weights, tuple(val_dirs), device, on_event)

@@ -1,0 +1,270 @@
+"""DG from LiDAR scans alone: hold rings or points out of each scan and learn to predict them.
+
+No ground truth is needed, only raw scans with their calibration, so the owner of any LiDAR
+(64, 32 or 16 beams) can fit DG to it. Each step draws a scan, splits its returns into an input
+(every k-th laser ring from a random phase, k in ``ring_steps``, then a random ``keep`` fraction
+of those points) and the held-out rest, and trains DG with L1 on the held-out returns::
+
+    scans (KITTI raw: velodyne .bin + calib) -> rings -> [input | held out] -> DG -> L1
+
+So that ``estimate`` (DG on SG's dense output) stays sound, a ``dense_fraction`` of the samples
+gives DG the frozen SG's output on the scan's camera image instead (where ``image_02/data``
+has it), with every return as the target.
+
+A scan's rings come from its point order: a spinning LiDAR stores each laser's turn in
+azimuth order, so the azimuth jumps back where a new ring starts (KITTI raw scans, and the ones
+``depthmt synth`` writes). SG is copied unchanged from the starting weights (``init``), so the
+result estimates as before and completes as trained.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..config import ModelConfig
+from ..data import DepthSample
+from ..eigen import project_points, projection_matrix
+from ..errors import DataError, InputError
+from ..evaluate import evaluate_completion
+from ..inference import build_model, pick_device
+from ..io import read_calib_file, read_velodyne_points
+from ..models import DepthModel
+from ..transforms import crop_to, pad_to_stride
+from ..weights import load_resolved, save_checkpoint
+
+#: a new ring starts where the azimuth jumps back by more than this (radians; a point step is ~0.003)
+RING_BACKSTEP_RAD = 0.5
+FINAL_NAME = "final.pt"
+
+
+@dataclass(frozen=True)
+class ScanConfig:
+    """Options of :func:`train_dg_on_scans`.
+
+    Attributes:
+        out: run folder. steps, batch_size, lr (Adam, cosine to 0), crop_hw (random crop from
+        the bottom ``crop_band`` rows, where a scan has returns), seed. ring_steps: input = every
+        k-th ring, k drawn from these. keep_range: then a fraction drawn from this range of the
+        input points is kept (1.0 with probability ``full_rings``). val_every: steps between
+        scores on ``val_dirs`` (val_selection-layout folders, e.g. realval completion sets).
+        dense_fraction: share of samples whose input is SG's output on the scan's image.
+    """
+
+    out: str
+    steps: int = 2000
+    batch_size: int = 4
+    lr: float = 1e-3
+    crop_hw: tuple[int, int] = (256, 512)
+    crop_band: int = 352
+    ring_steps: tuple[int, ...] = (1, 2, 2, 4, 4, 8)
+    keep_range: tuple[float, float] = (0.1, 1.0)
+    full_rings: float = 0.4
+    seed: int = 0
+    val_every: int = 500
+    log_every: int = 50
+    dense_fraction: float = 0.15
+
+
+@dataclass
+class Scan:
+    """One scan projected to image_02: flat pixel index, depth (m) and ring of each visible return."""
+
+    shape: tuple[int, int]
+    pixel: np.ndarray
+    depth_m: np.ndarray
+    ring: np.ndarray
+    rgb: Path | None = None
+
+
+def scan_rings(points: np.ndarray) -> np.ndarray:
+    """Ring index of every point of a scan stored in firing order (``N x >=3``, x fwd, y left).
+
+    Within a laser's turn the azimuth moves steadily one way (gaps from missing returns only
+    skip ahead); a new turn starts where it jumps back by more than ``RING_BACKSTEP_RAD``: the
+    +-pi wrap of a full turn, or the start of the next laser in a scan of a window.
+    """
+    step = np.diff(np.arctan2(points[:, 1], points[:, 0]))
+    direction = np.sign(np.median(step)) or 1.0
+    starts = step * direction < -RING_BACKSTEP_RAD
+    return np.concatenate([[0], np.cumsum(starts)]).astype(np.int32)
+
+
+def load_scan(velodyne: Path, date_dir: Path, camera: int = 2, shape: tuple[int, int] | None = None) -> Scan:
+    """Read a KITTI raw scan and project its returns to ``image_0{camera}`` (nearest per pixel).
+
+    Raises:
+        DataError: unreadable scan or calibration.
+    """
+    try:
+        points = read_velodyne_points(velodyne)
+        cam_to_cam = read_calib_file(date_dir / "calib_cam_to_cam.txt")
+        velo_to_cam = read_calib_file(date_dir / "calib_velo_to_cam.txt")
+    except InputError as exc:
+        raise DataError(str(exc)) from None
+    projection, default_shape = projection_matrix(cam_to_cam, velo_to_cam, camera)
+    height, width = shape or default_shape
+    pixel, depth, rows = project_points(points, projection, (height, width))
+    rgb = velodyne.parents[2] / f"image_0{camera}" / "data" / f"{velodyne.stem}.png"
+    return Scan((int(height), int(width)), pixel, depth, scan_rings(points)[rows], rgb if rgb.is_file() else None)
+
+
+def index_scans(raw_root: Path) -> list[tuple[Path, Path]]:
+    """``(velodyne .bin, date folder)`` of every scan under a KITTI raw root.
+
+    Raises:
+        DataError: no scan found.
+    """
+    found = [(path, path.parents[3]) for path in sorted(Path(raw_root).glob("*/*_sync/velodyne_points/data/*.bin"))]
+    if not found:
+        raise DataError(f"{raw_root}: no scans found; expected <root>/<date>/<date>_drive_<id>_sync/"
+                        "velodyne_points/data/<frame>.bin and <root>/<date>/calib_*.txt")
+    return found
+
+
+def split_scan(scan: Scan, cfg: ScanConfig, rng: np.random.Generator,
+               dense_input: Callable[[Scan, tuple[slice, slice]], np.ndarray] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """A random ``(input, held-out)`` pair of ``crop_hw`` depth maps (metres, 0 = none) from one scan.
+
+    With ``dense_input`` (``(scan, crop) -> H x W`` metres) the input is that map and every
+    return of the crop is the target.
+    """
+    height, width = scan.shape
+    crop_h, crop_w = cfg.crop_hw
+    band = min(cfg.crop_band, height)
+    top = height - band + int(rng.integers(0, band - crop_h + 1))
+    left = int(rng.integers(0, width - crop_w + 1))
+    cut = (slice(top, top + crop_h), slice(left, left + crop_w))
+    if dense_input is not None:
+        chosen = np.zeros(len(scan.pixel), bool)
+    else:
+        k = int(rng.choice(cfg.ring_steps))
+        chosen = (scan.ring % k) == rng.integers(k)
+        keep = 1.0 if rng.random() < cfg.full_rings else rng.uniform(*cfg.keep_range)
+        chosen &= rng.random(len(chosen)) < keep
+    source, target = np.zeros(height * width, np.float32), np.zeros(height * width, np.float32)
+    source[scan.pixel[chosen]] = scan.depth_m[chosen]
+    target[scan.pixel[~chosen]] = scan.depth_m[~chosen]
+    source = dense_input(scan, cut) if dense_input is not None else source.reshape(height, width)[cut]
+    return source, target.reshape(height, width)[cut]
+
+
+def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[slice, slice]], np.ndarray]:
+    """``(scan, crop) -> SG's depth on that crop of the scan's image`` (frozen SG, no gradient)."""
+    from ..io import read_rgb
+    from ..transforms import rgb_to_tensor
+
+    @torch.no_grad()
+    def dense(scan: Scan, cut: tuple[slice, slice]) -> np.ndarray:
+        was_training = model.sg.training
+        model.sg.eval()
+        try:
+            rgb = read_rgb(scan.rgb)[cut]
+        except InputError as exc:
+            raise DataError(str(exc)) from None
+        depth = model.sg(rgb_to_tensor([rgb]).to(device))[0, 0].float().cpu().numpy()
+        model.sg.train(was_training)
+        return depth
+
+    return dense
+
+
+def fill_model(init: str | None) -> tuple[DepthModel, str]:
+    """The starting model: ``init``'s weights with a fill-input DG (its own if it has one, else new)."""
+    config, state, resolved = load_resolved(init)
+    if config.dg_input == "fill":
+        return build_model(config, state, str(resolved.path)), str(resolved.path)
+    model = DepthModel(dataclasses.replace(config, dg_input="fill"))
+    model.sg.load_state_dict({k[3:]: v for k, v in state.items() if k.startswith("sg.")})
+    return model, str(resolved.path)
+
+
+def score_dirs(model: DepthModel, dirs: list[Path], samples_of: Callable[[Path], list[DepthSample]],
+               device: torch.device) -> dict[str, dict[str, float]]:
+    """Devkit RMSE / MAE (mm) of DG on each val_selection-layout folder (the input's returns kept)."""
+    model.eval()
+
+    @torch.no_grad()
+    def complete(sparses):
+        batch, size = pad_to_stride(torch.from_numpy(np.stack(sparses))[:, None].to(device), model.config.stride, "zeros")
+        outs = [d[0].cpu().numpy() for d in crop_to(model.complete(batch), size)]
+        return [np.where(s > 0, s, o) for s, o in zip(sparses, outs)]
+
+    results = {}
+    for folder in dirs:
+        metrics = evaluate_completion(complete, samples_of(folder), split=folder.name).metrics
+        results[folder.name] = {"rmse_mm": metrics["rmse_mm"], "mae_mm": metrics["mae_mm"]}
+    model.train()
+    return results
+
+
+def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | None = None, val_dirs: tuple[Path, ...] = (),
+                      device: str = "auto", on_event: Callable[[str, dict], None] | None = None) -> Path:
+    """Fit a fill-input DG to the scans under ``raw_roots`` (see the module docstring).
+
+    Writes ``out/final.pt`` (+ ``.sha256``): the full model (SG from ``init``, the new DG).
+
+    Raises:
+        DataError: no scans, unreadable files, or a crop larger than the scans' images.
+    """
+    from ..data import index_val_selection
+
+    emit = on_event or (lambda kind, payload: None)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    where = pick_device(device)
+    # -- data: every scan projected once
+    scans = [load_scan(velodyne, date_dir) for root in raw_roots for velodyne, date_dir in index_scans(root)]
+    if any(s.shape[0] < cfg.crop_hw[0] or s.shape[1] < cfg.crop_hw[1] for s in scans):
+        raise DataError(f"--crop {cfg.crop_hw[0]}x{cfg.crop_hw[1]} is larger than some scans' images")
+    model, init_path = fill_model(init)
+    model = model.to(where).train()
+    if cfg.crop_hw[0] % model.config.stride or cfg.crop_hw[1] % model.config.stride:
+        raise DataError(f"--crop must be a multiple of the network stride {model.config.stride}")
+    optimiser = torch.optim.Adam(model.dg.parameters(), lr=cfg.lr)
+    dense = sg_input(model, where)
+    samples_of = lambda folder: index_val_selection(folder, layout="folder")[0]  # noqa: E731
+    emit("start", {"scans": len(scans), "init": init_path, "device": str(where)})
+    val = score_dirs(model, list(val_dirs), samples_of, where) if val_dirs else {}
+    if val:
+        emit("val", {"step": 0, "val": val})
+    # -- the loop: split, complete, L1 on the held-out returns
+    started = time.perf_counter()
+    for step in range(cfg.steps):
+        for group in optimiser.param_groups:
+            group["lr"] = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
+        drawn = [scans[rng.integers(len(scans))] for _ in range(cfg.batch_size)]
+        pairs = [split_scan(scan, cfg, rng, dense if scan.rgb is not None and rng.random() < cfg.dense_fraction
+                            else None) for scan in drawn]
+        source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(where)
+        target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(where)
+        held_out = target > 0
+        loss = (model.complete(source) - target).abs()[held_out].mean() if held_out.any() else None
+        if loss is not None:
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+        done = step + 1
+        if done % cfg.log_every == 0 or done == cfg.steps:
+            emit("step", {"step": done, "loss": float(loss) if loss is not None else float("nan"),
+                          "seconds": time.perf_counter() - started})
+        if val_dirs and (done % cfg.val_every == 0 or done == cfg.steps):
+            val = score_dirs(model, list(val_dirs), samples_of, where)
+            emit("val", {"step": done, "val": val})
+    # -- the full model, SG untouched
+    final = out / FINAL_NAME
+    meta = {"scan_training": {**dataclasses.asdict(cfg), "raw_roots": [str(r) for r in raw_roots], "init": init_path,
+                              "scans": len(scans), "val": val}}
+    save_checkpoint(final, model.config, model.state_dict(), step=cfg.steps, meta=meta)
+    emit("done", {"final": str(final)})
+    return final

@@ -1,0 +1,82 @@
+"""DG fitted to LiDAR scans alone: ring segmentation, held-out splits, the train-dg command."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from click.testing import CliRunner
+
+from depthcli.cli import main
+from depthcli.inference import load_model
+from depthcli.train.scans import ScanConfig, Scan, load_scan, scan_rings, split_scan
+from depthcli.weights import read_checkpoint, read_sidecar
+from tests.helpers import make_eigen, make_val_selection
+
+
+def _turns(lasers: int, points: int, start: float, stop: float) -> np.ndarray:
+    """A scan in firing order: each laser sweeps the azimuth from start to stop."""
+    azimuth = np.tile(np.linspace(start, stop, points), lasers)
+    return np.column_stack([np.cos(azimuth), np.sin(azimuth), np.zeros_like(azimuth)]) * 10
+
+
+def test_rings_of_full_turns_and_of_windowed_scans():
+    full = _turns(4, 500, np.pi - 0.01, -np.pi + 0.01)  # clockwise, as KITTI's HDL-64E stores it
+    assert scan_rings(full).max() + 1 == 4
+    window = _turns(64, 200, -0.8, 0.8)  # the +-47 deg window depthmt synth casts
+    rings = scan_rings(window)
+    assert rings.max() + 1 == 64 and (np.bincount(rings) == 200).all()
+    with_gaps = np.delete(window, np.arange(10, 60), axis=0)  # missing returns skip ahead, no new ring
+    assert scan_rings(with_gaps).max() + 1 == 64
+
+
+def test_split_scan_gives_disjoint_input_and_held_out_returns():
+    rng = np.random.default_rng(0)
+    height, width = 64, 128
+    pixel = rng.choice(height * width, 3000, replace=False)
+    scan = Scan((height, width), pixel, rng.uniform(2, 50, 3000).astype(np.float32), rng.integers(0, 16, 3000))
+    cfg = ScanConfig(out="unused", crop_hw=(32, 64), crop_band=64, ring_steps=(2,), full_rings=1.0)
+    source, target = split_scan(scan, cfg, rng)
+    dense_source, all_returns = split_scan(scan, cfg, rng, lambda s, cut: np.full((32, 64), 9.0, np.float32))
+    assert (dense_source == 9.0).all() and (all_returns > 0).sum() > (target > 0).sum()
+    assert source.shape == target.shape == (32, 64)
+    assert not ((source > 0) & (target > 0)).any() and (source > 0).any() and (target > 0).any()
+    assert abs((source > 0).sum() - (target > 0).sum()) < 0.3 * (target > 0).sum()  # every other ring
+
+
+def test_load_scan_projects_like_the_eigen_ground_truth(tmp_path):
+    from depthcli.eigen import index_eigen, read_eigen_gt, read_eigen_list
+
+    split = make_eigen(tmp_path / "raw")
+    item = index_eigen(read_eigen_list(split), tmp_path / "raw")[0][0]
+    gt = read_eigen_gt(item, tmp_path / "raw")
+    scan = load_scan(item.velodyne, tmp_path / "raw" / item.frame.date)
+    image = np.zeros(scan.shape[0] * scan.shape[1], np.float32)
+    image[scan.pixel] = scan.depth_m
+    np.testing.assert_array_equal(image.reshape(scan.shape), gt)
+
+
+def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights):
+    raw = tmp_path / "raw"
+    make_eigen(raw, frames=((1, 5), (1, 6), (2, 7)))
+    make_val_selection(tmp_path / "val", count=1)
+    val = tmp_path / "val" / "depth_selection" / "val_selection_cropped"
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(raw), "--out", str(tmp_path / "run"),
+                                       "--weights", str(tiny_weights), "--steps", "6", "-b", "2", "--crop", "16x32",
+                                       "--ring-steps", "1,2", "--val-dir", str(val), "--val-every", "3",
+                                       "--device", "cpu"])
+    assert result.exit_code == 0, result.output
+    assert "3 scans" in result.output and "val step 6: val_selection_cropped RMSE" in result.output
+    predictor = load_model(str(tmp_path / "run" / "final.pt"), "cpu", "fp32")
+    assert predictor.config.dg_input == "fill"
+    sparse = np.zeros((16, 32), np.float32)
+    sparse[::4, ::3] = 7.0
+    dense = predictor.complete([sparse])[0]
+    assert dense.shape == (16, 32) and (dense > 0).all()
+    trained = read_checkpoint(tmp_path / "run" / "final.pt", read_sidecar(tmp_path / "run" / "final.pt"))["model"]
+    start = read_checkpoint(tiny_weights, read_sidecar(tiny_weights))["model"]
+    sg = [k for k in start if k.startswith("sg.")]
+    assert sg and all(torch.equal(trained[k], start[k]) for k in sg)  # SG is copied unchanged
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path), "--out", str(tmp_path / "r2"),
+                                       "--weights", str(tiny_weights)])
+    assert result.exit_code == 2 and "no scans found" in result.output
+
