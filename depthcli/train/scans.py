@@ -256,7 +256,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
             optimiser.step()
         done = step + 1
         if done % cfg.log_every == 0 or done == cfg.steps:
-            emit("step", {"step": done, "loss": float(loss) if loss is not None else float("nan"),
+            emit("step", {"step": done, "loss": loss.item() if loss is not None else float("nan"),
                           "seconds": time.perf_counter() - started})
         if val_dirs and (done % cfg.val_every == 0 or done == cfg.steps):
             val = score_dirs(model, list(val_dirs), samples_of, where)
