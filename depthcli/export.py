@@ -8,7 +8,8 @@ back. BatchNorm is folded into the convolutions first. Layouts, for both formats
 * ``estimate``: input ``rgb``  ``B x 3 x H x W`` float32 RGB in [0, 1];
   output ``depth_m`` ``B x 1 x H x W`` float32 metres.
 * ``complete``: input ``sparse_m`` ``B x 1 x H x W`` float32 metres, 0 = no measurement;
-  output ``depth_m`` as above.
+  output ``depth_m`` as above, holding the measured depth at the input's returns (as
+  ``depthmt complete`` does by default).
 
 ONNX needs the optional packages ``onnx`` (and ``onnxruntime`` to check the result):
 ``pip install 'depthmt[export]'``.
@@ -67,7 +68,10 @@ class PaddedTask(nn.Module):
             x = F.pad(x, [0, pad_w, 0, pad_h], mode="replicate")
         else:
             x = F.pad(x, [0, pad_w, 0, pad_h])
-        return self.nets(x)[:, :, :height, :width]
+        out = self.nets(x)
+        if not self.replicate:  # complete: keep the measured returns
+            out = torch.where(x > 0, x, out)
+        return out[:, :, :height, :width]
 
 
 def exportable(model: DepthModel, task: str) -> PaddedTask:

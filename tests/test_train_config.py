@@ -40,7 +40,8 @@ def test_cli_defaults_are_the_dataclass_defaults():
         assert params[name].default == fields[name], name
     assert params["crop"].default == "x".join(map(str, fields["crop_hw"]))
     assert params["data_spec"].default == ",".join(fields["data"])
-    assert len([p for p in params.values() if p.name in fields or p.name in ("crop", "data_spec")]) <= 15
+    # about 14 knobs on the command line (the recipe's), plus real-frame validation and selection
+    assert len([p for p in params.values() if p.name in fields or p.name in ("crop", "data_spec")]) <= 16
 
 
 def cli_config(monkeypatch, args):

@@ -63,7 +63,6 @@ _TO_FIELD = {
     "data_spec": ("data", lambda value: tuple(d.strip() for d in value.split(",") if d.strip())),
     "crop": ("crop_hw", _crop),
     "real_val": ("real_val", str),
-    "real_val_root": ("real_val_root", str),
 }
 
 
@@ -111,9 +110,8 @@ _TO_FIELD = {
               help="Data-loading processes.")
 @click.option("--real-val", type=click.Path(path_type=Path, exists=True, dir_okay=False), default=None, metavar="LIST",
               help="Eigen-style list of real frames to validate on at every validation step (e.g. realval's "
-                   "estimation/split.txt); never trained on.")
-@click.option("--real-val-root", type=click.Path(path_type=Path), default=None, metavar="DIR",
-              help="KITTI raw root of --real-val's frames [default: LIST's folder/kitti_raw].")
+                   "estimation/split.txt; their KITTI raw tree in LIST's folder/kitti_raw, or real_val_root in "
+                   "--config); never trained on.")
 @click.option("--select-by", type=click.Choice(["real_abs_rel", "real_delta1"]), default=None,
               help="Keep RUN_DIR/best.pt: the weights of the validation step best on this real-frame metric.")
 @click.option("--resume", default=None, metavar="PATH|auto", help="Continue from a checkpoint (auto: RUN_DIR/ckpt.pt if any).")
