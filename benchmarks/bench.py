@@ -18,6 +18,7 @@ right before and after that CLI run (mean of the two).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import resource
@@ -159,7 +160,10 @@ def bench_models(configs: list[str], sizes, repeats: int, peak: dict, compile: b
 
     rows, accuracy, threads = [], {}, torch.get_num_threads()
     for name in configs:
-        model = random_model(PRESETS[name])
+        # "NAME-fill": that preset with the fill-input DG (ModelConfig.dg_input = "fill")
+        base, _, variant = name.partition("-")
+        config = PRESETS[base] if not variant else dataclasses.replace(PRESETS[base], dg_input=variant)
+        model = random_model(config)
         predictors = {p: DepthPredictor(model, device="cpu", precision=p) for p in PRECISIONS}
         if compile:  # the warm-up run of each size compiles (tens of seconds), then timed runs
             predictors.update({f"{p}+compile": DepthPredictor(model, device="cpu", precision=p, compile=True)
@@ -171,7 +175,7 @@ def bench_models(configs: list[str], sizes, repeats: int, peak: dict, compile: b
                 outs = {}
                 for precision, predictor in predictors.items():
                     run = getattr(predictor, task)
-                    reps = repeats if name != "paper" or precision == "bf16" else max(2, repeats - 1)
+                    reps = repeats if base != "paper" or precision == "bf16" else max(2, repeats - 1)
                     ms, cpu_ms = timed_ms(lambda: outs.__setitem__(precision, run([item], 1)[0]), reps)
                     gflops = flops / (ms / 1000) / 1e9
                     cpu_wall_ms = cpu_ms / threads
@@ -362,7 +366,8 @@ def print_report(result: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
-    parser.add_argument("--configs", default="small,paper", help="comma-separated PRESETS names [small,paper]")
+    parser.add_argument("--configs", default="small,paper",
+                        help="comma-separated PRESETS names, NAME-fill for the fill-input DG [small,paper]")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per figure (median) [5]")
     parser.add_argument("--images", type=int, default=60, help="images in the end-to-end folder [60]; 0 = skip")
     parser.add_argument("--long-images", type=int, default=1000, help="images in the RSS-growth folder [1000]; 0 = skip")

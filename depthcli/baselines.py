@@ -59,23 +59,19 @@ def nearest_fill(sparse_m: np.ndarray) -> np.ndarray:
     return sparse[rows, cols]
 
 
-def _interp_lines(values: np.ndarray) -> np.ndarray:
-    """Linear interpolation along axis 1 between the non-zero entries of each line."""
-    out = values.copy()
-    positions = np.arange(values.shape[1])
-    for line, row in enumerate(values):
-        known = np.flatnonzero(row > 0)
-        if len(known) >= 2:
-            span = slice(known[0], known[-1] + 1)
-            out[line, span] = np.interp(positions[span], known, row[known])
-    return out
-
-
 def rowcol_fill(sparse_m: np.ndarray) -> np.ndarray:
-    """Separable linear interpolation: rows, then columns, then nearest for the rest."""
-    sparse = np.where(_valid(sparse_m), sparse_m, 0.0).astype(np.float64)
-    rows_filled = _interp_lines(sparse)
-    both = _interp_lines(rows_filled.T).T
+    """Separable linear interpolation: rows, then columns, then nearest for the rest.
+
+    The row / column passes are :func:`depthcli.models.rowcol_fill`, the same function the
+    fill-input DG computes on its input.
+    """
+    import torch
+
+    from .models import rowcol_fill as rowcol_tensor
+
+    sparse = np.where(_valid(sparse_m), sparse_m, 0.0).astype(np.float32)
+    with torch.no_grad():
+        both = rowcol_tensor(torch.from_numpy(sparse)[None, None])[0, 0].numpy()
     return nearest_fill(both)
 
 
