@@ -10,7 +10,8 @@ from depthcli.cli import main
 from depthcli.inference import load_model
 from depthcli.train.scans import ScanConfig, Scan, load_scan, scan_rings, split_scan
 from depthcli.weights import read_checkpoint, read_sidecar
-from tests.helpers import make_eigen, make_val_selection
+from depthcli.io import write_kitti_depth
+from tests.helpers import HEIGHT, WIDTH, make_eigen, make_val_selection
 
 
 def _turns(lasers: int, points: int, start: float, stop: float) -> np.ndarray:
@@ -38,9 +39,10 @@ def test_split_scan_gives_disjoint_input_and_held_out_returns():
     source, target = split_scan(scan, cfg, rng)
     dense_source, all_returns = split_scan(scan, cfg, rng, lambda s, cut: np.full((32, 64), 9.0, np.float32))
     assert (dense_source == 9.0).all() and (all_returns > 0).sum() > (target > 0).sum()
-    assert source.shape == target.shape == (32, 64)
-    assert not ((source > 0) & (target > 0)).any() and (source > 0).any() and (target > 0).any()
-    assert abs((source > 0).sum() - (target > 0).sum()) < 0.3 * (target > 0).sum()  # every other ring
+    annotated = np.full((height, width), 12.0, np.float32)  # every pixel annotated
+    part, rest = split_scan(scan, cfg, rng, accumulated=annotated)
+    assert not ((part > 0) & (rest > 0)).any() and ((part > 0) | (rest > 0)).all()  # disjoint, covering the crop
+    assert 0.03 < (part > 0).mean() < 0.55  # a random 5-50 % of the annotated pixels
 
 
 def test_load_scan_projects_like_the_eigen_ground_truth(tmp_path):
@@ -60,12 +62,16 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights)
     make_eigen(raw, frames=((1, 5), (1, 6), (2, 7)))
     make_val_selection(tmp_path / "val", count=1)
     val = tmp_path / "val" / "depth_selection" / "val_selection_cropped"
-    result = CliRunner().invoke(main, ["train-dg", "--scans", str(raw), "--out", str(tmp_path / "run"),
+    gt_dir = tmp_path / "kitti" / "data_depth_annotated" / "train" / "2011_09_26_drive_0001_sync" / "proj_depth"
+    (gt_dir / "groundtruth" / "image_02").mkdir(parents=True)
+    write_kitti_depth(gt_dir / "groundtruth" / "image_02" / "0000000005.png", np.full((HEIGHT, WIDTH), 9.0))
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(raw), "--annotated", str(tmp_path / "kitti"),
+                                       "--out", str(tmp_path / "run"),
                                        "--weights", str(tiny_weights), "--steps", "6", "-b", "2", "--crop", "16x32",
                                        "--ring-steps", "1,2", "--val-dir", str(val), "--val-every", "3",
                                        "--device", "cpu"])
     assert result.exit_code == 0, result.output
-    assert "3 scans" in result.output and "val step 6: val_selection_cropped RMSE" in result.output
+    assert "3 scans (1 with annotated depth)" in result.output and "val step 6: val_selection_cropped RMSE" in result.output
     predictor = load_model(str(tmp_path / "run" / "final.pt"), "cpu", "fp32")
     assert predictor.config.dg_input == "fill"
     sparse = np.zeros((16, 32), np.float32)

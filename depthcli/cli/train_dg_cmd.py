@@ -25,6 +25,9 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("--scans", "raw_roots", type=click.Path(path_type=Path, exists=True, file_okay=False), required=True,
               multiple=True, metavar="RAW_ROOT",
               help="KITTI raw layout: <date>/<drive>_sync/velodyne_points/data/*.bin + <date>/calib_*.txt; repeatable.")
+@click.option("--annotated", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
+              metavar="KITTI_ROOT", help="KITTI depth-completion root(s) with data_depth_annotated/: frames that have "
+                                         "it also train on a random 5-50 %% of it as a denser input; repeatable.")
 @click.option("--out", type=click.Path(path_type=Path), required=True, metavar="RUN_DIR", help="Run folder (final.pt).")
 @click.option("--weights", default=None, metavar="NAME|PATH",
               help="Starting weights: SG is copied, DG continues if it is a fill-input DG [default: the default].")
@@ -41,7 +44,7 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("--device", default="auto", show_default=True)
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
-def train_dg_cmd(raw_roots, out, weights, steps, batch_size, lr, crop, ring_steps, val_dirs, val_every, seed, device,
+def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop, ring_steps, val_dirs, val_every, seed, device,
                  quiet) -> None:
     """Fit DG to a LiDAR's own scans, no ground truth needed.
 
@@ -62,7 +65,8 @@ def train_dg_cmd(raw_roots, out, weights, steps, batch_size, lr, crop, ring_step
 
     def on_event(kind: str, payload: dict) -> None:
         if kind == "start":
-            console.print(f"data: {payload['scans']} scans; starting from {payload['init']}; device {payload['device']}")
+            console.print(f"data: {payload['scans']} scans ({payload['annotated']} with annotated depth); "
+                          f"starting from {payload['init']}; device {payload['device']}")
         elif kind == "step":
             progress.update(task, completed=payload["step"], info=f"loss {payload['loss']:.3f} m")
         elif kind == "val":
@@ -72,4 +76,4 @@ def train_dg_cmd(raw_roots, out, weights, steps, batch_size, lr, crop, ring_step
             console.print(f"done: {payload['final']} (+ .sha256)")
 
     with progress:
-        train_dg_on_scans(cfg, raw_roots, weights, tuple(val_dirs), device, on_event)
+        train_dg_on_scans(cfg, raw_roots, weights, tuple(val_dirs), device, on_event, tuple(annotated))

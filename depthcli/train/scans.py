@@ -7,6 +7,11 @@ of those points) and the held-out rest, and trains DG with L1 on the held-out re
 
     scans (KITTI raw: velodyne .bin + calib) -> rings -> [input | held out] -> DG -> L1
 
+Inputs denser than one scan (accumulated scans, KITTI's annotated depth) need their own
+samples: with ``annotated`` ground truth (a KITTI depth-completion root), an
+``accumulated_fraction`` of the samples of frames that have it take a random 5-50 % of its
+pixels as input and the rest as the target.
+
 So that ``estimate`` (DG on SG's dense output) stays sound, a ``dense_fraction`` of the samples
 gives DG the frozen SG's output on the scan's camera image instead (where ``image_02/data``
 has it), with every return as the target.
@@ -56,6 +61,8 @@ class ScanConfig:
         input points is kept (1.0 with probability ``full_rings``). val_every: steps between
         scores on ``val_dirs`` (val_selection-layout folders, e.g. realval completion sets).
         dense_fraction: share of samples whose input is SG's output on the scan's image.
+        accumulated_fraction: share of the samples of frames with annotated ground truth whose
+        input is ``accumulated_keep`` of it (the rest is the target).
     """
 
     out: str
@@ -71,6 +78,8 @@ class ScanConfig:
     val_every: int = 500
     log_every: int = 50
     dense_fraction: float = 0.15
+    accumulated_fraction: float = 0.25
+    accumulated_keep: tuple[float, float] = (0.05, 0.5)
 
 
 @dataclass
@@ -82,6 +91,7 @@ class Scan:
     depth_m: np.ndarray
     ring: np.ndarray
     rgb: Path | None = None
+    annotated: Path | None = None
 
 
 def scan_rings(points: np.ndarray) -> np.ndarray:
@@ -116,6 +126,19 @@ def load_scan(velodyne: Path, date_dir: Path, camera: int = 2, shape: tuple[int,
     return Scan((int(height), int(width)), pixel, depth, scan_rings(points)[rows], rgb if rgb.is_file() else None)
 
 
+def annotated_depth(kitti_root: Path | None, velodyne: Path, camera: int = 2) -> Path | None:
+    """The KITTI annotated depth PNG of a raw scan's frame, if ``kitti_root`` has one."""
+    if kitti_root is None:
+        return None
+    drive, frame = velodyne.parents[2].name, velodyne.stem
+    for split in ("train", "val"):
+        path = (Path(kitti_root) / "data_depth_annotated" / split / drive / "proj_depth" / "groundtruth"
+                / f"image_0{camera}" / f"{frame}.png")
+        if path.is_file():
+            return path
+    return None
+
+
 def index_scans(raw_root: Path) -> list[tuple[Path, Path]]:
     """``(velodyne .bin, date folder)`` of every scan under a KITTI raw root.
 
@@ -130,12 +153,13 @@ def index_scans(raw_root: Path) -> list[tuple[Path, Path]]:
 
 
 def split_scan(scan: Scan, cfg: ScanConfig, rng: np.random.Generator,
-               dense_input: Callable[[Scan, tuple[slice, slice]], np.ndarray] | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+               dense_input: Callable[[Scan, tuple[slice, slice]], np.ndarray] | None = None,
+               accumulated: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A random ``(input, held-out)`` pair of ``crop_hw`` depth maps (metres, 0 = none) from one scan.
 
     With ``dense_input`` (``(scan, crop) -> H x W`` metres) the input is that map and every
-    return of the crop is the target.
+    return of the crop is the target. With ``accumulated`` (the frame's ``H x W`` annotated
+    depth) a random share of its pixels is the input and the rest the target.
     """
     height, width = scan.shape
     crop_h, crop_w = cfg.crop_hw
@@ -143,6 +167,10 @@ def split_scan(scan: Scan, cfg: ScanConfig, rng: np.random.Generator,
     top = height - band + int(rng.integers(0, band - crop_h + 1))
     left = int(rng.integers(0, width - crop_w + 1))
     cut = (slice(top, top + crop_h), slice(left, left + crop_w))
+    if accumulated is not None:
+        crop = accumulated[cut]
+        keep = (crop > 0) & (rng.random(crop.shape) < rng.uniform(*cfg.accumulated_keep))
+        return np.where(keep, crop, 0.0).astype(np.float32), np.where(keep, 0.0, crop).astype(np.float32)
     if dense_input is not None:
         chosen = np.zeros(len(scan.pixel), bool)
     else:
@@ -177,6 +205,21 @@ def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[s
     return dense
 
 
+def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_cache: dict) -> tuple[np.ndarray, np.ndarray]:
+    """One training pair of ``scan``: accumulated, SG-dense or ring/point split, by the fractions in ``cfg``."""
+    from ..io import read_kitti_depth
+
+    if scan.annotated is not None and rng.random() < cfg.accumulated_fraction:
+        if scan.annotated not in gt_cache:
+            try:
+                gt_cache[scan.annotated] = read_kitti_depth(scan.annotated)
+            except InputError as exc:
+                raise DataError(str(exc)) from None
+        return split_scan(scan, cfg, rng, accumulated=gt_cache[scan.annotated])
+    use_sg = scan.rgb is not None and rng.random() < cfg.dense_fraction
+    return split_scan(scan, cfg, rng, dense if use_sg else None)
+
+
 def fill_model(init: str | None) -> tuple[DepthModel, str]:
     """The starting model: ``init``'s weights with a fill-input DG (its own if it has one, else new)."""
     config, state, resolved = load_resolved(init)
@@ -207,7 +250,8 @@ def score_dirs(model: DepthModel, dirs: list[Path], samples_of: Callable[[Path],
 
 
 def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | None = None, val_dirs: tuple[Path, ...] = (),
-                      device: str = "auto", on_event: Callable[[str, dict], None] | None = None) -> Path:
+                      device: str = "auto", on_event: Callable[[str, dict], None] | None = None,
+                      annotated: tuple[Path, ...] = ()) -> Path:
     """Fit a fill-input DG to the scans under ``raw_roots`` (see the module docstring).
 
     Writes ``out/final.pt`` (+ ``.sha256``): the full model (SG from ``init``, the new DG).
@@ -224,7 +268,10 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     torch.manual_seed(cfg.seed)
     where = pick_device(device)
     # -- data: every scan projected once
-    scans = [load_scan(velodyne, date_dir) for root in raw_roots for velodyne, date_dir in index_scans(root)]
+    scans = [dataclasses.replace(load_scan(velodyne, date_dir), annotated=next(
+                 (a for a in (annotated_depth(k, velodyne) for k in annotated) if a is not None), None))
+             for root in raw_roots for velodyne, date_dir in index_scans(root)]
+    gt_cache: dict[Path, np.ndarray] = {}
     if any(s.shape[0] < cfg.crop_hw[0] or s.shape[1] < cfg.crop_hw[1] for s in scans):
         raise DataError(f"--crop {cfg.crop_hw[0]}x{cfg.crop_hw[1]} is larger than some scans' images")
     model, init_path = fill_model(init)
@@ -234,7 +281,8 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     optimiser = torch.optim.Adam(model.dg.parameters(), lr=cfg.lr)
     dense = sg_input(model, where)
     samples_of = lambda folder: index_val_selection(folder, layout="folder")[0]  # noqa: E731
-    emit("start", {"scans": len(scans), "init": init_path, "device": str(where)})
+    emit("start", {"scans": len(scans), "annotated": sum(s.annotated is not None for s in scans), "init": init_path,
+                   "device": str(where)})
     val = score_dirs(model, list(val_dirs), samples_of, where) if val_dirs else {}
     if val:
         emit("val", {"step": 0, "val": val})
@@ -243,9 +291,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     for step in range(cfg.steps):
         for group in optimiser.param_groups:
             group["lr"] = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
-        drawn = [scans[rng.integers(len(scans))] for _ in range(cfg.batch_size)]
-        pairs = [split_scan(scan, cfg, rng, dense if scan.rgb is not None and rng.random() < cfg.dense_fraction
-                            else None) for scan in drawn]
+        pairs = [draw_pair(scans[rng.integers(len(scans))], cfg, rng, dense, gt_cache) for _ in range(cfg.batch_size)]
         source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(where)
         target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(where)
         held_out = target > 0
@@ -264,6 +310,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     # -- the full model, SG untouched
     final = out / FINAL_NAME
     meta = {"scan_training": {**dataclasses.asdict(cfg), "raw_roots": [str(r) for r in raw_roots], "init": init_path,
+                              "annotated": [str(a) for a in annotated],
                               "scans": len(scans), "val": val}}
     save_checkpoint(final, model.config, model.state_dict(), step=cfg.steps, meta=meta)
     emit("done", {"final": str(final)})
