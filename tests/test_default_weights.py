@@ -34,10 +34,11 @@ def test_default_runs_on_the_examples(tmp_path):
     assert np.isfinite(depth_m).all() and 1.0 < np.median(depth_m) < 80.0
     lidar = EXAMPLES / "velodyne_raw" / frame.name
     sparse_m = io.read_kitti_depth(lidar)
-    dense_m = complete(lidar, device="cpu")
     hit = sparse_m > 0
-    # at the LiDAR returns the completion stays close to the measurement
-    assert np.median(np.abs(dense_m[hit] - sparse_m[hit]) / sparse_m[hit]) < 0.25
+    np.testing.assert_array_equal(complete(lidar, device="cpu")[hit], sparse_m[hit])  # returns kept
+    # DG's own answer at the returns stays close to the measurement (small-synth: ~6 %; this default ~1.3 %)
+    dense_m = complete(lidar, device="cpu", keep_input=False)
+    assert np.median(np.abs(dense_m[hit] - sparse_m[hit]) / sparse_m[hit]) < 0.03
     result = CliRunner().invoke(main, ["estimate", str(EXAMPLES / "rgb"), "-o", str(tmp_path), "-q"])
     assert result.exit_code == 0, result.output
     assert len(list(tmp_path.glob("*.png"))) == len(list((EXAMPLES / "rgb").glob("*.png")))
