@@ -13,9 +13,8 @@ import pytest
 from depthcli import data, eigen
 from depthcli.train import data as train_data
 from depthcli.errors import DataError
-from depthcli.io import write_kitti_depth
-from tests.helpers import (CX, CY, DATE, FX, HEIGHT, WIDTH, drive_name, eigen_points, lidar_mask, make_eigen, make_kitti,
-                           make_val_selection, make_vkitti1, make_vkitti2, scene)
+from tests.helpers import (DATE, HEIGHT, WIDTH, drive_name, make_eigen, make_kitti, make_val_selection, make_vkitti1,
+                           make_vkitti2)
 
 def test_kitti_completion_layout_and_missing_partners(tmp_path):
     make_kitti(tmp_path / "kitti", tmp_path / "raw", frames=(5, 6, 7), missing_rgb=1)

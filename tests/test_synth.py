@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from depthcli import io
 from depthcli.cli import main
-from depthcli.synth import generate, lidar, pipeline, rig, writer
+from depthcli.synth import generate, lidar, pipeline, rig
 
 SMALL = (248, 75)  # 1/5 of KITTI's 1242 x 375
 VARIATIONS = ("clone", "fog")

@@ -8,7 +8,6 @@ import sys
 import warnings
 from typing import Callable, NoReturn
 
-import click
 from rich.console import Console
 from rich.text import Text
 

@@ -25,7 +25,7 @@ from .. import data as datasets
 from ..data import DepthSample, read_frame, read_lidar_mask
 from ..errors import DataError
 from ..sensors import KITTI_CY, KITTI_FY, KITTI_HEIGHT, UPPER_BOTTOM_DEG, UPPER_TOP_DEG, N_BEAMS, beam_elevations_deg
-from .config import ON_BAD_FILE, TrainConfig
+from .config import TrainConfig
 
 #: fraction of the pixels along a projected beam that get a return; gives ~4-5 % density
 #: over a 1242 x 375 frame, like real velodyne_raw

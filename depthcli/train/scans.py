@@ -34,15 +34,14 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..config import ModelConfig
-from ..data import DepthSample
+from ..data import DepthSample, index_val_selection
 from ..eigen import project_points, projection_matrix
 from ..errors import DataError, InputError
 from ..evaluate import evaluate_completion
 from ..inference import build_model, pick_device
-from ..io import read_calib_file, read_velodyne_points
+from ..io import read_calib_file, read_kitti_depth, read_rgb, read_velodyne_points
 from ..models import DepthModel
-from ..transforms import crop_to, pad_to_stride
+from ..transforms import crop_to, pad_to_stride, rgb_to_tensor
 from ..weights import load_resolved, save_checkpoint
 
 #: a new ring starts where the azimuth jumps back by more than this (radians; a point step is ~0.003)
@@ -186,9 +185,11 @@ def split_scan(scan: Scan, cfg: ScanConfig, rng: np.random.Generator,
 
 
 def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[slice, slice]], np.ndarray]:
-    """``(scan, crop) -> SG's depth on that crop of the scan's image`` (frozen SG, no gradient)."""
-    from ..io import read_rgb
-    from ..transforms import rgb_to_tensor
+    """``(scan, crop) -> SG's depth on that crop of the scan's image`` (frozen SG, no gradient).
+
+    SG sees only the crop, not the whole frame as in ``estimate``: close enough for DG to learn
+    what SG's outputs look like, at a fraction of the cost.
+    """
 
     @torch.no_grad()
     def dense(scan: Scan, cut: tuple[slice, slice]) -> np.ndarray:
@@ -207,8 +208,6 @@ def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[s
 
 def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_cache: dict) -> tuple[np.ndarray, np.ndarray]:
     """One training pair of ``scan``: accumulated, SG-dense or ring/point split, by the fractions in ``cfg``."""
-    from ..io import read_kitti_depth
-
     if scan.annotated is not None and rng.random() < cfg.accumulated_fraction:
         if scan.annotated not in gt_cache:
             try:
@@ -259,8 +258,6 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     Raises:
         DataError: no scans, unreadable files, or a crop larger than the scans' images.
     """
-    from ..data import index_val_selection
-
     emit = on_event or (lambda kind, payload: None)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
