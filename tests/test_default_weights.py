@@ -42,3 +42,18 @@ def test_default_runs_on_the_examples(tmp_path):
     result = CliRunner().invoke(main, ["estimate", str(EXAMPLES / "rgb"), "-o", str(tmp_path), "-q"])
     assert result.exit_code == 0, result.output
     assert len(list(tmp_path.glob("*.png"))) == len(list((EXAMPLES / "rgb").glob("*.png")))
+
+
+@pytest.mark.skipif(not (EXAMPLES / "velodyne_raw").is_dir(), reason="examples/ is not part of an installed package")
+def test_default_completion_does_not_move_when_the_input_density_changes():
+    sparse_m = io.read_kitti_depth(EXAMPLES / "velodyne_raw" / "0000000011.png")
+    dense_m = complete(sparse_m, device="cpu")
+    rng = np.random.default_rng(0)
+    # far denser than a scan: a share of its own completion (small-synth moved by 48 % at 20 %)
+    for share in (0.05, 0.2, 0.5):
+        denser = np.where(rng.random(dense_m.shape) < share, dense_m, 0.0).astype(np.float32)
+        again = complete(denser, device="cpu", keep_input=False)
+        assert np.median(np.abs(again - dense_m) / dense_m) < 0.03, share
+    # sparser: half of the scan's returns
+    half = np.where(rng.random(sparse_m.shape) < 0.5, sparse_m, 0.0).astype(np.float32)
+    assert np.median(np.abs(complete(half, device="cpu") - dense_m) / dense_m) < 0.03
