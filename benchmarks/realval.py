@@ -28,7 +28,6 @@ from depthcli.baselines import BASELINES
 from depthcli.data import index_val_selection
 from depthcli.eigen import index_eigen, read_eigen_list
 from depthcli.evaluate import evaluate_completion, evaluate_estimation, mean_depth_estimator
-from depthcli.io import read_kitti_depth
 
 PROTOCOLS = ("rings_even_odd", "rings_1of4", "rand50", "rand20")
 REALVAL = Path(__file__).resolve().parents[1].parent / "shared" / "realval"
@@ -41,14 +40,14 @@ def build_sets(realval: Path, out: Path) -> Path:
     return out
 
 
-def kept_error_mm(complete, samples) -> float:
-    """Median |output - input| over the input returns of all samples, in mm."""
-    errors = []
-    for sample in samples:
-        sparse = read_kitti_depth(sample.sparse)
-        out = complete([sparse])[0]
-        errors.append(np.abs(out - sparse)[sparse > 0])
-    return float(np.median(np.concatenate(errors)) * 1000.0)
+def recording_kept_error(predictor, errors: list):
+    """``complete`` as ``depthmt complete`` runs it, also appending DG's own |output - input| at the
+    input returns (``keep_input=False``) to ``errors``: one forward pass serves both figures."""
+    def complete(sparses):
+        outs = predictor.complete(sparses, keep_input=False)
+        errors.extend(np.abs(out - sparse)[sparse > 0] for sparse, out in zip(sparses, outs))
+        return [np.where(sparse > 0, sparse, out) for sparse, out in zip(sparses, outs)]
+    return complete
 
 
 def main() -> None:
@@ -67,23 +66,23 @@ def main() -> None:
         sets = args.sets or build_sets(args.realval, Path(tmp) / "sets")
         weights = args.weights or ([] if args.no_default else [None])
         methods: dict[str, tuple] = {}
-        raw_dg: dict[str, object] = {}  # DG's own output at the returns, for the "kept" figure
         if not args.no_baselines:
             for name, fill in BASELINES.items():
                 methods[name] = (lambda sparses, fill=fill: [fill(s) for s in sparses], None)
         for name in weights:
             predictor = load_model(name, "cpu", "fp32")
-            methods[str(name or "default")] = (predictor.complete, predictor.estimate)
-            raw_dg[str(name or "default")] = lambda xs, p=predictor: p.complete(xs, keep_input=False)
+            methods[str(name or "default")] = (predictor, predictor.estimate)
         results: dict[str, dict] = {}
         for method, (complete, estimate) in methods.items():
             row = results.setdefault(method, {})
             for protocol in PROTOCOLS:
                 samples, _ = index_val_selection(sets / "completion" / protocol, layout="folder")
-                metrics = evaluate_completion(complete, samples, split=protocol).metrics
+                errors: list = []
+                fill = recording_kept_error(complete, errors) if estimate is not None else complete
+                metrics = evaluate_completion(fill, samples, split=protocol).metrics
                 row[protocol] = {"rmse_mm": metrics["rmse_mm"], "mae_mm": metrics["mae_mm"]}
-                if estimate is not None:
-                    row[protocol]["kept_mm"] = kept_error_mm(raw_dg[method], samples)
+                if errors:
+                    row[protocol]["kept_mm"] = float(np.median(np.concatenate(errors)) * 1000.0)
             if estimate is not None:
                 items, _ = index_eigen(read_eigen_list(sets / "estimation" / "split.txt"),
                                        sets / "estimation" / "kitti_raw")

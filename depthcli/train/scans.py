@@ -38,10 +38,10 @@ from ..data import DepthSample, index_val_selection
 from ..eigen import project_points, projection_matrix
 from ..errors import DataError, InputError
 from ..evaluate import evaluate_completion
-from ..inference import build_model, pick_device
+from ..inference import DepthPredictor, build_model, pick_device
 from ..io import read_calib_file, read_kitti_depth, read_rgb, read_velodyne_points
 from ..models import DepthModel
-from ..transforms import crop_to, pad_to_stride, rgb_to_tensor
+from ..transforms import rgb_to_tensor
 from ..weights import load_resolved, save_checkpoint
 
 #: a new ring starts where the azimuth jumps back by more than this (radians; a point step is ~0.003)
@@ -231,20 +231,12 @@ def fill_model(init: str | None) -> tuple[DepthModel, str]:
 
 def score_dirs(model: DepthModel, dirs: list[Path], samples_of: Callable[[Path], list[DepthSample]],
                device: torch.device) -> dict[str, dict[str, float]]:
-    """Devkit RMSE / MAE (mm) of DG on each val_selection-layout folder (the input's returns kept)."""
-    model.eval()
-
-    @torch.no_grad()
-    def complete(sparses):
-        batch, size = pad_to_stride(torch.from_numpy(np.stack(sparses))[:, None].to(device), model.config.stride, "zeros")
-        outs = [d[0].cpu().numpy() for d in crop_to(model.complete(batch), size)]
-        return [np.where(s > 0, s, o) for s, o in zip(sparses, outs)]
-
+    """Devkit RMSE / MAE (mm) of ``depthmt complete`` with ``model`` on each val_selection-layout folder."""
+    predictor = DepthPredictor(model, device, "fp32")  # an eval-mode copy: the inference path itself
     results = {}
     for folder in dirs:
-        metrics = evaluate_completion(complete, samples_of(folder), split=folder.name).metrics
+        metrics = evaluate_completion(predictor.complete, samples_of(folder), split=folder.name).metrics
         results[folder.name] = {"rmse_mm": metrics["rmse_mm"], "mae_mm": metrics["mae_mm"]}
-    model.train()
     return results
 
 

@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
-
-from pathlib import Path
 
 from ..data import DepthSample, read_frame, read_lidar_mask
 from ..eigen import EigenItem, index_eigen, read_eigen_list
 from ..errors import DataError
 from ..evaluate import evaluate_estimation
+from ..inference import DepthPredictor
 from ..metrics import MetricAverager, completion_metrics, estimation_metrics
 from ..models import DepthModel
-from ..transforms import crop_to, depth_to_tensor, pad_to_stride, rgb_to_tensor
+from ..transforms import depth_to_tensor, rgb_to_tensor
 from .data import TrainSources, bottom_centre_crop, fit_to_shape, simulated_scan_mask, synthetic_sparse
 
 
@@ -76,19 +77,14 @@ def real_val_items(split_file: str | Path, raw_root: str | Path | None) -> tuple
     return items, root
 
 
-@torch.no_grad()
 def validate_real(model: DepthModel, items: list[EigenItem], raw_root: Path,
                   device: torch.device) -> dict[str, float]:
-    """Eigen-protocol estimation on real frames at full size: Abs Rel, Sq Rel, RMSE, RMSE log, delta."""
-    was_training = model.training
-    model.eval()
+    """Eigen-protocol estimation on real frames at full size: Abs Rel, Sq Rel, RMSE, RMSE log, delta.
 
-    def estimate(rgbs):
-        batch, size = pad_to_stride(rgb_to_tensor(rgbs).to(device), model.config.stride, "replicate")
-        return [d[0].float().cpu().numpy() for d in crop_to(model.estimate(batch), size)]
-
-    metrics = evaluate_estimation(estimate, items, raw_root).metrics
-    model.train(was_training)
+    Runs ``depthmt estimate``'s own path (:class:`~depthcli.inference.DepthPredictor`, fp32) on
+    an eval-mode copy of ``model``, so training is untouched.
+    """
+    metrics = evaluate_estimation(DepthPredictor(model, device, "fp32").estimate, items, raw_root).metrics
     return {f"estimate_{k}": v for k, v in metrics.items()}
 
 
