@@ -5,6 +5,10 @@ training sample stays a pure function of ``(seed, index)`` (exact resume, DDP sh
 
 * Camera: exposure / contrast / gamma, white balance, saturation, sensor noise, defocus or
   motion blur, JPEG re-compression: real cameras differ from the renderer in all of these.
+* Appearance of real photos: the low-frequency Fourier amplitude of a synthetic image replaced
+  by that of a real photograph (:func:`fourier_style`, Yang & Soatto, "FDA", CVPR 2020): colour,
+  illumination and contrast statistics of real cameras, with the synthetic image's phase (its
+  geometry) kept. The photos carry no depth and need none (:class:`StylePhotos`).
 * LiDAR: dropout of individual returns, removal of whole scan lines (lower-resolution
   scanners, rain, dark surfaces), and range noise: real scans are never as clean as a
   simulated one and differ in density between sensors.
@@ -12,9 +16,13 @@ training sample stays a pure function of ``(seed, index)`` (exact resume, DDP sh
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cv2
 import numpy as np
 
 from . import io
+from .errors import DataError
 
 #: probability that each family of camera effects is applied to a sample
 P_PHOTOMETRIC = 0.9
@@ -26,6 +34,11 @@ P_LIDAR = 0.7
 MAX_DROPOUT = 0.5  #: fraction of individual returns removed
 MAX_LINE_DROP = 0.5  #: fraction of scan-line bands removed
 RANGE_NOISE_M = 0.03  #: sigma of the range noise added to kept returns
+#: Fourier style transfer: half-width of the swapped low-frequency window, as a fraction of the
+#: shorter image side (FDA's beta), drawn uniformly per sample from this range
+STYLE_BETA = (0.005, 0.04)
+STYLE_PHOTO_MAX_WIDTH = 640  #: style photos are kept in memory at most this wide
+PHOTO_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
 def _box_blur_rows(image: np.ndarray, radius: int, axis: int) -> np.ndarray:
@@ -85,3 +98,74 @@ def lidar(sparse_m: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     kept = out > 0
     out[kept] = np.maximum(out[kept] + rng.normal(0.0, RANGE_NOISE_M, size=int(kept.sum())).astype(np.float32), 1e-2)
     return out
+
+
+def fourier_style(rgb: np.ndarray, style: np.ndarray, beta: float) -> np.ndarray:
+    """``rgb`` with the low-frequency Fourier amplitude of ``style`` (same shape, uint8).
+
+    Per colour channel, the amplitude inside the centred ``(2b + 1) x (2b + 1)`` window of the
+    shifted spectrum, ``b = floor(beta * min(H, W))``, is taken from ``style``; every phase and
+    the other amplitudes stay ``rgb``'s, so edges and shapes are kept while global colour,
+    brightness and shading gradients move towards the photo's. ``beta = 0`` swaps only the
+    mean colour (the DC term).
+    """
+    if rgb.shape != style.shape:
+        raise ValueError(f"fourier_style: image {rgb.shape} and style {style.shape} differ in shape")
+    height, width = rgb.shape[:2]
+    b = int(np.floor(beta * min(height, width)))
+    src = np.fft.fftshift(np.fft.fft2(rgb.astype(np.float32), axes=(0, 1)), axes=(0, 1))
+    tgt = np.fft.fftshift(np.fft.fft2(style.astype(np.float32), axes=(0, 1)), axes=(0, 1))
+    cy, cx = height // 2, width // 2
+    window = (slice(cy - b, cy + b + 1), slice(cx - b, cx + b + 1))
+    amplitude = np.abs(src)
+    amplitude[window] = np.abs(tgt[window])
+    mixed = amplitude * np.exp(1j * np.angle(src))
+    out = np.fft.ifft2(np.fft.ifftshift(mixed, axes=(0, 1)), axes=(0, 1)).real
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+class StylePhotos:
+    """Real photographs (a folder of PNG / JPEG files) to take appearance statistics from.
+
+    Photos are decoded lazily, once per process, at most :data:`STYLE_PHOTO_MAX_WIDTH` wide;
+    :meth:`crop` gives a random crop with the requested aspect ratio, resized to that shape.
+    """
+
+    def __init__(self, folder: str | Path):
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise DataError(f"{folder}: style photo folder not found; give a folder of real PNG / JPEG photos")
+        self.paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES)
+        if not self.paths:
+            raise DataError(f"{folder}: no PNG or JPEG photos in the style photo folder")
+        self._cache: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def photo(self, index: int) -> np.ndarray:
+        if index not in self._cache:
+            image = io.read_rgb(self.paths[index])
+            scale = STYLE_PHOTO_MAX_WIDTH / image.shape[1]
+            if scale < 1:
+                image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            self._cache[index] = image
+        return self._cache[index]
+
+    def crop(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+        """A random crop of a random photo with ``shape``'s aspect ratio, resized to ``shape``."""
+        image = self.photo(int(rng.integers(len(self.paths))))
+        height, width = shape
+        ph, pw = image.shape[:2]
+        cw = min(pw, ph * width / height) * rng.uniform(0.6, 1.0)
+        ch = cw * height / width
+        top = rng.uniform(0, ph - ch)
+        left = rng.uniform(0, pw - cw)
+        window = image[int(top):int(top + ch), int(left):int(left + cw)]
+        return cv2.resize(window, (width, height), interpolation=cv2.INTER_AREA)
+
+
+def real_style(rgb: np.ndarray, photos: StylePhotos, rng: np.random.Generator) -> np.ndarray:
+    """:func:`fourier_style` towards a random crop of a random real photo, with a random beta."""
+    style = photos.crop(rgb.shape[:2], rng)
+    return fourier_style(rgb, style, float(rng.uniform(*STYLE_BETA)))

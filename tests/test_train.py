@@ -368,3 +368,32 @@ def test_real_validation_frames_are_scored_at_each_validation_and_select_best(tm
                                   "--kitti-raw-root", str(trees.kitti_raw_root), "--data", "kitti",
                                   "--config-preset", "tiny", "--crop", "32x64", "--select-by", "real_abs_rel"])
     assert result.exit_code == 2 and "--select-by needs --real-val" in result.output
+
+
+def test_fine_tuning_from_weights_with_dg_frozen_trains_sg_only(tmp_path, trees):
+    import cv2
+
+    first = train(config(tmp_path / "a", steps=2), PRESETS["tiny"], trees)
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for i in range(2):
+        cv2.imwrite(str(photos / f"{i}.png"), np.random.default_rng(i).integers(0, 256, (40, 90, 3), dtype=np.uint8))
+    cfg = config(tmp_path / "b", steps=3, weights=first["final"], freeze="dg", style_photos=str(photos),
+                 style_prob=1.0, lr=1e-2)
+    train(cfg, PRESETS["small"], trees)  # the preset is ignored: the weights decide the shape
+    before, after = model_tensors(Path(first["final"])), model_tensors(tmp_path / "b" / "final.pt")
+    assert before.keys() == after.keys()
+    dg_same = [torch.equal(before[k], after[k]) for k in before if k.startswith("dg.")]
+    sg_moved = [not torch.equal(before[k], after[k]) for k in before if k.startswith("sg.") and "weight" in k]
+    assert dg_same and all(dg_same)  # parameters and BatchNorm statistics
+    assert sum(sg_moved) >= 0.8 * len(sg_moved)
+    entry = next(iter(json.loads((tmp_path / "b" / "manifest_entry.json").read_text()).values()))
+    assert "started from" in entry["trained_on"] and "DG frozen" in entry["trained_on"]
+    assert "Fourier style transfer" in entry["trained_on"]
+
+
+def test_freeze_and_style_options_are_checked(tmp_path, trees):
+    with pytest.raises(DataError, match="freeze"):
+        config(tmp_path / "x", freeze="sg")
+    with pytest.raises(DataError, match="style photo folder not found"):
+        train(config(tmp_path / "y", style_photos=str(tmp_path / "nope")), PRESETS["tiny"], trees)

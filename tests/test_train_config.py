@@ -40,8 +40,10 @@ def test_cli_defaults_are_the_dataclass_defaults():
         assert params[name].default == fields[name], name
     assert params["crop"].default == "x".join(map(str, fields["crop_hw"]))
     assert params["data_spec"].default == ",".join(fields["data"])
-    # about 14 knobs on the command line (the recipe's), plus real-frame validation and selection
-    assert len([p for p in params.values() if p.name in fields or p.name in ("crop", "data_spec")]) <= 16
+    # about 14 knobs on the command line (the recipe's), plus real-frame validation and selection, plus
+    # fine-tuning for transfer (--weights, --freeze, --style-photos); the rest lives in --config files
+    assert params["freeze"].default == fields["freeze"]
+    assert len([p for p in params.values() if p.name in fields or p.name in ("crop", "data_spec")]) <= 19
 
 
 def cli_config(monkeypatch, args):
@@ -99,3 +101,13 @@ def test_the_run_folder_gets_train_config_json(tmp_path):
     cfg = TrainConfig(out=str(tmp_path), steps=3)
     run_folder.write_config(tmp_path, cfg)
     assert TrainConfig.read(tmp_path / CONFIG_NAME) == cfg
+
+
+def test_fine_tuning_flags_reach_the_config(tmp_path, monkeypatch):
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    cfg = cli_config(monkeypatch, ["--out", str(tmp_path / "run"), "--weights", "small-synth-fill", "--freeze", "dg",
+                                   "--style-photos", str(photos)])
+    assert (cfg.weights, cfg.freeze, cfg.style_photos) == ("small-synth-fill", "dg", str(photos))
+    result = CliRunner().invoke(main, ["train", "--out", str(tmp_path / "r"), "--freeze", "sg"])
+    assert result.exit_code == 2 and "Traceback" not in result.output

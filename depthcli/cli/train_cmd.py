@@ -11,7 +11,7 @@ import click
 from click.core import ParameterSource
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from ..train.config import AMP_CHOICES, LOSS_SETS, LR_SCHEDULES, defaults
+from ..train.config import AMP_CHOICES, FREEZE_CHOICES, LOSS_SETS, LR_SCHEDULES, defaults
 from .common import EXIT_USAGE, console, fail, handle_errors, warnings_as_lines
 
 
@@ -63,6 +63,7 @@ _TO_FIELD = {
     "data_spec": ("data", lambda value: tuple(d.strip() for d in value.split(",") if d.strip())),
     "crop": ("crop_hw", _crop),
     "real_val": ("real_val", str),
+    "style_photos": ("style_photos", str),
 }
 
 
@@ -114,6 +115,14 @@ _TO_FIELD = {
                    "--config); never trained on.")
 @click.option("--select-by", type=click.Choice(["real_abs_rel", "real_delta1"]), default=None,
               help="Keep RUN_DIR/best.pt: the weights of the validation step best on this real-frame metric.")
+@click.option("--weights", default=None, metavar="NAME|PATH",
+              help="Start from trained weights (a manifest name such as the default, or a final.pt; sha256-"
+                   "verified) instead of random ones; their model config replaces --config-preset.")
+@click.option("--freeze", type=click.Choice(FREEZE_CHOICES), default=_DEFAULTS["freeze"], show_default=True,
+              help="dg: keep DG fixed, so only SG learns (transfer of estimation; completion stays as it was).")
+@click.option("--style-photos", type=click.Path(path_type=Path, exists=True, file_okay=False), default=None,
+              metavar="DIR", help="Real photographs (no depth needed): training images take their low-frequency "
+                                  "Fourier amplitude (colour, light) half of the time, for transfer to real cameras.")
 @click.option("--resume", default=None, metavar="PATH|auto", help="Continue from a checkpoint (auto: RUN_DIR/ckpt.pt if any).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar; the JSONL log is still written.")
 @handle_errors
@@ -125,6 +134,7 @@ def train_cmd(out, config_file, roots_file, kitti_root, kitti_raw_root, vkitti_r
       depthmt train --data kitti,vkitti --kitti-root K --kitti-raw-root R --vkitti-root V --out runs/a
       depthmt train --config examples/train_default.json --out runs/a ...   options from a file
       depthmt train --out runs/a --resume auto ...            continue a run exactly
+      depthmt train --weights small-synth-fill --freeze dg --style-photos PHOTOS ...   fine-tune SG
       torchrun --nproc-per-node 4 -m depthcli train ...       data-parallel (rank 0 logs and saves)
 
     Loss weights (w_sg, w_dg, w_smooth, dg_sparse_weight), sg_loss, synthetic_ratio, flip,

@@ -22,6 +22,7 @@ LR_SCHEDULES = ("constant", "cosine")
 DATA_CHOICES = ("kitti", "vkitti")
 AMP_CHOICES = ("bf16", "fp16")
 ON_BAD_FILE = ("stop", "skip")
+FREEZE_CHOICES = ("none", "dg")
 #: checkpoint selection by real-frame validation: name -> (metric of the ``real`` domain, higher is better)
 SELECT_BY = {"real_abs_rel": ("estimate_abs_rel", False), "real_delta1": ("estimate_delta1", True)}
 CONFIG_NAME = "train_config.json"  #: written into the run folder
@@ -45,6 +46,13 @@ class TrainConfig:
     and LiDAR augmentation (:mod:`depthcli.augment`); ``on_bad_file`` ``stop`` or ``skip`` an
     unreadable dataset file; ``*_every`` in steps; ``val_frames`` per domain; ``workers``
     data-loading processes; ``amp`` ``bf16`` / ``fp16`` (CUDA) or None.
+
+    Fine-tuning and transfer: ``weights`` starts the model from trained weights (a manifest name
+    or a checkpoint path, sha256-verified; its model config wins over the preset); ``freeze``
+    ``"dg"`` keeps DG fixed (parameters and BatchNorm statistics), so only SG learns and
+    ``depthmt complete`` stays exactly as it was; ``style_photos`` a folder of real photographs
+    whose low-frequency Fourier amplitude replaces the training image's with probability
+    ``style_prob`` (:func:`depthcli.augment.real_style`).
     """
 
     out: str
@@ -79,10 +87,14 @@ class TrainConfig:
     real_val: str | None = None
     real_val_root: str | None = None
     select_by: str | None = None
+    weights: str | None = None
+    freeze: str = "none"
+    style_photos: str | None = None
+    style_prob: float = 0.5
 
     def __post_init__(self) -> None:
         choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("lr_schedule", LR_SCHEDULES),
-                   ("on_bad_file", ON_BAD_FILE))
+                   ("on_bad_file", ON_BAD_FILE), ("freeze", FREEZE_CHOICES))
         for name, allowed in choices:
             if getattr(self, name) not in allowed:
                 raise DataError(f"--{name.replace('_', '-')} must be one of {', '.join(allowed)}, "
@@ -101,6 +113,8 @@ class TrainConfig:
             raise DataError(f"--select-by must be one of {', '.join(SELECT_BY)}, got '{self.select_by}'")
         if self.select_by is not None and self.real_val is None:
             raise DataError("--select-by needs --real-val LIST (the frames it selects by)")
+        if not 0.0 <= self.style_prob <= 1.0:
+            raise DataError(f"style_prob must be in [0, 1], got {self.style_prob}")
         if len(self.crop_hw) != 2:
             raise DataError(f"crop_hw must be [height, width], got {list(self.crop_hw)}")
 

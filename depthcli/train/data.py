@@ -105,7 +105,9 @@ class TrainSources:
 
 def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: tuple[int, int],
                          synthetic_ratio: float, max_depth_m: float, flip: bool = True,
-                         augment: bool = False, on_bad_file: str = "stop") -> dict[str, np.ndarray]:
+                         augment: bool = False, on_bad_file: str = "stop",
+                         style: augmentations.StylePhotos | None = None,
+                         style_prob: float = 0.0) -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -125,6 +127,9 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
 
     With ``augment``, the RGB crop gets random camera effects and the sparse depth random
     density changes and range noise (:mod:`depthcli.augment`), drawn from the same generator.
+    With ``style`` (real photographs), the RGB crop first takes, with probability ``style_prob``,
+    the low-frequency Fourier amplitude of a random photo (:func:`depthcli.augment.real_style`);
+    both domains get it (for a real frame it is one more photometric change).
     """
     rng = np.random.default_rng([seed, index])
     if sources.real and sources.synthetic:
@@ -173,6 +178,8 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
 
     rgb = cut(frame.rgb)
     sparse = cut(sparse)
+    if style is not None and rng.random() < style_prob:
+        rgb = augmentations.real_style(rgb, style, rng)
     if augment:  # camera and LiDAR changes for transfer to real sensors (depthcli.augment)
         rgb = augmentations.camera(rgb, rng)
         sparse = augmentations.lidar(sparse, rng)
@@ -246,14 +253,16 @@ class SampleDataset(torch.utils.data.Dataset):
 
     def __init__(self, sources: TrainSources, cfg: TrainConfig, max_depth_m: float):
         self.sources, self.cfg, self.max_depth_m = sources, cfg, max_depth_m
+        # the folder is listed here (a bad folder fails before training); photos decode lazily per worker
+        self.style = augmentations.StylePhotos(cfg.style_photos) if cfg.style_photos else None
 
     def __len__(self) -> int:  # indices are unbounded; the batch sampler chooses them
         return 2**62
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         sample = draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
-                                               self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
-                                               self.cfg.augment, self.cfg.on_bad_file)
+                                      self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
+                                      self.cfg.augment, self.cfg.on_bad_file, self.style, self.cfg.style_prob)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 

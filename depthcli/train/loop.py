@@ -28,6 +28,7 @@ from ..errors import DataError, DepthmtError
 from ..inference import pick_device
 from ..io import opencv_for_workers
 from ..models import DepthModel, Discriminator
+from ..weights import load_resolved
 from . import losses
 from . import run_folder as run
 from .config import TrainConfig
@@ -148,7 +149,21 @@ def prepare_step(state: TrainState, cfg: TrainConfig, world: Distributed, device
     autocast = (lambda: torch.autocast("cuda", dtype=amp_dtype)) if amp_dtype else contextlib.nullcontext
     full = state.model.config.arch == "full"
     return Step(generators, d_s, d_r, autocast, torch.amp.GradScaler("cuda", enabled=cfg.amp == "fp16"),
-                full and cfg.dg_sparse_weight > 0, full)
+                full and cfg.dg_sparse_weight > 0 and cfg.freeze != "dg", full)
+
+
+def freeze(model: DepthModel, cfg: TrainConfig) -> None:
+    """``cfg.freeze == "dg"``: DG's parameters get no gradient and its BatchNorm statistics stay."""
+    if cfg.freeze == "dg":
+        for parameter in model.dg.parameters():
+            parameter.requires_grad_(False)
+
+
+def set_training_mode(model: DepthModel, cfg: TrainConfig) -> None:
+    """Training mode for what learns; a frozen DG stays in eval mode (running BatchNorm statistics)."""
+    model.train()
+    if cfg.freeze == "dg":
+        model.dg.eval()
 
 
 def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, state: TrainState, nets: Step,
@@ -261,15 +276,23 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
 
     # -- resume: the checkpoint decides the model shape and the seed (data order depends on it)
     checkpoint = run.read_resume_checkpoint(out, resume)
+    initial = None
     if checkpoint is not None:
         model_config = ModelConfig.from_dict(checkpoint["config"])
         cfg = dataclasses.replace(cfg, seed=int(checkpoint["train_config"]["seed"]))
+    elif cfg.weights is not None:  # fine-tuning: the trained weights decide the model shape
+        model_config, initial, _ = load_resolved(cfg.weights)
+    if cfg.freeze == "dg" and model_config.arch != "full":
+        raise DataError("--freeze dg needs the full SG -> DG architecture (the single-network ablation has no DG)")
     check_crop(cfg, model_config)
 
     # -- data, model, discriminators, optimisers
     splits = build_splits(cfg, roots)
     torch.manual_seed(cfg.seed)
     state = TrainState.create(model_config, cfg, device)
+    if initial is not None:
+        state.model.load_state_dict(initial)
+    freeze(state.model, cfg)
     start_step = state.load(checkpoint, device) if checkpoint is not None else 0
     nets = prepare_step(state, cfg, world, device)
     validator = Validator(cfg, model_config, splits, device, out) if main else None
@@ -290,7 +313,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     # -- the loop
     emit("start", {"start_step": start_step, "steps": cfg.steps, "reports": [r.summary() for r in splits.reports],
                    "device": str(device), "world": world.world})
-    state.model.train()
+    set_training_mode(state.model, cfg)
     last_val: dict = {}
     step, status = start_step, "done"
     t_last, steps_since = time.perf_counter(), 0
@@ -310,6 +333,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
                     emit("step", record)
                 if main and validator.due(done):
                     last_val = validator.run(state, done)
+                    set_training_mode(state.model, cfg)
                     log({"step": done, "val": last_val})
                     emit("val", {"step": done, "val": last_val})
                 if main and (done % cfg.ckpt_every == 0 or done == cfg.steps):

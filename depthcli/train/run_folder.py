@@ -115,7 +115,7 @@ def write_final(out: Path, step: int, cfg: TrainConfig, model_config: ModelConfi
     """Write ``final.pt`` (weights only) and ``manifest_entry.json``; returns the ``final.pt`` path."""
     final = out / FINAL_NAME
     sha256 = save(final, step, cfg, model_config, splits, state, device, training_state=False)
-    entry = manifest_entry(out.name, final, sha256, model_config, splits, val)
+    entry = manifest_entry(out.name, final, sha256, model_config, splits, val, cfg)
     (out / ENTRY_NAME).write_text(json.dumps(entry, indent=2) + "\n", encoding="utf-8")
     return final
 
@@ -125,8 +125,20 @@ def data_description(splits: Splits) -> str:
     return "; ".join(report.summary() for report in splits.reports)
 
 
+def _transfer_description(cfg: TrainConfig | None) -> str:
+    """What besides the data shaped the weights: starting weights, a frozen DG, style photos."""
+    if cfg is None:
+        return ""
+    parts = [f"started from {cfg.weights}"] if cfg.weights else []
+    if cfg.freeze == "dg":
+        parts.append("DG frozen")
+    if cfg.style_photos:
+        parts.append(f"Fourier style transfer (p={cfg.style_prob}) from the unlabelled photos in {cfg.style_photos}")
+    return "; " + "; ".join(parts) if parts else ""
+
+
 def manifest_entry(name: str, final: Path, sha256: str, model_config: ModelConfig, splits: Splits,
-                   val: dict[str, dict[str, float]]) -> dict[str, dict]:
+                   val: dict[str, dict[str, float]], cfg: TrainConfig | None = None) -> dict[str, dict]:
     """A ``{name: entry}`` object ready to paste into ``weights_manifest.json``'s ``weights``.
 
     ``file`` is a content-addressed name: copy ``final.pt`` to ``$DEPTHMT_HOME/<file>``.
@@ -140,7 +152,7 @@ def manifest_entry(name: str, final: Path, sha256: str, model_config: ModelConfi
             "size": final.stat().st_size,
             "urls": [],
             "config": model_config.to_dict(),
-            "trained_on": data_description(splits),
+            "trained_on": data_description(splits) + _transfer_description(cfg),
             "metrics": {"validation": metrics},
             "license": WEIGHTS_LICENSE,
             "description": f"depthmt train run '{name}'; copy {final} to $DEPTHMT_HOME under 'file'",
