@@ -8,7 +8,10 @@ training sample stays a pure function of ``(seed, index)`` (exact resume, DDP sh
 * Appearance of real photos: the low-frequency Fourier amplitude of a synthetic image replaced
   by that of a real photograph (:func:`fourier_style`, Yang & Soatto, "FDA", CVPR 2020): colour,
   illumination and contrast statistics of real cameras, with the synthetic image's phase (its
-  geometry) kept. The photos carry no depth and need none (:class:`StylePhotos`).
+  geometry) kept; and the fine detail of real photographs laid over a synthetic image
+  (:func:`photo_detail`), so that fine texture stops being a cue for distance (procedural
+  textures have little of it near the camera; real surfaces have it at every range). The photos
+  carry no depth and need none (:class:`StylePhotos`).
 * LiDAR: dropout of individual returns, removal of whole scan lines (lower-resolution
   scanners, rain, dark surfaces), and range noise: real scans are never as clean as a
   simulated one and differ in density between sensors.
@@ -36,7 +39,9 @@ MAX_LINE_DROP = 0.5  #: fraction of scan-line bands removed
 RANGE_NOISE_M = 0.03  #: sigma of the range noise added to kept returns
 #: Fourier style transfer: half-width of the swapped low-frequency window, as a fraction of the
 #: shorter image side (FDA's beta), drawn uniformly per sample from this range
-STYLE_BETA = (0.005, 0.04)
+STYLE_BETA = (0.002, 0.015)
+DETAIL_SIGMA_PX = (0.7, 2.0)  #: photo detail = photo minus its Gaussian blur of this sigma
+DETAIL_STRENGTH = (0.05, 0.25)  #: relative luminance modulation per standard deviation of detail
 STYLE_PHOTO_MAX_WIDTH = 640  #: style photos are kept in memory at most this wide
 PHOTO_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -169,3 +174,19 @@ def real_style(rgb: np.ndarray, photos: StylePhotos, rng: np.random.Generator) -
     """:func:`fourier_style` towards a random crop of a random real photo, with a random beta."""
     style = photos.crop(rgb.shape[:2], rng)
     return fourier_style(rgb, style, float(rng.uniform(*STYLE_BETA)))
+
+
+def photo_detail(rgb: np.ndarray, photos: StylePhotos, rng: np.random.Generator) -> np.ndarray:
+    """``rgb`` modulated by the high-pass luminance of a random real photo crop (same shape, uint8).
+
+    ``rgb * (1 + s * d)``, where ``d`` is the photo's grey level minus its Gaussian blur
+    (sigma drawn from :data:`DETAIL_SIGMA_PX`), in units of its standard deviation and soft-clipped
+    (``1.5 tanh(d / 1.5)``, so the photo's own edges do not stand out), and ``s`` is drawn from :data:`DETAIL_STRENGTH`. Colours and shapes stay the synthetic
+    image's; fine texture appears at every distance.
+    """
+    grey = cv2.cvtColor(photos.crop(rgb.shape[:2], rng), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    detail = grey - cv2.GaussianBlur(grey, (0, 0), float(rng.uniform(*DETAIL_SIGMA_PX)))
+    detail = detail / (detail.std() + 1e-3)
+    detail = 1.5 * np.tanh(detail / 1.5)  # soft-clipped: grain stays, the photo's strong edges fade
+    out = rgb.astype(np.float32) * (1.0 + float(rng.uniform(*DETAIL_STRENGTH)) * detail[..., None])
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)

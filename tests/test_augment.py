@@ -82,3 +82,17 @@ def test_style_photos_give_deterministic_crops_and_bad_folders_one_line(tmp_path
         augment.StylePhotos(tmp_path / "empty")
     with pytest.raises(DataError, match="not found"):
         augment.StylePhotos(tmp_path / "missing")
+
+
+def test_photo_detail_adds_fine_texture_and_keeps_the_colours(tmp_path):
+    import cv2
+
+    for i in range(2):
+        cv2.imwrite(str(tmp_path / f"p{i}.png"), np.random.default_rng(i).integers(0, 256, (80, 200, 3), dtype=np.uint8))
+    photos = augment.StylePhotos(tmp_path)
+    flat = np.full((64, 96, 3), (120, 90, 60), dtype=np.uint8)
+    out = augment.photo_detail(flat, photos, np.random.default_rng(4))
+    assert out.shape == flat.shape and out.dtype == np.uint8
+    assert out.astype(float).std(axis=(0, 1)).min() > 2.0  # texture where there was none
+    np.testing.assert_allclose(out.reshape(-1, 3).mean(0), (120, 90, 60), atol=3.0)  # colours kept on average
+    np.testing.assert_array_equal(out, augment.photo_detail(flat, photos, np.random.default_rng(4)))

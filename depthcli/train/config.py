@@ -52,7 +52,8 @@ class TrainConfig:
     ``"dg"`` keeps DG fixed (parameters and BatchNorm statistics), so only SG learns and
     ``depthmt complete`` stays exactly as it was; ``style_photos`` a folder of real photographs
     whose low-frequency Fourier amplitude replaces the training image's with probability
-    ``style_prob`` (:func:`depthcli.augment.real_style`).
+    ``style_prob`` (:func:`depthcli.augment.real_style`), and their fine detail is laid over it
+    with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`).
     """
 
     out: str
@@ -91,6 +92,7 @@ class TrainConfig:
     freeze: str = "none"
     style_photos: str | None = None
     style_prob: float = 0.5
+    detail_prob: float = 0.0
 
     def __post_init__(self) -> None:
         choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("lr_schedule", LR_SCHEDULES),
@@ -113,8 +115,9 @@ class TrainConfig:
             raise DataError(f"--select-by must be one of {', '.join(SELECT_BY)}, got '{self.select_by}'")
         if self.select_by is not None and self.real_val is None:
             raise DataError("--select-by needs --real-val LIST (the frames it selects by)")
-        if not 0.0 <= self.style_prob <= 1.0:
-            raise DataError(f"style_prob must be in [0, 1], got {self.style_prob}")
+        for name in ("style_prob", "detail_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise DataError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if len(self.crop_hw) != 2:
             raise DataError(f"crop_hw must be [height, width], got {list(self.crop_hw)}")
 

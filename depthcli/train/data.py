@@ -107,7 +107,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
                          synthetic_ratio: float, max_depth_m: float, flip: bool = True,
                          augment: bool = False, on_bad_file: str = "stop",
                          style: augmentations.StylePhotos | None = None,
-                         style_prob: float = 0.0) -> dict[str, np.ndarray]:
+                         style_prob: float = 0.0, detail_prob: float = 0.0) -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -129,7 +129,8 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     density changes and range noise (:mod:`depthcli.augment`), drawn from the same generator.
     With ``style`` (real photographs), the RGB crop first takes, with probability ``style_prob``,
     the low-frequency Fourier amplitude of a random photo (:func:`depthcli.augment.real_style`);
-    both domains get it (for a real frame it is one more photometric change).
+    both domains get it (for a real frame it is one more photometric change); then, with
+    probability ``detail_prob``, a photo's fine detail (:func:`depthcli.augment.photo_detail`).
     """
     rng = np.random.default_rng([seed, index])
     if sources.real and sources.synthetic:
@@ -180,6 +181,8 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     sparse = cut(sparse)
     if style is not None and rng.random() < style_prob:
         rgb = augmentations.real_style(rgb, style, rng)
+    if style is not None and rng.random() < detail_prob:
+        rgb = augmentations.photo_detail(rgb, style, rng)
     if augment:  # camera and LiDAR changes for transfer to real sensors (depthcli.augment)
         rgb = augmentations.camera(rgb, rng)
         sparse = augmentations.lidar(sparse, rng)
@@ -262,7 +265,8 @@ class SampleDataset(torch.utils.data.Dataset):
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         sample = draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
                                       self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
-                                      self.cfg.augment, self.cfg.on_bad_file, self.style, self.cfg.style_prob)
+                                      self.cfg.augment, self.cfg.on_bad_file, self.style, self.cfg.style_prob,
+                                      self.cfg.detail_prob)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 

@@ -132,8 +132,9 @@ def _transfer_description(cfg: TrainConfig | None) -> str:
     parts = [f"started from {cfg.weights}"] if cfg.weights else []
     if cfg.freeze == "dg":
         parts.append("DG frozen")
-    if cfg.style_photos:
-        parts.append(f"Fourier style transfer (p={cfg.style_prob}) from the unlabelled photos in {cfg.style_photos}")
+    if cfg.style_photos and (cfg.style_prob or cfg.detail_prob):
+        parts.append(f"Fourier style transfer (p={cfg.style_prob}) and photo detail (p={cfg.detail_prob}) from the "
+                     f"unlabelled photos in {cfg.style_photos}")
     return "; " + "; ".join(parts) if parts else ""
 
 
