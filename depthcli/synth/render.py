@@ -115,6 +115,17 @@ class Surface:
         v = np.where(ax == 2, self.p[:, 1], self.p[:, 2])
         self.uv = np.stack([u, v], axis=1)
         self.normal_axis = ax
+        # pixel footprint on the surface (metres), for filtering textures: ray length times the angle
+        # between neighbouring pixel rays, widened towards grazing view (geometric mean of the
+        # footprint's two axes, so a road seen at a low angle is neither sparkling nor over-blurred)
+        h, w = dirs.shape[:2]
+        r, c = h // 2, w // 2
+        a = dirs[r, c].astype(np.float64)
+        b = dirs[r, c + 1].astype(np.float64) if w > 1 else dirs[min(r + 1, h - 1), c].astype(np.float64)
+        pixel_rad = float(np.linalg.norm(a / np.linalg.norm(a) - b / np.linalg.norm(b))) or 1e-3
+        length = t * np.sqrt(np.einsum("ij,ij->i", d, d))
+        cos_v = np.clip(np.abs(np.einsum("ij,ij->i", n, self.view)), 0.02, 1.0)
+        self.footprint_m = (length * np.float32(pixel_rad) / np.sqrt(cos_v)).astype(np.float32)
 
 
 def sky_colour(dirs_flat: np.ndarray, lighting: Lighting, noise: np.ndarray, sun: np.ndarray) -> np.ndarray:

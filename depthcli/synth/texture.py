@@ -21,10 +21,85 @@ DASH_PERIOD_M, DASH_LENGTH_M, LINE_HALF_WIDTH_M = 9.0, 3.0, 0.07  #: lane markin
 
 
 def tex(noise: np.ndarray, u: np.ndarray, v: np.ndarray, texels_per_m: float) -> np.ndarray:
-    """Nearest-texel lookup of the tiled noise at metric coordinates; values in [0, 1]."""
+    """Nearest-texel lookup of the tiled noise at metric coordinates; values in [0, 1].
+
+    Unfiltered: it aliases into sparkle where a texel is smaller than a pixel. Surfaces use
+    :class:`Mip` instead; this stays for the sky's clouds and as the reference in the tests.
+    """
     iu = np.floor(u * texels_per_m).astype(np.int64) & (NOISE_TILE - 1)
     iv = np.floor(v * texels_per_m).astype(np.int64) & (NOISE_TILE - 1)
     return noise[iv, iu]
+
+
+class Mip:
+    """A tileable square texture (``S x S`` or ``S x S x C``, S a power of two) and its box-filtered
+    mip pyramid, sampled trilinearly at metric coordinates with a per-point pixel footprint.
+
+    Level ``l`` averages ``2**l x 2**l`` texels. The level is ``log2(footprint_m * texels_per_m)``:
+    a surface whose pixel covers many texels reads their average (no sparkle at distance), a near
+    surface whose pixel is smaller than a texel reads the bilinearly interpolated finest level.
+    """
+
+    def __init__(self, tile: np.ndarray):
+        tile = np.asarray(tile, dtype=np.float32)
+        self.channels = 1 if tile.ndim == 2 else tile.shape[2]
+        level = tile.reshape(tile.shape[0], tile.shape[1], self.channels)
+        size = level.shape[0]
+        assert level.shape[1] == size and size & (size - 1) == 0, "tile must be square, a power of two"
+        levels = [level]
+        while size > 1:
+            size //= 2
+            level = level.reshape(size, 2, size, 2, self.channels).mean(axis=(1, 3))
+            levels.append(level)
+        self.n_levels = len(levels)
+        self.sizes = np.array([lv.shape[0] for lv in levels], dtype=np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(self.sizes**2)[:-1]]).astype(np.int64)
+        self.flat = np.concatenate([lv.reshape(-1, self.channels) for lv in levels]).astype(np.float32)
+        if self.channels == 1:
+            self.flat = self.flat[:, 0]
+
+    def _bilinear(self, x: np.ndarray, y: np.ndarray, level: np.ndarray) -> np.ndarray:
+        scale = np.float32(0.5) ** level.astype(np.float32)
+        xs, ys = x * scale - np.float32(0.5), y * scale - np.float32(0.5)
+        x0, y0 = np.floor(xs), np.floor(ys)
+        fx, fy = xs - x0, ys - y0
+        mask = self.sizes[level] - 1
+        size, off = self.sizes[level], self.offsets[level]
+        ix0 = x0.astype(np.int64) & mask
+        iy0 = y0.astype(np.int64) & mask
+        ix1, iy1 = (ix0 + 1) & mask, (iy0 + 1) & mask
+        r0, r1 = off + iy0 * size, off + iy1 * size
+        f = self.flat
+        if self.channels > 1:
+            fx, fy = fx[:, None], fy[:, None]
+        top = f[r0 + ix0] * (1 - fx) + f[r0 + ix1] * fx
+        bottom = f[r1 + ix0] * (1 - fx) + f[r1 + ix1] * fx
+        return top * (1 - fy) + bottom * fy
+
+    def sample(self, u: np.ndarray, v: np.ndarray, texels_per_m, footprint_m: np.ndarray) -> np.ndarray:
+        """Filtered value at surface coordinates ``u, v`` (metres). ``texels_per_m`` is a number or
+        ``(along u, along v)``; ``footprint_m`` ``(N,)`` is the size of the point's pixel on the surface."""
+        tu, tv = (texels_per_m, texels_per_m) if np.isscalar(texels_per_m) else texels_per_m
+        x = (u * np.float32(tu)).astype(np.float32)
+        y = (v * np.float32(tv)).astype(np.float32)
+        lod = np.log2(np.maximum(footprint_m * np.float32(max(tu, tv)), np.float32(1e-6)))
+        lod = np.clip(lod, 0, self.n_levels - 1).astype(np.float32)
+        l0 = np.minimum(lod.astype(np.int64), self.n_levels - 2)
+        frac = lod - l0
+        if not (frac > 0).any():  # everything magnified: the finest level only
+            return self._bilinear(x, y, l0)
+        lo, hi = self._bilinear(x, y, l0), self._bilinear(x, y, l0 + 1)
+        if self.channels > 1:
+            frac = frac[:, None]
+        return lo + (hi - lo) * frac
+
+
+def mips(scene: Scene) -> dict:
+    """The scene's filtered textures (built once per scene, a pure function of it)."""
+    cached = scene.extras.get("mips")
+    if cached is None:
+        cached = scene.extras["mips"] = {"noise": Mip(scene.noise)}
+    return cached
 
 
 def _cell_hash(a: np.ndarray, b: np.ndarray, seed: float) -> np.ndarray:
@@ -35,13 +110,15 @@ def _cell_hash(a: np.ndarray, b: np.ndarray, seed: float) -> np.ndarray:
 
 def albedo(scene: Scene, s: "Surface") -> np.ndarray:
     """``(N, 3)`` linear albedo of the visible points from the materials' procedural textures."""
-    noise = scene.noise
+    m = mips(scene)
+    noise = m["noise"]
+    fp = s.footprint_m
     out = np.zeros((len(s.prim), 3), dtype=np.float32)
     base = np.zeros_like(out)
     objects = s.prim >= 0
     base[objects] = scene.colour[s.prim[objects]]
-    fine = tex(noise, s.uv[:, 0], s.uv[:, 1], 37.0)
-    coarse = tex(noise, s.uv[:, 0] * 0.9 + 17.0, s.uv[:, 1] * 0.9, 2.1)
+    fine = noise.sample(s.uv[:, 0], s.uv[:, 1], 37.0, fp)
+    coarse = noise.sample(s.uv[:, 0] * 0.9 + 17.0, s.uv[:, 1] * 0.9, 2.1, fp * 0.9)
 
     g = np.nonzero(s.material == -1)[0]
     if len(g):
@@ -60,14 +137,14 @@ def albedo(scene: Scene, s: "Surface") -> np.ndarray:
         out[k[back]] = 0.4
     k = np.nonzero(s.material == TRUNK)[0]
     if len(k):
-        bark = tex(noise, np.arctan2(s.n[k, 1], s.n[k, 0]) * 3.0, s.p[k, 2] * 0.4, 30.0)
+        bark = noise.sample(np.arctan2(s.n[k, 1], s.n[k, 0]) * 3.0, s.p[k, 2] * 0.4, 30.0, fp[k] * 0.4)
         out[k] = base[k] * (0.6 + 0.7 * bark)[:, None]
     for material in (FOLIAGE, HEDGE):
         k = np.nonzero(s.material == material)[0]
         if len(k):
             p = s.p[k]
-            leaf = tex(noise, p[:, 0] * 1.7 + p[:, 2], p[:, 1] * 1.7 - p[:, 2], 14.0)
-            leaf2 = tex(noise, p[:, 1] * 3.1 + 11, p[:, 2] * 3.1 + p[:, 0], 20.0)
+            leaf = noise.sample(p[:, 0] * 1.7 + p[:, 2], p[:, 1] * 1.7 - p[:, 2], 14.0, fp[k] * 1.7)
+            leaf2 = noise.sample(p[:, 1] * 3.1 + 11, p[:, 2] * 3.1 + p[:, 0], 20.0, fp[k] * 3.1)
             out[k] = base[k] * (0.35 + 0.9 * leaf * leaf2 + 0.3 * leaf)[:, None]
     return out
 
@@ -81,7 +158,7 @@ def _ground(scene: Scene, s: "Surface", g: np.ndarray, fine: np.ndarray, coarse:
         in_side |= (x >= a) & (x < c)
     road = on_road | in_side
     asphalt = (0.16 + 0.05 * coarse + 0.06 * fine)[:, None] * np.array([1.0, 1.0, 1.02])
-    grass_n = tex(scene.noise, x * 1.3, y * 1.3 + 5.0, 5.0)
+    grass_n = mips(scene)["noise"].sample(x * 1.3, y * 1.3 + 5.0, 5.0, s.footprint_m[g] * 1.3)
     grass = (0.55 + 0.6 * grass_n)[:, None] * np.array([0.16, 0.22, 0.08]) + (0.05 * fine)[:, None]
     dirt = np.array([0.30, 0.25, 0.18]) * (0.7 + 0.4 * fine)[:, None]
     ground = np.where(road[:, None], asphalt, np.where((coarse > 0.62)[:, None], dirt, grass))

@@ -1,0 +1,57 @@
+"""Filtered texture lookups and the procedural materials of the synthetic renderer."""
+
+import numpy as np
+
+from depthcli.synth import texture
+from depthcli.synth.scene import NOISE_TILE, smooth_noise
+
+
+def _plane(distance_m: float, n: int = 200, fx: float = 721.5377):
+    """Metric coordinates of an n x n pixel patch of a fronto-parallel plane at distance_m, and its footprint."""
+    step = distance_m / fx
+    u, v = np.meshgrid(np.arange(n) * step + 3.3, np.arange(n) * step + 1.7)
+    return u.ravel().astype(np.float32), v.ravel().astype(np.float32), np.full(n * n, step, np.float32)
+
+
+def test_mip_levels_are_box_averages_and_level_zero_returns_the_texels():
+    tile = np.random.default_rng(0).random((16, 16)).astype(np.float32)
+    mip = texture.Mip(tile)
+    assert mip.n_levels == 5 and np.isclose(mip.flat[-1], tile.mean())
+    # texel centres at a tiny footprint read the tile itself (bilinear weights 1/0)
+    iu, iv = np.meshgrid(np.arange(16), np.arange(16))
+    got = mip.sample((iu.ravel() + 0.5) / 10.0, (iv.ravel() + 0.5) / 10.0, 10.0, np.full(256, 1e-4, np.float32))
+    assert np.allclose(got, tile[iv.ravel(), iu.ravel()], atol=1e-5)
+
+
+def test_footprint_filter_removes_the_sparkle_of_a_distant_plane_but_keeps_near_detail():
+    # a fine-grained tile (white noise, as the asphalt grain) and the scenes' smooth noise
+    for noise, bound in ((np.random.default_rng(3).random((NOISE_TILE, NOISE_TILE)).astype(np.float32), 0.3),
+                         (smooth_noise(np.random.default_rng(3)), 1.2)):  # smooth noise barely aliases
+        _check_filter(noise, bound)
+
+
+def _check_filter(noise, bound):
+    mip = texture.Mip(noise)
+    texels_per_m = 37.0
+    u, v, fp = _plane(120.0)  # a pixel covers ~6 texels
+    nearest = texture.tex(noise, u, v, texels_per_m)
+    filtered = mip.sample(u, v, texels_per_m, fp)
+    # what the pixel should show: the average of the texture over its footprint (8 x 8 supersamples)
+    offsets = (np.arange(8) + 0.5) / 8 - 0.5
+    truth = np.mean([texture.tex(noise, u + a * fp, v + b * fp, texels_per_m) for a in offsets for b in offsets], axis=0)
+    err_nearest = np.sqrt(np.mean((nearest - truth) ** 2))
+    err_filtered = np.sqrt(np.mean((filtered - truth) ** 2))
+    assert err_filtered < bound * err_nearest
+    assert filtered.var() < nearest.var()  # the sparkle's extra variance is gone
+    u, v, fp = _plane(4.0)  # a texel covers ~5 pixels: both agree up to interpolation
+    near = mip.sample(u, v, texels_per_m, fp)
+    assert near.std() > 0.6 * texture.tex(noise, u, v, texels_per_m).std()
+    assert NOISE_TILE == noise.shape[0]
+
+
+def test_multichannel_mip_filters_every_channel():
+    tile = np.random.default_rng(1).random((32, 32, 2)).astype(np.float32)
+    mip = texture.Mip(tile)
+    u, v, _ = _plane(50.0, n=20)
+    far = mip.sample(u, v, 10.0, np.full(len(u), 100.0, np.float32))  # beyond the coarsest level
+    assert far.shape == (len(u), 2) and np.allclose(far, tile.reshape(-1, 2).mean(axis=0), atol=1e-5)
