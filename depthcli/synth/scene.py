@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 # material codes (per primitive); the ground (GROUND_ID) is textured by its position instead
-FACADE, SIDEWALK, CAR_BODY, CAR_CABIN, POLE, SIGN, TRUNK, FOLIAGE, HEDGE, WALL = range(10)
-MATERIAL_NAMES = ("facade", "sidewalk", "car_body", "car_cabin", "pole", "sign", "trunk", "foliage", "hedge", "wall")
+FACADE, SIDEWALK, CAR_BODY, CAR_CABIN, POLE, SIGN, TRUNK, FOLIAGE, HEDGE, WALL, FENCE = range(11)
+MATERIAL_NAMES = ("facade", "sidewalk", "car_body", "car_cabin", "pole", "sign", "trunk", "foliage", "hedge", "wall",
+                  "fence")
 
 LANE_WIDTH_M = 3.4
 SIDEWALK_HEIGHT_M = 0.15  #: kerb height
