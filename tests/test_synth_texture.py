@@ -55,3 +55,42 @@ def test_multichannel_mip_filters_every_channel():
     u, v, _ = _plane(50.0, n=20)
     far = mip.sample(u, v, 10.0, np.full(len(u), 100.0, np.float32))  # beyond the coarsest level
     assert far.shape == (len(u), 2) and np.allclose(far, tile.reshape(-1, 2).mean(axis=0), atol=1e-5)
+
+
+def test_residential_scenes_have_vegetation_gaps_and_keep_every_primitive_type():
+    from depthcli.synth.scene import FOLIAGE, HEDGE, FACADE, make_scene
+    res = make_scene(np.random.default_rng(7), 4, residential=True)
+    city = make_scene(np.random.default_rng(7), 4, residential=False)
+    assert res.extras["residential"] and not city.extras["residential"]
+    n_box = len(res.geometry.box_lo)
+    veg = np.isin(res.material, (FOLIAGE, HEDGE)).sum()
+    assert veg > 2 * np.isin(city.material, (FOLIAGE, HEDGE)).sum() and veg > 40
+    assert (res.material[n_box + len(res.geometry.cyl):] == FOLIAGE).sum() > 30  # bushes and tree masses are ellipsoids
+    # tree masses come down low: some canopy ellipsoids reach below 1.5 m
+    low = (res.geometry.ell_c[:, 2] - res.geometry.ell_r[:, 2]) < 1.5
+    assert low.sum() > 5
+    # front-row houses on the left stand 3-10 m back with gaps between them
+    facades = np.nonzero(res.material[:n_box] == FACADE)[0]
+    lo, hi = res.geometry.box_lo[facades], res.geometry.box_hi[facades]
+    walls = (lo[:, 1] > 0) & (lo[:, 2] == 0)
+    near = walls & (lo[:, 1] < res.road_half_width_m + 20)
+    assert near.sum() >= 3
+    x0 = np.sort(lo[near, 0])
+    order = np.argsort(lo[near, 0])
+    gaps = x0[1:] - hi[near, 0][order][:-1]
+    assert (gaps > 2.0).mean() > 0.8
+
+
+def test_the_lidar_hits_the_new_vegetation():
+    from depthcli.synth import lidar, pipeline
+    from depthcli.synth.scene import FOLIAGE, HEDGE
+    settings = pipeline.Settings("unused", 1, 1, 3, 621, 188, "kitti", ())
+    for index in range(6):
+        scene = pipeline.get_scene(settings, pipeline.KITTI, index)
+        if scene.extras["residential"]:
+            break
+    frame = pipeline._Frame(settings, pipeline.KITTI, index, 0)
+    sweep = lidar.scan(lidar.make_lidar(np.random.default_rng(0)), frame.pose, frame.geometry,
+                       lambda prim: np.full(len(prim), 0.5), lambda prim: np.zeros(len(prim)), np.random.default_rng(1))
+    hit = sweep.prim[sweep.prim >= 0]
+    assert np.isin(scene.material[hit], (FOLIAGE, HEDGE)).sum() > 100

@@ -26,7 +26,7 @@ from ..atomic import atomic_write
 from ..sensors import KITTI_HEIGHT, KITTI_WIDTH
 from . import lidar as lidar_mod
 from . import raycast, render, rig, texture, writer
-from .scene import (CAR_BODY, CAR_CABIN, FACADE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL, Scene,
+from .scene import (CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL, Scene,
                     make_scene)
 
 VKITTI, KITTI = 0, 1  #: domain codes (part of every seed)
@@ -43,7 +43,7 @@ PREVIEW_MAX_WIDTH = 800  #: wider previews are halved
 
 #: LiDAR return strength per material (ground = asphalt) and the chance a return is lost
 REFLECTANCE = {-1: 0.22, FACADE: 0.45, SIDEWALK: 0.35, CAR_BODY: 0.55, CAR_CABIN: 0.08, POLE: 0.5, SIGN: 0.95,
-               TRUNK: 0.3, FOLIAGE: 0.3, HEDGE: 0.3, WALL: 0.4}
+               TRUNK: 0.3, FOLIAGE: 0.3, HEDGE: 0.3, WALL: 0.4, FENCE: 0.35}
 DROPOUT = {CAR_CABIN: 0.45, FOLIAGE: 0.2, HEDGE: 0.08}
 
 

@@ -178,6 +178,13 @@ class _Street:
     sidewalk_w: float
     urban: float
     side: list  #: side streets: (x from, x to, which side: 0 left, 1 right, 2 both)
+    residential: bool = False  #: detached houses set back behind front gardens, vegetation everywhere
+    verge_w: float = 0.0  #: grass verge between the road and the sidewalk, metres (0 = none)
+
+    @property
+    def outer(self) -> float:
+        """Distance from the road centre to the far edge of the sidewalk (or verge), metres."""
+        return self.road_half + self.verge_w + self.sidewalk_w
 
     def in_side_street(self, x0: float, x1: float, side_sign: float) -> bool:
         for a, c, which in self.side:
@@ -187,15 +194,21 @@ class _Street:
         return False
 
 
-def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = None) -> Scene:
+def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = None,
+               residential: bool | None = None) -> Scene:
     """Build a random street for a drive of ``n_frames`` frames.
 
     Args:
         rng: the scene's own generator (derive it from the seed; the layout depends only on it).
         n_frames: frames in the drive (the street is made long enough to look ahead of the last one).
         urban: 0 (leafy suburb) .. 1 (dense city block); random when None.
+        residential: about half the scenes (random when None) are residential drives like
+            KITTI's: detached houses 3-10 m back with gaps, front gardens behind hedges, fences or
+            low walls, bushes and grass verges, tree masses whose canopies come down low.
     """
-    urban = float(rng.uniform(0.2, 1.0)) if urban is None else urban
+    residential = bool(rng.random() < 0.5) if residential is None else residential
+    if urban is None:
+        urban = float(rng.uniform(0.0, 0.3)) if residential else float(rng.uniform(0.2, 1.0))
     speed = float(rng.uniform(0.85, 1.15))
     drive_m = n_frames * speed
     x_start, x_end = -VIEW_BEHIND_M, drive_m + VIEW_AHEAD_M
@@ -203,6 +216,13 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
     parking = rng.random() < 0.8
     road_half = n_lanes_half * LANE_WIDTH_M + (2.2 if parking else 0.4) + rng.uniform(-0.3, 0.6)
     sidewalk_w = float(rng.uniform(1.8, 3.6))
+    verge_w = 0.0
+    if residential:
+        verge_w = float(rng.uniform(0.8, 3.0)) if rng.random() < 0.65 else 0.0
+        if rng.random() < 0.2:  # no sidewalk on this street, only grass
+            sidewalk_w, verge_w = 0.0, float(rng.uniform(1.5, 4.0))
+        else:
+            sidewalk_w = float(rng.uniform(1.5, 2.6))
     b = _Builder()
 
     # side streets: X intervals where both kerbs and buildings open up
@@ -213,11 +233,15 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
         side.append((x, x + width, rng.integers(0, 3)))  # which side: 0 left, 1 right, 2 both
         x += width + rng.uniform(60, 140)
     side_streets = np.array([(a, c) for a, c, _ in side], dtype=np.float64).reshape(-1, 2)
-    street = _Street(x_start, x_end, road_half, sidewalk_w, urban, side)
+    street = _Street(x_start, x_end, road_half, sidewalk_w, urban, side, residential, verge_w)
 
     for sign in (1.0, -1.0):
         _sidewalks(b, rng, street, sign)
-        _buildings(b, rng, street, sign)
+        if residential:
+            _houses(b, rng, street, sign)
+            _verge_plants(b, rng, street, sign)
+        else:
+            _buildings(b, rng, street, sign)
         _back_row(b, rng, street, sign)
         _street_furniture(b, rng, street, sign)
     _traffic(b, rng, street, parking, speed)
@@ -235,24 +259,31 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
         lane_markings=int(rng.integers(0, 3)), ground_tint=_jitter(rng, (1.0, 1.0, 1.0), 0.06).astype(np.float32),
         ego_x0_m=0.0, ego_y_m=-LANE_WIDTH_M / 2 + float(rng.uniform(-0.2, 0.2)), ego_speed_mpf=speed,
         pitch_rad=pitch, roll_rad=roll, yaw_rad=yaw, noise=smooth_noise(rng),
+        extras={"residential": residential, "verge_m": verge_w},
     )
 
 
 def _sidewalks(b: _Builder, rng, street: _Street, sign: float) -> None:
-    """Sidewalk segments on side ``sign`` (raised by the kerb height), broken at side streets."""
-    kerb, outer = street.road_half, street.road_half + street.sidewalk_w
+    """Sidewalk segments on side ``sign`` (raised by the kerb height), broken at side streets;
+    behind a grass verge when the street has one, the road edged by a kerb stone."""
+    kerb = street.road_half + street.verge_w
+    outer = kerb + street.sidewalk_w
     x = street.x_start
     while x < street.x_end:
         x1 = min(x + SEGMENT_M, street.x_end)
         if not street.in_side_street(x, x1, sign):
-            y0, y1 = sorted((sign * kerb, sign * outer))
-            b.box((x, y0, 0.0), (x1, y1, SIDEWALK_HEIGHT_M), SIDEWALK, _jitter(rng, (0.55, 0.54, 0.52), 0.05))
+            if street.sidewalk_w > 0:
+                y0, y1 = sorted((sign * kerb, sign * outer))
+                b.box((x, y0, 0.0), (x1, y1, SIDEWALK_HEIGHT_M), SIDEWALK, _jitter(rng, (0.55, 0.54, 0.52), 0.05))
+            if street.verge_w > 0:  # kerb stones between the road and the grass
+                y0, y1 = sorted((sign * street.road_half, sign * (street.road_half + 0.15)))
+                b.box((x, y0, 0.0), (x1, y1, 0.12), SIDEWALK, _jitter(rng, (0.62, 0.61, 0.58), 0.05))
         x = x1
 
 
 def _buildings(b: _Builder, rng, street: _Street, sign: float) -> None:
     """The front row of buildings with random setbacks and gaps; front gardens, hedges, trees."""
-    urban, outer = street.urban, street.road_half + street.sidewalk_w
+    urban, outer = street.urban, street.outer
     setback_mean = rng.uniform(0.0, 5.0) * (1.2 - urban)
     x = street.x_start + rng.uniform(-5, 5)
     while x < street.x_end:
@@ -277,20 +308,26 @@ def _buildings(b: _Builder, rng, street: _Street, sign: float) -> None:
             hedge_h = rng.uniform(0.7, 1.6)
             yh0, yh1 = sorted((sign * (outer + 0.2), sign * (outer + 0.2 + rng.uniform(0.5, 1.0))))
             if rng.random() < 0.7:
-                b.box((x, yh0, 0.0), (x1, yh1, hedge_h), HEDGE, _jitter(rng, (0.16, 0.32, 0.10), 0.2))
+                _hedge(b, rng, x, x1, yh0, yh1, hedge_h)
             else:
-                b.box((x, yh0, 0.0), (x1, yh1, min(hedge_h, 1.0)), WALL, _jitter(rng, (0.6, 0.58, 0.55)))
+                _wall(b, rng, x, x1, yh0, yh1, min(hedge_h, 1.0))
         if setback > 3 and rng.random() < 0.5:
             _tree(b, rng, (x + x1) / 2 + rng.uniform(-3, 3), sign * (outer + setback * 0.5))
         x = x1 + gap
 
 
 def _back_row(b: _Builder, rng, street: _Street, sign: float) -> None:
-    """A second row of buildings, visible through gaps and side streets."""
-    outer = street.road_half + street.sidewalk_w
+    """A second row of buildings, visible through gaps and side streets (in residential streets a
+    sparse one, with tree masses between, so sky and far background show through the gaps)."""
+    outer = street.outer
     x = street.x_start
     while x < street.x_end + 60:
         width = rng.uniform(15, 40)
+        if street.residential:
+            if rng.random() < 0.75:
+                _tree_mass(b, rng, x + width / 2, sign * (outer + rng.uniform(18, 40)), big=True)
+            x += width + rng.uniform(5, 30)
+            continue
         y_front = sign * (outer + rng.uniform(25, 45))
         y0, y1 = sorted((y_front, y_front + sign * 15))
         height = rng.uniform(8, 20) + street.urban * rng.uniform(0, 15)
@@ -319,8 +356,8 @@ def _street_furniture(b: _Builder, rng, street: _Street, sign: float) -> None:
                 size = rng.uniform(0.5, 0.8)
                 b.box((x - 0.03, y - size / 2, 2.0), (x + 0.03, y + size / 2, 2.0 + size), SIGN,
                       SIGN_COLOURS[rng.integers(len(SIGN_COLOURS))])
-            elif kind < 0.6 + 0.4 * (1.2 - street.urban):
-                _tree(b, rng, x, sign * (kerb + rng.uniform(0.6, street.sidewalk_w - 0.6)))
+            elif kind < 0.6 + 0.4 * (1.2 - street.urban) and street.sidewalk_w > 1.5:
+                _tree(b, rng, x, sign * (kerb + street.verge_w + rng.uniform(0.6, street.sidewalk_w - 0.6)))
         x += rng.uniform(8, 25)
 
 
@@ -350,7 +387,137 @@ def _tree(b: _Builder, rng, x, y):
     radius = rng.uniform(1.2, 2.6)
     b.cylinder(x, y, rng.uniform(0.12, 0.25), 0.0, trunk_h + radius * 0.5, TRUNK, _jitter(rng, (0.30, 0.22, 0.15), 0.2))
     b.ellipsoid((x, y, trunk_h + radius * 0.9), (radius, radius, radius * rng.uniform(0.9, 1.4)), FOLIAGE,
-                _jitter(rng, (0.15, 0.30, 0.08), 0.25), (rng.uniform(0, 100), 0, 0, 0))
+                _leaf_colour(rng), (rng.uniform(0, 100), 0, 0, 0))
+
+
+def _leaf_colour(rng):
+    return _jitter(rng, (0.15, 0.30, 0.08), 0.25)
+
+
+def _bush(b: _Builder, rng, x, y, size):
+    """A bush: 2-5 overlapping ellipsoids sitting on the ground, ``size`` metres across."""
+    colour = _leaf_colour(rng)
+    obj = rng.uniform(0, 100)
+    for _ in range(int(rng.integers(2, 6))):
+        r = size * rng.uniform(0.3, 0.55)
+        cx, cy = x + rng.uniform(-0.5, 0.5) * size, y + rng.uniform(-0.3, 0.3) * size
+        b.ellipsoid((cx, cy, r * rng.uniform(0.5, 0.9)), (r * rng.uniform(1.0, 1.4), r, r * rng.uniform(0.7, 1.1)),
+                    FOLIAGE, _jitter(rng, colour, 0.08), (obj + rng.uniform(0, 3), 0, 0, 0))
+
+
+def _tree_mass(b: _Builder, rng, x, y, big=False):
+    """A group of trees whose canopies merge and come down low: 1-3 trunks, 3-7 overlapping
+    ellipsoids from about 0.5 m above the ground up to 6-14 m."""
+    colour = _leaf_colour(rng)
+    obj = rng.uniform(0, 100)
+    extent = rng.uniform(6, 16) if big else rng.uniform(4, 9)
+    top = rng.uniform(6, 14) if big else rng.uniform(4.5, 9)
+    for _ in range(int(rng.integers(1, 4))):
+        b.cylinder(x + rng.uniform(-0.3, 0.3) * extent, y + rng.uniform(-1, 1), rng.uniform(0.12, 0.3), 0.0, top * 0.6,
+                   TRUNK, _jitter(rng, (0.30, 0.22, 0.15), 0.2))
+    for i in range(int(rng.integers(3, 8))):
+        rx = extent * rng.uniform(0.2, 0.35)
+        rz = top * rng.uniform(0.25, 0.45)
+        cz = rng.uniform(rz + 0.3, max(rz + 0.4, top - rz))
+        b.ellipsoid((x + rng.uniform(-0.5, 0.5) * extent, y + rng.uniform(-1.5, 1.5), cz), (rx, rx * rng.uniform(0.8, 1.2), rz),
+                    FOLIAGE, _jitter(rng, colour, 0.1), (obj + i * 0.37, 0, 0, 0))
+
+
+def _hedge(b: _Builder, rng, x0, x1, y0, y1, height):
+    """A clipped hedge (a box, leaf-textured), in pieces of a few metres with slightly varying tops."""
+    colour = _leaf_colour(rng) * np.array([1.0, 1.05, 1.2])
+    x = x0
+    while x < x1:
+        xe = min(x1, x + rng.uniform(2.5, 6.0))
+        h = height * rng.uniform(0.93, 1.07)
+        b.box((x, y0, 0.0), (xe, y1, h), HEDGE, _jitter(rng, colour, 0.05), (rng.uniform(0, 100), 0, 0, 0))
+        x = xe
+
+
+def _wall(b: _Builder, rng, x0, x1, y0, y1, height):
+    """A low garden wall, rendered (style 0) or brick (style 1)."""
+    brick = rng.random() < 0.5
+    colour = _jitter(rng, (0.58, 0.30, 0.22) if brick else (0.62, 0.60, 0.56), 0.1)
+    b.box((x0, y0, 0.0), (x1, y1, height), WALL, colour, (0, 0, float(brick), 0))
+
+
+def _fence(b: _Builder, rng, x0, x1, y0, y1, height):
+    """A wooden board fence (thin box) with posts."""
+    colour = _jitter(rng, (0.45, 0.33, 0.22) if rng.random() < 0.6 else (0.55, 0.55, 0.52), 0.15)
+    b.box((x0, y0, 0.0), (x1, y1, height), FENCE, colour)
+
+
+def _houses(b: _Builder, rng, street: _Street, sign: float) -> None:
+    """Residential side: detached houses 3-10 m back with gaps between them (the far background
+    and the sky show through), front gardens with lawns, bushes and trees, and at the property
+    line a hedge (some 1-2.5 m tall), a fence, a low wall or nothing."""
+    outer = street.outer
+    x = street.x_start + rng.uniform(-5, 5)
+    while x < street.x_end:
+        plot = rng.uniform(14, 28)
+        x1 = x + plot
+        if street.in_side_street(x - 2, x1 + 2, sign):
+            x = x1
+            continue
+        setback = rng.uniform(3, 10)
+        width = rng.uniform(7, min(14, plot - 3))
+        hx0 = x + rng.uniform(1, plot - width - 1)
+        depth = rng.uniform(8, 12)
+        height = rng.uniform(2.8, 3.2) * int(rng.integers(1, 3)) + rng.uniform(0.3, 0.8)
+        y0, y1 = sorted((sign * (outer + setback), sign * (outer + setback + depth)))
+        colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
+        style = float(2 if rng.random() < 0.35 else 0)
+        b.box((hx0, y0, 0.0), (hx0 + width, y1, height), FACADE, colour,
+              (rng.uniform(2.2, 3.5), rng.uniform(2.7, 3.1), style, rng.uniform(0, 10)))
+        # a stepped roof: two narrowing slabs along the ridge, dark tiles
+        roof = _jitter(rng, (0.30, 0.14, 0.10) if rng.random() < 0.6 else (0.16, 0.16, 0.17), 0.15)
+        ym, half = (y0 + y1) / 2, (y1 - y0) / 2
+        for step, frac in ((0.0, 0.85), (1.0, 0.5)):
+            b.box((hx0 - 0.3, ym - half * frac, height + step), (hx0 + width + 0.3, ym + half * frac, height + step + 1.0),
+                  FACADE, roof, (3.0, 3.0, 3.0, 0.0))  # style 3: roof, no windows
+        # the property line
+        line = rng.random()
+        yl0, yl1 = sorted((sign * (outer + 0.3), sign * (outer + 0.3 + rng.uniform(0.6, 1.2))))
+        drive0 = hx0 + width + 0.5 if rng.random() < 0.6 else None  # a gap for the driveway
+        segments = [(x, drive0), (drive0 + 3.0, x1)] if drive0 is not None and drive0 + 3.0 < x1 else [(x, x1)]
+        for a, c in segments:
+            if c - a < 0.5:
+                continue
+            if line < 0.45:
+                _hedge(b, rng, a, c, yl0, yl1, rng.uniform(1.0, 2.5) if rng.random() < 0.5 else rng.uniform(0.6, 1.2))
+            elif line < 0.65:
+                yf0, yf1 = sorted((sign * (outer + 0.3), sign * (outer + 0.36)))
+                _fence(b, rng, a, c, yf0, yf1, rng.uniform(0.8, 1.8))
+            elif line < 0.8:
+                _wall(b, rng, a, c, yl0, yl0 + 0.3, rng.uniform(0.4, 0.9))
+        # the garden
+        for _ in range(int(rng.integers(0, 4))):
+            _bush(b, rng, rng.uniform(x, x1), sign * (outer + rng.uniform(1.5, max(2.0, setback - 0.5))),
+                  rng.uniform(0.8, 2.2))
+        if rng.random() < 0.45:
+            _tree_mass(b, rng, rng.uniform(x, x1), sign * (outer + setback + rng.uniform(-1, depth + 4)))
+        elif rng.random() < 0.4:
+            _tree(b, rng, rng.uniform(x, x1), sign * (outer + rng.uniform(2, setback)))
+        x = x1
+
+
+def _verge_plants(b: _Builder, rng, street: _Street, sign: float) -> None:
+    """Bushes on the grass verge and hedges right at the road side where there is no sidewalk."""
+    if street.verge_w < 0.6:
+        return
+    inner = street.road_half + 0.4
+    x = street.x_start + rng.uniform(0, 15)
+    while x < street.x_end:
+        length = rng.uniform(1, 12)
+        if not street.in_side_street(x - 1, x + length + 1, sign):
+            kind = rng.random()
+            if kind < 0.45:
+                _bush(b, rng, x + length / 2, sign * (inner + street.verge_w / 2), min(street.verge_w + 0.4, rng.uniform(0.8, 2.0)))
+                length = 2.0
+            elif kind < 0.7 and street.sidewalk_w == 0:
+                y0, y1 = sorted((sign * (inner + 0.2), sign * (inner + 0.2 + min(1.2, street.verge_w - 0.3))))
+                _hedge(b, rng, x, x + length, y0, y1, rng.uniform(1.0, 2.5))
+        x += length + rng.uniform(3, 20)
 
 
 def _car(b: _Builder, rng, x, y_c, length, speed):

@@ -54,21 +54,25 @@ class Mip:
             level = level.reshape(size, 2, size, 2, self.channels).mean(axis=(1, 3))
             levels.append(level)
         self.n_levels = len(levels)
-        self.sizes = np.array([lv.shape[0] for lv in levels], dtype=np.int64)
-        self.offsets = np.concatenate([[0], np.cumsum(self.sizes**2)[:-1]]).astype(np.int64)
+        self.sizes = np.array([lv.shape[0] for lv in levels], dtype=np.int32)
+        self.offsets = np.concatenate([[0], np.cumsum(self.sizes.astype(np.int64)**2)[:-1]]).astype(np.int32)
         self.flat = np.concatenate([lv.reshape(-1, self.channels) for lv in levels]).astype(np.float32)
         if self.channels == 1:
             self.flat = self.flat[:, 0]
 
-    def _bilinear(self, x: np.ndarray, y: np.ndarray, level: np.ndarray) -> np.ndarray:
-        scale = np.float32(0.5) ** level.astype(np.float32)
+    def _bilinear(self, x: np.ndarray, y: np.ndarray, level) -> np.ndarray:
+        """Bilinear lookup at level-0 texel coordinates ``x, y``; ``level`` an int or ``(N,)`` ints."""
+        if np.isscalar(level):
+            scale = np.float32(0.5 ** level)
+        else:
+            scale = np.ldexp(np.float32(1.0), -level.astype(np.int32)).astype(np.float32)
         xs, ys = x * scale - np.float32(0.5), y * scale - np.float32(0.5)
         x0, y0 = np.floor(xs), np.floor(ys)
         fx, fy = xs - x0, ys - y0
-        mask = self.sizes[level] - 1
         size, off = self.sizes[level], self.offsets[level]
-        ix0 = x0.astype(np.int64) & mask
-        iy0 = y0.astype(np.int64) & mask
+        mask = size - 1
+        ix0 = x0.astype(np.int32) & mask
+        iy0 = y0.astype(np.int32) & mask
         ix1, iy1 = (ix0 + 1) & mask, (iy0 + 1) & mask
         r0, r1 = off + iy0 * size, off + iy1 * size
         f = self.flat
@@ -86,17 +90,17 @@ class Mip:
         y = (v * np.float32(tv)).astype(np.float32)
         lod = np.log2(np.maximum(footprint_m * np.float32(max(tu, tv)), np.float32(1e-6)))
         lod = np.clip(lod, 0, self.n_levels - 1).astype(np.float32)
-        l0 = np.minimum(lod.astype(np.int64), self.n_levels - 2)
+        if lod.max() <= 0:  # everything magnified: the finest level only
+            return self._bilinear(x, y, 0)
+        l0 = np.minimum(lod.astype(np.int32), self.n_levels - 2)
         frac = lod - l0
-        if not (frac > 0).any():  # everything magnified: the finest level only
-            return self._bilinear(x, y, l0)
         lo, hi = self._bilinear(x, y, l0), self._bilinear(x, y, l0 + 1)
         if self.channels > 1:
             frac = frac[:, None]
         return lo + (hi - lo) * frac
 
 
-LEAF_TILE_M = 2.5  #: the leaf tile covers 2.5 x 2.5 m (512 texels, ~5 mm each; leaves 4-7 cm long)
+LEAF_TILE_M = 1.25  #: the leaf tile covers 1.25 x 1.25 m (256 texels, ~5 mm each; leaves 4-7 cm long)
 PAVING_TILE_M = 1.6  #: paving tile: 1.6 x 1.6 m (256 texels, ~6 mm)
 BRICK_TILE_M = 1.92  #: brick tile: 8 bricks of 0.24 m x 24 courses of 0.08 m
 GRAIN_TILE = 256
@@ -106,7 +110,7 @@ def _wrap(d: np.ndarray, size: int) -> np.ndarray:
     return (d + size / 2) % size - size / 2
 
 
-def leaf_tile(rng: np.random.Generator, size: int = 512, cell: int = 8) -> np.ndarray:
+def leaf_tile(rng: np.random.Generator, size: int = 256, cell: int = 8) -> np.ndarray:
     """``size x size x 2`` tileable leaf canopy: channel 0 brightness (dark gaps between leaves,
     each leaf domed with a midrib), channel 1 hue (0 yellow-green .. 1 dark green). Two leaves of
     random orientation per ``cell``; the nearer (random depth order) one wins where they overlap."""
@@ -306,14 +310,18 @@ def _leaves(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, coarse:
     off_u, off_v = np.mod(obj * 7.31, 50.0), np.mod(obj * 3.77, 50.0)
     u = s.uv[k, 0] * scale + off_u
     v = s.uv[k, 1] * scale + off_v
-    tpm = 512 / LEAF_TILE_M
+    tpm = 256 / LEAF_TILE_M
     leaf = m["leaf"].sample(u, v, tpm, s.footprint_m[k] * scale)
     lum, hue = leaf[:, 0], leaf[:, 1]
     shift = np.mod(obj * 0.618, 1.0) * 0.5 - 0.25  # per-object: some bushes yellower, some darker
     hue = np.clip(hue + shift + 0.5 * (coarse - 0.5), 0, 1)[:, None]
     colour = LEAF_LIGHT * (1 - hue) + LEAF_DARK * hue
     tint = np.clip(base / FOLIAGE_REF, 0.5, 1.8)
-    return colour * tint * (lum * 1.25)[:, None]
+    # leaf clusters (~30 cm) with deep shadow between them, as in a real canopy
+    clump = m["noise"].sample(u * 0.8 + 5.0, v * 0.8, 12.0, s.footprint_m[k] * scale * 0.8)
+    clump = np.clip((clump - 0.35) * 3.0, 0, 1)
+    lum = lum * (0.15 + 1.05 * clump)
+    return colour * tint * (lum * 1.6)[:, None]
 
 
 def _fence(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: np.ndarray) -> np.ndarray:
@@ -342,21 +350,28 @@ def _ground(scene: Scene, s: "Surface", g: np.ndarray, fine: np.ndarray, coarse:
     road = on_road | in_side
     m = mips(scene)
     fp = s.footprint_m[g]
-    grain = m["grain"].sample(x, y, 220.0, fp)  # ~4.5 mm aggregate
-    patch = m["noise"].sample(x * 0.35 + 40.0, y * 0.35, 6.0, fp * 0.35)  # repairs, wear, stains
-    mottle = m["grain"].sample(x + 7.0, y + 3.0, 60.0, fp)[:, 0]  # ~1.7 cm
-    level = 0.15 + 0.045 * coarse + 0.03 * fine + 0.06 * (mottle - 0.5) + 0.04 * (grain[:, 0] - 0.5) + 0.05 * grain[:, 1]
-    level = level * np.where(patch > 0.72, 0.8, 1.0)
-    asphalt = level[:, None] * np.array([1.0, 1.0, 1.03], dtype=np.float32)
-    # grass: blades (~1 cm) in clumps (~4 cm), dry / lush patches over metres
-    blades = m["grain"].sample(x * 0.9 + 3.0, y * 1.1, 110.0, fp)[:, 0]
-    clumps = m["noise"].sample(x * 1.7, y * 1.7 + 9.0, 40.0, fp * 1.7)
-    grass_n = m["noise"].sample(x * 1.3, y * 1.3 + 5.0, 5.0, fp * 1.3)
-    lum = 0.4 + 0.55 * clumps + 0.5 * (blades - 0.5) + 0.3 * grass_n
-    dry = np.clip((coarse - 0.45) * 2.0, 0, 1)[:, None] ** 2
-    grass = lum[:, None] * ((1 - dry) * np.array([0.13, 0.22, 0.05]) + dry * np.array([0.28, 0.27, 0.12]))
-    dirt = np.array([0.30, 0.25, 0.18]) * (0.65 + 0.3 * fine + 0.3 * blades)[:, None]
-    ground = np.where(road[:, None], asphalt, np.where((coarse > 0.7)[:, None], dirt, grass))
+    ground = np.empty((len(g), 3), dtype=np.float32)
+    r = np.nonzero(road)[0]
+    if len(r):  # asphalt: aggregate (~4.5 mm), mottle (~1.7 cm), repairs and stains over metres
+        xr, yr, fr = x[r], y[r], fp[r]
+        grain = m["grain"].sample(xr, yr, 220.0, fr)
+        mottle = m["grain"].sample(xr + 7.0, yr + 3.0, 60.0, fr)[:, 0]
+        patch = m["noise"].sample(xr * 0.35 + 40.0, yr * 0.35, 6.0, fr * 0.35)
+        level = 0.15 + 0.045 * coarse[r] + 0.03 * fine[r] + 0.06 * (mottle - 0.5) + 0.04 * (grain[:, 0] - 0.5) \
+            + 0.05 * grain[:, 1]
+        level = level * np.where(patch > 0.72, 0.8, 1.0)
+        ground[r] = level[:, None] * np.array([1.0, 1.0, 1.03], dtype=np.float32)
+    o = np.nonzero(~road)[0]
+    if len(o):  # grass: blades (~1 cm) in clumps (~4 cm), dry / lush patches over metres; bare dirt
+        xo, yo, fo, co = x[o], y[o], fp[o], coarse[o]
+        blades = m["grain"].sample(xo * 0.9 + 3.0, yo * 1.1, 110.0, fo)[:, 0]
+        clumps = m["noise"].sample(xo * 1.7, yo * 1.7 + 9.0, 40.0, fo * 1.7)
+        grass_n = m["noise"].sample(xo * 1.3, yo * 1.3 + 5.0, 5.0, fo * 1.3)
+        lum = 0.4 + 0.55 * clumps + 0.5 * (blades - 0.5) + 0.3 * grass_n
+        dry = np.clip((co - 0.45) * 2.0, 0, 1)[:, None] ** 2
+        grass = lum[:, None] * ((1 - dry) * np.array([0.13, 0.22, 0.05]) + dry * np.array([0.28, 0.27, 0.12]))
+        dirt = np.array([0.30, 0.25, 0.18]) * (0.65 + 0.3 * fine[o] + 0.3 * blades)[:, None]
+        ground[o] = np.where((co > 0.7)[:, None], dirt, grass)
     if scene.lane_markings:
         paint = (np.abs(y) < LINE_HALF_WIDTH_M) & (np.mod(x, DASH_PERIOD_M) < DASH_LENGTH_M) & on_road
         if scene.lane_markings == 2:
@@ -387,7 +402,8 @@ def _facade(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: n
     uu, vv = s.uv[k, 0] + phase, s.uv[k, 1]
     fu, fv = np.mod(uu, spacing) / spacing, np.mod(vv, floor_h) / floor_h
     cell_u, cell_v = np.floor(uu / spacing), np.floor(vv / floor_h)
-    side = s.normal_axis[k] != 2
+    roof_slab = style == 3
+    side = (s.normal_axis[k] != 2) & ~roof_slab
     ground_floor = vv < floor_h
     window = side & (fu > 0.22) & (fu < 0.78) & (fv > 0.28) & (fv < 0.82) & (vv > 0.5)
     shop = side & ground_floor & (style == 1) & (fu > 0.06) & (fu < 0.94) & (fv > 0.12) & (fv < 0.85)
@@ -405,8 +421,12 @@ def _facade(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: n
     glass_level = 0.04 + 0.10 * _cell_hash(cell_u, cell_v, phase) + 0.08 * fv
     glass = np.stack([glass_level * 0.9, glass_level, glass_level * 1.15], axis=1)
     colour = np.where(window[:, None], glass, np.where(frame[:, None], plaster * 0.55, plaster))
-    roof = ~side
+    roof = ~side & ~roof_slab
     colour[roof] = (0.18 + 0.1 * fine[roof] + 0.04 * (grain[roof] - 0.5))[:, None]
+    if roof_slab.any():  # pitched-roof stand-ins: tile courses every 0.3 m (fading with the footprint)
+        rows = (np.mod(vv[roof_slab], 0.3) < 0.05) * np.clip(1 - fp[roof_slab] / 0.05, 0, 1)
+        colour[roof_slab] = base[roof_slab] * (0.8 + 0.2 * fine[roof_slab] + 0.15 * (grain[roof_slab] - 0.5)
+                                               - 0.3 * rows)[:, None]
     return colour
 
 
