@@ -34,6 +34,10 @@ class ModelConfig:
         dg_input: ``"sparse"`` (the paper's DG: one sparse-depth channel in, depth out) or
             ``"fill"`` (DG sees a pyramid fill of its input, the validity mask and the fill
             level, and predicts a residual on the fill; see ``models.pyramid_fill``).
+        rgb_lowpass_px: sigma, in pixels of the network's input, of a fixed Gaussian blur that SG
+            applies to the RGB image before its first layer (0 = none). It removes the finest
+            image detail, where procedural renders and real photographs differ most, in training
+            and inference alike.
     """
 
     base_width: int = 16
@@ -45,6 +49,7 @@ class ModelConfig:
     min_depth_m: float = DEFAULT_MIN_DEPTH_M
     arch: str = "full"
     dg_input: str = "sparse"
+    rgb_lowpass_px: float = 0.0
 
     def __post_init__(self) -> None:
         if self.base_width < 1 or self.max_width < self.base_width:
@@ -57,6 +62,8 @@ class ModelConfig:
             raise ValueError(f"arch must be 'full' or 'single', got {self.arch!r}")
         if self.dg_input not in ("sparse", "fill"):
             raise ValueError(f"dg_input must be 'sparse' or 'fill', got {self.dg_input!r}")
+        if not 0.0 <= self.rgb_lowpass_px <= 8.0:
+            raise ValueError(f"rgb_lowpass_px must be in [0, 8], got {self.rgb_lowpass_px}")
 
     @property
     def stride(self) -> int:

@@ -136,9 +136,36 @@ class SparseGenerator(UNet):
 
     def __init__(self, config: ModelConfig):
         super().__init__(3, config, residual=False, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
+        self.lowpass = GaussianBlur(config.rgb_lowpass_px, channels=3) if config.rgb_lowpass_px > 0 else None
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+        if self.lowpass is not None:
+            rgb = self.lowpass(rgb)
         return super().forward(rgb * 2.0 - 1.0)
+
+
+class GaussianBlur(nn.Module):
+    """A fixed separable Gaussian blur (``sigma`` pixels, radius ``ceil(3 sigma)``, reflected borders).
+
+    The kernel is a buffer computed from ``sigma``, so it is not in the state dict: checkpoints
+    stay loadable whatever ``rgb_lowpass_px`` their config has.
+    """
+
+    def __init__(self, sigma: float, channels: int):
+        super().__init__()
+        radius = max(1, math.ceil(3.0 * sigma))
+        x = torch.arange(-radius, radius + 1, dtype=torch.float32)
+        kernel = torch.exp(-0.5 * (x / sigma) ** 2)
+        kernel = (kernel / kernel.sum()).repeat(channels, 1, 1, 1)  # C x 1 x 1 x K
+        self.register_buffer("row", kernel, persistent=False)
+        self.register_buffer("column", kernel.transpose(2, 3).contiguous(), persistent=False)
+        self.radius, self.channels = radius, channels
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        r = self.radius
+        image = nn.functional.pad(image, (r, r, r, r), mode="reflect")
+        image = nn.functional.conv2d(image, self.row.to(image.dtype), groups=self.channels)
+        return nn.functional.conv2d(image, self.column.to(image.dtype), groups=self.channels)
 
 
 def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -163,3 +163,32 @@ def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual():
         loss.backward()
         optimiser.step()
     assert loss.item() < 0.5 * first
+
+
+def test_rgb_lowpass_blurs_sg_input_and_keeps_checkpoints_compatible():
+    import dataclasses
+
+    from depthcli.config import PRESETS
+    from depthcli.models import DepthModel, GaussianBlur
+
+    blur = GaussianBlur(2.0, channels=3)
+    image = torch.zeros(1, 3, 40, 60)
+    image[..., 20, 30] = 1.0
+    out = blur(image)
+    assert out.shape == image.shape
+    assert torch.allclose(out.sum(), image.sum(), atol=1e-4)  # energy kept (the point is far from the border)
+    assert out[0, 0, 20, 30] < 0.05
+    for k in (1, 3, 5):  # symmetric and isotropic around the impulse
+        assert torch.allclose(out[0, 0, 20 + k, 30], out[0, 0, 20 - k, 30], atol=1e-7)
+        assert torch.allclose(out[0, 0, 20 + k, 30], out[0, 0, 20, 30 + k], atol=1e-7)
+    flat = torch.full((1, 3, 16, 16), 0.3)
+    assert torch.allclose(blur(flat), flat, atol=1e-6)  # reflected borders: no darkening at the edges
+    plain = DepthModel(PRESETS["tiny"])
+    blurred = DepthModel(dataclasses.replace(PRESETS["tiny"], rgb_lowpass_px=2.0))
+    assert plain.state_dict().keys() == blurred.state_dict().keys()  # the kernel is not saved
+    blurred.load_state_dict(plain.state_dict())
+    rgb = torch.rand(1, 3, 64, 128)
+    plain.eval(), blurred.eval()
+    with torch.no_grad():
+        assert not torch.allclose(plain.sg(rgb), blurred.sg(rgb))
+        assert torch.allclose(blurred.sg(rgb), plain.sg(GaussianBlur(2.0, 3)(rgb)), atol=1e-5)

@@ -397,3 +397,13 @@ def test_freeze_and_style_options_are_checked(tmp_path, trees):
         config(tmp_path / "x", freeze="sg")
     with pytest.raises(DataError, match="style photo folder not found"):
         train(config(tmp_path / "y", style_photos=str(tmp_path / "nope")), PRESETS["tiny"], trees)
+
+
+def test_model_overrides_apply_over_the_fine_tuned_weights(tmp_path, trees):
+    first = train(config(tmp_path / "a", steps=1), PRESETS["tiny"], trees)
+    cfg = config(tmp_path / "b", steps=1, weights=first["final"])
+    train(cfg, PRESETS["small"], trees, model_overrides={"rgb_lowpass_px": 1.5})
+    assert load_model(tmp_path / "b" / "final.pt", device="cpu").model.config.rgb_lowpass_px == 1.5
+    with pytest.raises(DataError, match="do not fit the model config"):
+        train(config(tmp_path / "c", steps=1, weights=first["final"]), PRESETS["tiny"], trees,
+              model_overrides={"base_width": PRESETS["tiny"].base_width * 2})

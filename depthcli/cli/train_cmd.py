@@ -39,15 +39,22 @@ def _train_config(ctx: click.Context, config_file: Path | None, out: Path | None
     return TrainConfig.from_dict(overrides)
 
 
+def _model_fields(model_config_file: Path | None) -> dict:
+    if model_config_file is None:
+        return {}
+    try:
+        fields = json.loads(model_config_file.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        fail(f"{model_config_file}: cannot read model config JSON ({exc})", EXIT_USAGE)
+    if not isinstance(fields, dict):
+        fail(f"{model_config_file}: model config must be a JSON object of ModelConfig fields", EXIT_USAGE)
+    return fields
+
+
 def _model_config(preset: str, model_config_file: Path | None, arch: str):
     from ..config import PRESETS, ModelConfig
 
-    fields = PRESETS[preset].to_dict()
-    if model_config_file is not None:
-        try:
-            fields.update(json.loads(model_config_file.read_text(encoding="utf-8")))
-        except (OSError, json.JSONDecodeError) as exc:
-            fail(f"{model_config_file}: cannot read model config JSON ({exc})", EXIT_USAGE)
+    fields = {**PRESETS[preset].to_dict(), **_model_fields(model_config_file)}
     if arch is not None:
         fields["arch"] = arch
     try:
@@ -82,7 +89,7 @@ _TO_FIELD = {
 @click.option("--config-preset", type=click.Choice(["tiny", "small", "paper"]), default="small", show_default=True,
               help="Model size.")
 @click.option("--model-config", type=click.Path(path_type=Path, exists=True, dir_okay=False),
-              help="JSON of ModelConfig fields, applied over the preset.")
+              help="JSON of ModelConfig fields, applied over the preset (or over the --weights' own config).")
 @click.option("--arch", type=click.Choice(["full", "single"]), default=None,
               help="full = SG -> DG (paper); single = the SN ablation [default: the preset's].")
 @click.option("--data", "data_spec", default=",".join(_DEFAULTS["data"]), show_default=True,
@@ -177,6 +184,7 @@ def train_cmd(out, config_file, roots_file, kitti_root, kitti_raw_root, vkitti_r
 
     # skipped dataset files (--on-bad-file skip) are reported as one line each, also from loader workers
     with progress, warnings_as_lines(lambda message: print(f"warning: {message}", file=sys.stderr)):
-        result = train(cfg, _model_config(config_preset, model_config, arch), roots, resume, on_event)
+        result = train(cfg, _model_config(config_preset, model_config, arch), roots, resume, on_event,
+                       model_overrides=_model_fields(model_config) if cfg.weights else None)
     if result["status"] == "interrupted":
         sys.exit(130)

@@ -250,7 +250,8 @@ def check_crop(cfg: TrainConfig, model_config: ModelConfig) -> None:
 
 
 def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume: str | None = None,
-          on_event: Callable[[str, dict], None] | None = None) -> dict[str, Any]:
+          on_event: Callable[[str, dict], None] | None = None,
+          model_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train, writing the run folder ``cfg.out`` (see :mod:`depthcli.train.run_folder`).
 
     Args:
@@ -258,6 +259,8 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
             model config and the seed come from the checkpoint.
         on_event: ``(kind, payload)`` callback for progress (``start``, ``step``, ``val``,
             ``checkpoint``, ``done``); rank 0 only.
+        model_overrides: with ``cfg.weights``, ModelConfig fields that replace the weights' own
+            (e.g. ``rgb_lowpass_px``); fields that change a tensor's shape fail to load.
 
     Returns:
         ``{"status": "done" | "interrupted", "step": int, "final": path or None, "val": metrics}``.
@@ -282,6 +285,10 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
         cfg = dataclasses.replace(cfg, seed=int(checkpoint["train_config"]["seed"]))
     elif cfg.weights is not None:  # fine-tuning: the trained weights decide the model shape
         model_config, initial, _ = load_resolved(cfg.weights)
+        try:
+            model_config = ModelConfig.from_dict({**model_config.to_dict(), **(model_overrides or {})})
+        except (TypeError, ValueError) as exc:
+            raise DataError(f"--model-config over --weights {cfg.weights}: {exc}") from None
     if cfg.freeze == "dg" and model_config.arch != "full":
         raise DataError("--freeze dg needs the full SG -> DG architecture (the single-network ablation has no DG)")
     check_crop(cfg, model_config)
@@ -291,7 +298,11 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     torch.manual_seed(cfg.seed)
     state = TrainState.create(model_config, cfg, device)
     if initial is not None:
-        state.model.load_state_dict(initial)
+        try:
+            state.model.load_state_dict(initial)
+        except RuntimeError as exc:
+            raise DataError(f"--weights {cfg.weights} do not fit the model config "
+                            f"({str(exc).splitlines()[0]}); drop --model-config fields that change layer shapes") from None
     freeze(state.model, cfg)
     start_step = state.load(checkpoint, device) if checkpoint is not None else 0
     nets = prepare_step(state, cfg, world, device)
