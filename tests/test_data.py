@@ -147,3 +147,19 @@ def test_eigen_list_errors_and_annotated_variant(tmp_path):
     items, report = eigen.index_eigen(eigen.read_eigen_list(split), tmp_path / "raw", "annotated", tmp_path / "kitti")
     assert [i.frame.frame for i in items] == ["0000000005"]
     assert report.missing == {"without annotated ground truth": 1}
+
+
+def test_a_crop_a_little_taller_than_the_frame_is_padded_like_inference(tmp_path):
+    make_kitti(tmp_path / "kitti", tmp_path / "raw", frames=(5,))
+    real, _ = data.index_kitti_completion(tmp_path / "kitti", tmp_path / "raw", "train")
+    sources = train_data.TrainSources(tuple(real), (), tuple(s.sparse for s in real))
+    frame = data.read_frame(real[0], 80.0)
+    height, width = frame.rgb.shape[:2]  # 48 x 96
+    sample = train_data.draw_training_sample(sources, 0, 0, (64, 64), 0.5, 80.0, flip=False, pad_limit=31)
+    assert sample["rgb"].shape == (64, 64, 3)
+    rows = height  # the whole frame height is in the crop, then 16 padded rows
+    np.testing.assert_array_equal(sample["rgb"][rows:], np.repeat(sample["rgb"][rows - 1:rows], 64 - rows, axis=0))
+    assert not sample["dense_valid"][rows:].any() and not sample["sparse_m"][rows:].any()
+    assert sample["dense_valid"][:rows].any()
+    with pytest.raises(DataError, match="smaller than"):
+        train_data.draw_training_sample(sources, 0, 0, (96, 64), 0.5, 80.0, pad_limit=31)

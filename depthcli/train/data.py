@@ -107,7 +107,8 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
                          synthetic_ratio: float, max_depth_m: float, flip: bool = True,
                          augment: bool = False, on_bad_file: str = "stop",
                          style: augmentations.StylePhotos | None = None,
-                         style_prob: float = 0.0, detail_prob: float = 0.0) -> dict[str, np.ndarray]:
+                         style_prob: float = 0.0, detail_prob: float = 0.0,
+                         pad_limit: int = 0) -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -117,8 +118,13 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
         ``rgb`` (h x w x 3 uint8), ``sparse_m`` (SG target y_s), ``dense_m`` (DG target y_d),
         ``dense_valid`` (bool, M), all ``h x w`` = ``crop_hw``; ``synthetic`` (bool scalar array).
 
+    A frame up to ``pad_limit`` pixels smaller than the crop (e.g. KITTI's 375 rows for a
+    384-row crop: the whole image height, as the network sees it in inference) is padded at the
+    bottom / right the way inference pads to the network stride: the image edge-replicated,
+    depth 0 and not scored there.
+
     Raises:
-        DataError: a frame is smaller than the crop, or (``on_bad_file="stop"``) a file of the
+        DataError: a frame is smaller than the crop by more than ``pad_limit``, or (``on_bad_file="stop"``) a file of the
             drawn frame cannot be read.
 
     With ``on_bad_file="skip"``, a frame whose files cannot be read is reported once (a
@@ -166,9 +172,16 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     else:
         sparse = frame.sparse_m
     crop_h, crop_w = crop_hw
-    if shape[0] < crop_h or shape[1] < crop_w:
+    short_h, short_w = max(0, crop_h - shape[0]), max(0, crop_w - shape[1])
+    if short_h > pad_limit or short_w > pad_limit:
         raise DataError(f"{sample.rgb}: frame is {shape[1]}x{shape[0]}, smaller than the {crop_w}x{crop_h} crop; "
                         "use a smaller --crop")
+    rgb_frame, dense, valid = frame.rgb, frame.dense_m, frame.dense_valid
+    if short_h or short_w:  # pad at the bottom / right as inference pads to the stride (image: replicate)
+        pad = ((0, short_h), (0, short_w))
+        rgb_frame = np.pad(rgb_frame, pad + ((0, 0),), mode="edge")
+        sparse, dense, valid = (np.pad(a, pad) for a in (sparse, dense, valid))  # no depth, not scored
+        shape = dense.shape
     top = int(rng.integers(shape[0] - crop_h + 1))
     left = int(rng.integers(shape[1] - crop_w + 1))
     mirror = flip and bool(rng.random() < 0.5)
@@ -177,7 +190,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
         out = array[top:top + crop_h, left:left + crop_w]
         return np.ascontiguousarray(out[:, ::-1] if mirror else out)
 
-    rgb = cut(frame.rgb)
+    rgb = cut(rgb_frame)
     sparse = cut(sparse)
     if style is not None and rng.random() < style_prob:
         rgb = augmentations.real_style(rgb, style, rng)
@@ -189,8 +202,8 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     return {
         "rgb": rgb,
         "sparse_m": sparse,
-        "dense_m": cut(frame.dense_m),
-        "dense_valid": cut(frame.dense_valid),
+        "dense_m": cut(dense),
+        "dense_valid": cut(valid),
         "synthetic": np.array(is_synthetic),
     }
 
@@ -254,8 +267,9 @@ def _evenly(items: list, count: int) -> list:
 class SampleDataset(torch.utils.data.Dataset):
     """Sample index -> dict of tensors (see :func:`data.draw_training_sample`)."""
 
-    def __init__(self, sources: TrainSources, cfg: TrainConfig, max_depth_m: float):
+    def __init__(self, sources: TrainSources, cfg: TrainConfig, max_depth_m: float, stride: int = 1):
         self.sources, self.cfg, self.max_depth_m = sources, cfg, max_depth_m
+        self.pad_limit = stride - 1  # what inference pads at most
         # the folder is listed here (a bad folder fails before training); photos decode lazily per worker
         self.style = augmentations.StylePhotos(cfg.style_photos) if cfg.style_photos else None
 
@@ -266,7 +280,7 @@ class SampleDataset(torch.utils.data.Dataset):
         sample = draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
                                       self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
                                       self.cfg.augment, self.cfg.on_bad_file, self.style, self.cfg.style_prob,
-                                      self.cfg.detail_prob)
+                                      self.cfg.detail_prob, self.pad_limit)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 

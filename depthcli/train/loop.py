@@ -308,7 +308,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     nets = prepare_step(state, cfg, world, device)
     validator = Validator(cfg, model_config, splits, device, out) if main else None
     loader = torch.utils.data.DataLoader(
-        SampleDataset(splits.sources, cfg, model_config.max_depth_m),
+        SampleDataset(splits.sources, cfg, model_config.max_depth_m, model_config.stride),
         batch_sampler=StepBatches(start_step, cfg.steps, cfg.batch_size, world.rank, world.world),
         num_workers=cfg.workers, persistent_workers=False,
     )
