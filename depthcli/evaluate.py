@@ -21,6 +21,7 @@ from .data import DepthSample
 from .eigen import EigenItem, read_eigen_gt
 from .errors import DataError, InputError
 from .io import read_kitti_depth, read_rgb
+from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY, KITTI_HEIGHT
 from .metrics import (COMPLETION_METRICS, ESTIMATION_METRICS, ESTIMATION_PROTOCOLS, MetricAverager,
                       completion_metrics, crop_mask, estimation_metrics)
 
@@ -50,6 +51,26 @@ class EvalResult:
 def mean_depth_estimator(mean_depth_m: float) -> EstimateFn:
     """The 'train set mean' baseline: every pixel predicts ``mean_depth_m``."""
     return lambda rgbs: [np.full(rgb.shape[:2], mean_depth_m, dtype=np.float32) for rgb in rgbs]
+
+
+def ground_plane_depth(height: int, width: int, cap_m: float) -> np.ndarray:
+    """Depth of a flat road seen by KITTI's colour camera, ``height x width`` float32 metres.
+
+    Row ``v`` below the horizon sees the road at ``fy * CAMERA_HEIGHT_M / (v - cy)`` (KITTI's
+    focal length and principal point scaled to ``height``); rows at or above the horizon, and
+    anything farther than ``cap_m``, get ``cap_m``. It depends on the row alone.
+    """
+    scale = height / KITTI_HEIGHT
+    below = np.arange(height, dtype=np.float64) - KITTI_CY * scale
+    with np.errstate(divide="ignore"):
+        road = np.where(below > 0, KITTI_FY * scale * CAMERA_HEIGHT_M / np.where(below > 0, below, 1.0), np.inf)
+    column = np.minimum(road, cap_m).astype(np.float32)
+    return np.repeat(column[:, None], width, axis=1)
+
+
+def ground_plane_estimator(cap_m: float) -> EstimateFn:
+    """The 'flat road' baseline (:func:`ground_plane_depth`): geometry of the camera, no image content."""
+    return lambda rgbs: [ground_plane_depth(rgb.shape[0], rgb.shape[1], cap_m) for rgb in rgbs]
 
 
 # ----------------------------------------------------------------------------- estimation

@@ -15,6 +15,7 @@ KITTI_WIDTH, KITTI_HEIGHT = 1242, 375  #: full KITTI colour image, pixels
 KITTI_FX, KITTI_FY = 721.5377, 721.5377  #: focal lengths, pixels (P_rect_02)
 KITTI_CX, KITTI_CY = 609.5593, 172.854  #: principal point, pixels (P_rect_02)
 CROP_WIDTH, CROP_HEIGHT = 1216, 352  #: val_selection_cropped size at the full resolution
+CAMERA_HEIGHT_M = 1.65  #: colour cameras above the road (KITTI's setup page)
 
 # ----------------------------------------------------------------------------- LiDAR (Velodyne HDL-64E)
 

@@ -284,3 +284,27 @@ def test_velodyne_projection_keeps_the_nearest_point_per_pixel_in_any_order():
     for order in (np.arange(5000), rng.permutation(5000), np.argsort(x), np.argsort(-x)):
         depth = velodyne_to_depth(points[order], cam, velo, 2, (6, 8))
         np.testing.assert_allclose(depth, expected, rtol=1e-6)
+
+
+def test_the_flat_road_baseline_is_the_camera_geometry():
+    from depthcli.evaluate import ground_plane_depth
+    from depthcli.sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY
+
+    depth = ground_plane_depth(375, 8, cap_m=30.0)
+    assert depth.shape == (375, 8) and np.all(depth == depth[:, :1])  # the row alone decides
+    assert depth[374, 0] == pytest.approx(KITTI_FY * CAMERA_HEIGHT_M / (374 - KITTI_CY), rel=1e-6)  # ~5.9 m
+    assert np.all(depth[:173] == 30.0) and depth.max() == 30.0  # horizon and above: the cap
+    assert np.all(np.diff(depth[173:, 0]) <= 0)  # nearer towards the bottom
+    half = ground_plane_depth(188, 4, cap_m=30.0)  # half the resolution: the same angles
+    assert half[187, 0] == pytest.approx(depth[374, 0], rel=0.02)
+
+
+def test_cli_eval_estimate_ground_baseline_needs_its_cap(tmp_path):
+    split = make_eigen(tmp_path / "raw")
+    args = ["eval", "estimate", "--baseline", "ground", "--kitti-raw-root", str(tmp_path / "raw"),
+            "--split-file", str(split), "--crop", "none", "-q"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 2 and "--baseline ground needs --mean-depth" in result.output
+    result = CliRunner().invoke(main, [*args, "--mean-depth", "20"])
+    assert result.exit_code == 0, result.output
+    assert "Flat road, capped at 20 m" in result.output

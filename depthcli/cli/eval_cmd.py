@@ -71,8 +71,11 @@ def eval_group() -> None:
 
 @eval_group.command("estimate")
 @click.option("--weights", default=None, metavar="NAME|PATH", help="Model to score [default: the manifest's default].")
-@click.option("--baseline", type=click.Choice(["mean"]), default=None, help="Score a constant-depth baseline instead.")
-@click.option("--mean-depth", type=float, default=None, metavar="M", help="Depth in metres for --baseline mean.")
+@click.option("--baseline", type=click.Choice(["mean", "ground"]), default=None,
+              help="Score a baseline instead: mean = every pixel at --mean-depth; ground = a flat road seen by "
+                   "KITTI's camera (1.65 m high), capped at --mean-depth (image content unused).")
+@click.option("--mean-depth", type=float, default=None, metavar="M",
+              help="Depth in metres for --baseline mean, the cap of --baseline ground.")
 @click.option("--protocol", type=click.Choice(["eigen", "eigen_benchmark"]), default="eigen", show_default=True,
               help="eigen: velodyne ground truth, 1e-3 < gt < 80 m, Garg crop; eigen_benchmark (monodepth2): annotated "
                    "ground truth, gt > 0, no crop, no gt cap. Predictions are clamped to [1e-3, 80] m in both.")
@@ -99,7 +102,7 @@ def eval_group() -> None:
 def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source, kitti_raw_root, kitti_root,
                  data_config, pred_dir, gt_dir, crop, median_scaling, limit, device, precision, json_path, quiet) -> None:
     """Monocular depth: the 7 metrics of the paper's Table 1, on the Eigen split or on folders of PNGs."""
-    from ..evaluate import evaluate_estimation, mean_depth_estimator, score_estimation_folders
+    from ..evaluate import evaluate_estimation, ground_plane_estimator, mean_depth_estimator, score_estimation_folders
     from ..metrics import ESTIMATION_PROTOCOLS
 
     title = "Monocular depth estimation"
@@ -126,10 +129,12 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
     items, report = index_eigen(frames, roots.kitti_raw_root, gt_source, roots.kitti_root)
     console.print(f"data: {report.summary()}")
     items = items[:limit] if limit else items
+    if baseline is not None and (mean_depth is None or mean_depth <= 0):
+        fail(f"--baseline {baseline} needs --mean-depth M (the train-set mean depth in metres, > 0)", EXIT_USAGE)
     if baseline == "mean":
-        if mean_depth is None or mean_depth <= 0:
-            fail("--baseline mean needs --mean-depth M (the train-set mean depth in metres, > 0)", EXIT_USAGE)
         method, estimate = f"Train set mean ({mean_depth:g} m)", mean_depth_estimator(mean_depth)
+    elif baseline == "ground":
+        method, estimate = f"Flat road, capped at {mean_depth:g} m", ground_plane_estimator(mean_depth)
     else:
         from ..inference import load_model
 
