@@ -27,7 +27,7 @@ import numpy as np
 from depthcli.baselines import BASELINES
 from depthcli.data import index_val_selection
 from depthcli.eigen import index_eigen, read_eigen_list
-from depthcli.evaluate import evaluate_completion, evaluate_estimation, mean_depth_estimator
+from depthcli.evaluate import evaluate_completion, evaluate_estimation, ground_plane_estimator, mean_depth_estimator
 
 PROTOCOLS = ("rings_even_odd", "rings_1of4", "rand50", "rand20")
 REALVAL = Path(__file__).resolve().parents[1].parent / "shared" / "realval"
@@ -90,6 +90,8 @@ def main() -> None:
         items, _ = index_eigen(read_eigen_list(sets / "estimation" / "split.txt"), sets / "estimation" / "kitti_raw")
         constant = evaluate_estimation(mean_depth_estimator(MEAN_DEPTH_M), items, sets / "estimation" / "kitti_raw")
         results[f"constant {MEAN_DEPTH_M} m"] = {"estimation": constant.metrics}
+        road = evaluate_estimation(ground_plane_estimator(MEAN_DEPTH_M), items, sets / "estimation" / "kitti_raw")
+        results[f"flat road, capped at {MEAN_DEPTH_M} m"] = {"estimation": road.metrics}
 
     print("Completion, RMSE / MAE mm on held-out returns (11 real frames)\n")
     print("| method | " + " | ".join(PROTOCOLS) + " |")
