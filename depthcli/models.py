@@ -208,6 +208,36 @@ def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch
     return fill, level / levels
 
 
+def _positions(like: torch.Tensor, dim: int) -> torch.Tensor:
+    """0, 1, 2, ... along ``dim``, in ``like``'s shape (int64).
+
+    From a running sum rather than ``arange(size)``: in a traced or exported graph the sizes
+    then follow the input instead of being frozen at the example's.
+    """
+    return torch.cumsum(torch.ones_like(like, dtype=torch.int64), dim=dim) - 1
+
+
+def _neighbour_returns(valid: torch.Tensor, index: torch.Tensor, dim: int):
+    """Position of the last return at or before, and of the first at or after, each pixel along ``dim``.
+
+    ``-1`` where there is none before, the line length where there is none after. Built from a
+    running count of the returns and a rank -> position table (cumsum, scatter, gather), which
+    every export target has (ONNX has no running maximum); every size comes from tensors.
+    """
+    count = torch.cumsum(valid.to(torch.int64), dim=dim)  # returns at or before each pixel; a return's rank
+    size = index.amax(dim=dim, keepdim=True) + 1  # the line length, as a tensor
+    # slot 0: none before; slots 1..n: the n returns' positions; the rest: none after (size)
+    table = torch.cat([index, index.narrow(dim, 0, 1), index.narrow(dim, 0, 1)], dim=dim)
+    slot = _positions(table, dim)
+    table = torch.zeros_like(table) + size
+    # pixels without a return write into the last slot, which is reset to "none after" below
+    table = torch.scatter(table, dim, torch.where(valid, count, size + 1), index)
+    table = torch.where(slot == 0, torch.full_like(table, -1), torch.where(slot == size + 1, size, table))
+    before = torch.gather(table, dim, count)
+    after = torch.gather(table, dim, count + (~valid).to(torch.int64))
+    return before, after, size
+
+
 def line_interpolation(depth: torch.Tensor, dim: int) -> torch.Tensor:
     """Linear interpolation along ``dim`` between the measurements of each line; 0 outside them.
 
@@ -218,15 +248,11 @@ def line_interpolation(depth: torch.Tensor, dim: int) -> torch.Tensor:
         depth: ``B x 1 x H x W`` metres, 0 = none.
     """
     valid = depth > 0
-    size = depth.shape[dim]
-    shape = [1] * depth.dim()
-    shape[dim] = size
-    index = torch.arange(size, device=depth.device).view(shape).expand_as(depth)
-    before = torch.cummax(torch.where(valid, index, -1), dim=dim).values
-    after = size - 1 - torch.cummax(torch.where(valid, size - 1 - index, -1).flip(dim), dim=dim).values.flip(dim)
+    index = _positions(depth, dim)
+    before, after, size = _neighbour_returns(valid, index, dim)
     inside = (before >= 0) & (after < size)
-    low = torch.gather(depth, dim, before.clamp(0, size - 1))
-    high = torch.gather(depth, dim, after.clamp(0, size - 1))
+    low = torch.gather(depth, dim, before.clamp(min=0))
+    high = torch.gather(depth, dim, torch.minimum(after, size - 1))
     span = (after - before).clamp(min=1).to(depth.dtype)
     weight = (index - before).to(depth.dtype) / span
     blend = low + (high - low) * weight

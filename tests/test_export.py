@@ -107,3 +107,33 @@ def test_onnx_without_package_is_one_readable_error(monkeypatch, tiny_model):
     monkeypatch.setattr(builtins, "__import__", no_onnx)
     with pytest.raises(DepthmtError, match=r"depthmt\[export\]"):
         to_onnx(tiny_model, "estimate")
+
+
+@pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
+def test_the_fill_input_dg_with_a_blurred_sg_exports_at_any_size(tmp_path, fmt):
+    """The shipped kind of model: DG's row/column fill and SG's input blur follow each input's size."""
+    import dataclasses
+
+    from depthcli.config import PRESETS
+    from depthcli.weights import save_checkpoint
+
+    if fmt == "onnx":
+        pytest.importorskip("onnx", reason="ONNX export needs the optional 'onnx' package")
+        ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime'")
+    config = dataclasses.replace(PRESETS["tiny"], dg_input="fill", rgb_lowpass_px=1.0)
+    torch.manual_seed(1)
+    model = DepthModel(config).eval()
+    weights = tmp_path / "fill.pt"
+    save_checkpoint(weights, config, model.state_dict())
+    for task in ("estimate", "complete"):
+        path = _export(tmp_path, weights, task, fmt)
+        if fmt == "onnx":
+            session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+            run = lambda x: session.run(None, {session.get_inputs()[0].name: x.numpy()})[0]  # noqa: E731
+        else:
+            module = torch.jit.load(str(path))
+            run = lambda x: module(x).detach().numpy()  # noqa: E731
+        for height, width in SIZES:
+            arrays = _inputs(task, height, width, seed=2)
+            np.testing.assert_allclose(run(_as_tensor(task, arrays)), _reference(model, task, arrays),
+                                       rtol=1e-4, atol=1e-4)
