@@ -111,3 +111,16 @@ def test_fine_tuning_flags_reach_the_config(tmp_path, monkeypatch):
     assert (cfg.weights, cfg.freeze, cfg.style_photos) == ("small-synth-fill", "dg", str(photos))
     result = CliRunner().invoke(main, ["train", "--out", str(tmp_path / "r"), "--freeze", "sg"])
     assert result.exit_code == 2 and "Traceback" not in result.output
+
+
+def test_the_transfer_example_is_the_run_that_made_the_default():
+    """examples/train_transfer.json + the flags of examples/train_transfer.sh = phase 1's train_config.json."""
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "train_transfer.json"
+    cfg = TrainConfig.read(example, out="x", style_photos="PHOTOS", real_val="LIST", select_by="real_abs_rel")
+    assert cfg == TrainConfig(
+        out="x", data=("kitti",), weights="small-synth-fill", freeze="dg", crop_hw=(384, 384), batch_size=4,
+        steps=800, lr=2e-4, lr_schedule="cosine", adv_start=100000, augment=True, style_photos="PHOTOS",
+        style_prob=0.5, detail_prob=0.5, seed=0, log_every=10, val_every=100, val_frames=12, ckpt_every=100,
+        workers=1, device="cpu", real_val="LIST", select_by="real_abs_rel")
