@@ -5,7 +5,7 @@
 # detail from unlabelled real photos. See docs/model-card-small-synth-transfer.md.
 # Usage: bash examples/train_transfer.sh WORK_DIR PHOTOS REALVAL_SETS
 #   PHOTOS: a folder of real driving photos (no depth); REALVAL_SETS: ../shared/realval/build.py's output
-#   (validation and checkpoint selection only, never trained on). 2-core CPU: ~25 min of data, ~75 min of training.
+#   (validation and checkpoint selection only, never trained on). 2-core CPU: ~25 min of data, ~60 min of training.
 set -euo pipefail
 work=${1:?usage: train_transfer.sh WORK_DIR PHOTOS REALVAL_SETS} photos=${2:?} sets=${3:?}
 export OMP_WAIT_POLICY=PASSIVE
