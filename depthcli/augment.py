@@ -179,10 +179,11 @@ def real_style(rgb: np.ndarray, photos: StylePhotos, rng: np.random.Generator) -
 def photo_detail(rgb: np.ndarray, photos: StylePhotos, rng: np.random.Generator) -> np.ndarray:
     """``rgb`` modulated by the high-pass luminance of a random real photo crop (same shape, uint8).
 
-    ``rgb * (1 + s * d)``, where ``d`` is the photo's grey level minus its Gaussian blur
-    (sigma drawn from :data:`DETAIL_SIGMA_PX`), in units of its standard deviation and soft-clipped
-    (``1.5 tanh(d / 1.5)``, so the photo's own edges do not stand out), and ``s`` is drawn from :data:`DETAIL_STRENGTH`. Colours and shapes stay the synthetic
-    image's; fine texture appears at every distance.
+    ``rgb * (1 + s * d)``, where ``d`` is the photo's grey level minus its Gaussian blur (sigma
+    drawn from :data:`DETAIL_SIGMA_PX`), in units of its standard deviation and soft-clipped
+    (``1.5 tanh(d / 1.5)``, so the photo's own edges do not stand out), and ``s`` is drawn from
+    :data:`DETAIL_STRENGTH`. Colours and shapes stay the synthetic image's; fine texture appears
+    at every distance.
     """
     grey = cv2.cvtColor(photos.crop(rgb.shape[:2], rng), cv2.COLOR_RGB2GRAY).astype(np.float32)
     detail = grey - cv2.GaussianBlur(grey, (0, 0), float(rng.uniform(*DETAIL_SIGMA_PX)))

@@ -21,9 +21,9 @@ from .data import DepthSample
 from .eigen import EigenItem, read_eigen_gt
 from .errors import DataError, InputError
 from .io import read_kitti_depth, read_rgb
-from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY, KITTI_HEIGHT
 from .metrics import (COMPLETION_METRICS, ESTIMATION_METRICS, ESTIMATION_PROTOCOLS, MetricAverager,
                       completion_metrics, crop_mask, estimation_metrics)
+from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY, KITTI_HEIGHT
 
 EstimateFn = Callable[[Sequence[np.ndarray]], list[np.ndarray]]  # H x W x 3 uint8 -> H x W metres
 CompleteFn = Callable[[Sequence[np.ndarray]], list[np.ndarray]]  # H x W metres (0 = none) -> metres

@@ -58,7 +58,8 @@ def test_multichannel_mip_filters_every_channel():
 
 
 def test_residential_scenes_have_vegetation_gaps_and_keep_every_primitive_type():
-    from depthcli.synth.scene import FOLIAGE, HEDGE, FACADE, make_scene
+    from depthcli.synth.materials import FACADE, FOLIAGE, HEDGE
+    from depthcli.synth.scene import make_scene
     res = make_scene(np.random.default_rng(7), 4, residential=True)
     city = make_scene(np.random.default_rng(7), 4, residential=False)
     assert res.extras["residential"] and not city.extras["residential"]
@@ -83,7 +84,7 @@ def test_residential_scenes_have_vegetation_gaps_and_keep_every_primitive_type()
 
 def test_the_lidar_hits_the_new_vegetation():
     from depthcli.synth import lidar, pipeline
-    from depthcli.synth.scene import FOLIAGE, HEDGE
+    from depthcli.synth.materials import FOLIAGE, HEDGE
     settings = pipeline.Settings("unused", 1, 1, 3, 621, 188, "kitti", ())
     for index in range(6):
         scene = pipeline.get_scene(settings, pipeline.KITTI, index)

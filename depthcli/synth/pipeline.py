@@ -26,8 +26,8 @@ from ..atomic import atomic_write
 from ..sensors import KITTI_HEIGHT, KITTI_WIDTH
 from . import lidar as lidar_mod
 from . import raycast, render, rig, texture, writer
-from .scene import (CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL, Scene,
-                    make_scene)
+from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL
+from .scene import Scene, make_scene
 
 VKITTI, KITTI = 0, 1  #: domain codes (part of every seed)
 LAYOUTS = ("kitti", "vkitti", "both")

@@ -14,7 +14,8 @@ import numpy as np
 
 from . import raycast
 from .texture import tex
-from .scene import CAR_BODY, CAR_CABIN, SIDEWALK, Scene
+from .materials import CAR_BODY, CAR_CABIN, SIDEWALK
+from .scene import Scene
 
 VARIATIONS = ("clone", "morning", "sunset", "overcast", "fog", "rain")
 SHADOW_MAX_M = 45.0  #: shadow rays are followed this far towards the sun

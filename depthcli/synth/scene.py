@@ -13,10 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# material codes (per primitive); the ground (GROUND_ID) is textured by its position instead
-FACADE, SIDEWALK, CAR_BODY, CAR_CABIN, POLE, SIGN, TRUNK, FOLIAGE, HEDGE, WALL, FENCE = range(11)
-MATERIAL_NAMES = ("facade", "sidewalk", "car_body", "car_cabin", "pole", "sign", "trunk", "foliage", "hedge", "wall",
-                  "fence")
+from . import props
+from .materials import FACADE, FACADE_COLOURS, POLE, SIDEWALK, SIGN, SIGN_COLOURS, jitter
 
 LANE_WIDTH_M = 3.4
 SIDEWALK_HEIGHT_M = 0.15  #: kerb height
@@ -24,13 +22,6 @@ SEGMENT_M = 12.0  #: long objects (sidewalks) are split into segments this long 
 NOISE_TILE = 256  #: side of the per-scene noise texture, texels
 VIEW_AHEAD_M = 160.0  #: scene content is generated this far beyond the last ego position
 VIEW_BEHIND_M = 30.0  #: and this far behind the first (the LiDAR's neighbours look back)
-
-CAR_PAINTS = np.array([[0.85, 0.85, 0.85], [0.60, 0.62, 0.65], [0.08, 0.08, 0.09], [0.55, 0.08, 0.07],
-                       [0.10, 0.18, 0.45], [0.25, 0.30, 0.28], [0.75, 0.70, 0.55], [0.35, 0.05, 0.10]])
-FACADE_COLOURS = np.array([[0.80, 0.74, 0.62], [0.88, 0.86, 0.80], [0.58, 0.30, 0.22], [0.62, 0.60, 0.58],
-                           [0.75, 0.62, 0.45], [0.50, 0.52, 0.55], [0.85, 0.80, 0.70], [0.45, 0.25, 0.20]])
-SIGN_COLOURS = np.array([[0.10, 0.25, 0.70], [0.80, 0.10, 0.10], [0.92, 0.92, 0.92], [0.95, 0.75, 0.10]])
-
 
 @dataclass
 class Geometry:
@@ -164,10 +155,6 @@ class _Builder:
         return Geometry(lo, hi, cyl, ell_c, ell_r), np.array(self.box_speed, dtype=np.float64), material, colour, param
 
 
-def _jitter(rng, colour, amount=0.08):
-    return np.clip(np.asarray(colour) * (1 + rng.uniform(-amount, amount, 3)), 0, 1)
-
-
 @dataclass(frozen=True)
 class _Street:
     """The layout numbers that every part of a street is placed by."""
@@ -256,7 +243,7 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
     return Scene(
         geometry=geometry, box_speed_mpf=box_speed, material=material, colour=colour, param=param,
         road_half_width_m=float(road_half), sidewalk_width_m=sidewalk_w, side_streets=side_streets,
-        lane_markings=int(rng.integers(0, 3)), ground_tint=_jitter(rng, (1.0, 1.0, 1.0), 0.06).astype(np.float32),
+        lane_markings=int(rng.integers(0, 3)), ground_tint=jitter(rng, (1.0, 1.0, 1.0), 0.06).astype(np.float32),
         ego_x0_m=0.0, ego_y_m=-LANE_WIDTH_M / 2 + float(rng.uniform(-0.2, 0.2)), ego_speed_mpf=speed,
         pitch_rad=pitch, roll_rad=roll, yaw_rad=yaw, noise=smooth_noise(rng),
         extras={"residential": residential, "verge_m": verge_w},
@@ -274,10 +261,10 @@ def _sidewalks(b: _Builder, rng, street: _Street, sign: float) -> None:
         if not street.in_side_street(x, x1, sign):
             if street.sidewalk_w > 0:
                 y0, y1 = sorted((sign * kerb, sign * outer))
-                b.box((x, y0, 0.0), (x1, y1, SIDEWALK_HEIGHT_M), SIDEWALK, _jitter(rng, (0.55, 0.54, 0.52), 0.05))
+                b.box((x, y0, 0.0), (x1, y1, SIDEWALK_HEIGHT_M), SIDEWALK, jitter(rng, (0.55, 0.54, 0.52), 0.05))
             if street.verge_w > 0:  # kerb stones between the road and the grass
                 y0, y1 = sorted((sign * street.road_half, sign * (street.road_half + 0.15)))
-                b.box((x, y0, 0.0), (x1, y1, 0.12), SIDEWALK, _jitter(rng, (0.62, 0.61, 0.58), 0.05))
+                b.box((x, y0, 0.0), (x1, y1, 0.12), SIDEWALK, jitter(rng, (0.62, 0.61, 0.58), 0.05))
         x = x1
 
 
@@ -299,7 +286,7 @@ def _buildings(b: _Builder, rng, street: _Street, sign: float) -> None:
         y_front = sign * (outer + setback)
         y_back = sign * (outer + setback + depth)
         y0, y1 = sorted((y_front, y_back))
-        colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
+        colour = jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
         window_spacing = rng.uniform(1.8, 3.5)
         floor_h = rng.uniform(2.8, 3.6)
         style = float(rng.integers(0, 3))
@@ -308,11 +295,11 @@ def _buildings(b: _Builder, rng, street: _Street, sign: float) -> None:
             hedge_h = rng.uniform(0.7, 1.6)
             yh0, yh1 = sorted((sign * (outer + 0.2), sign * (outer + 0.2 + rng.uniform(0.5, 1.0))))
             if rng.random() < 0.7:
-                _hedge(b, rng, x, x1, yh0, yh1, hedge_h)
+                props.hedge(b, rng, x, x1, yh0, yh1, hedge_h)
             else:
-                _wall(b, rng, x, x1, yh0, yh1, min(hedge_h, 1.0))
+                props.wall(b, rng, x, x1, yh0, yh1, min(hedge_h, 1.0))
         if setback > 3 and rng.random() < 0.5:
-            _tree(b, rng, (x + x1) / 2 + rng.uniform(-3, 3), sign * (outer + setback * 0.5))
+            props.tree(b, rng, (x + x1) / 2 + rng.uniform(-3, 3), sign * (outer + setback * 0.5))
         x = x1 + gap
 
 
@@ -325,13 +312,13 @@ def _back_row(b: _Builder, rng, street: _Street, sign: float) -> None:
         width = rng.uniform(15, 40)
         if street.residential:
             if rng.random() < 0.75:
-                _tree_mass(b, rng, x + width / 2, sign * (outer + rng.uniform(18, 40)), big=True)
+                props.tree_mass(b, rng, x + width / 2, sign * (outer + rng.uniform(18, 40)), big=True)
             x += width + rng.uniform(5, 30)
             continue
         y_front = sign * (outer + rng.uniform(25, 45))
         y0, y1 = sorted((y_front, y_front + sign * 15))
         height = rng.uniform(8, 20) + street.urban * rng.uniform(0, 15)
-        colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
+        colour = jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
         b.box((x, y0, 0.0), (x + width, y1, height), FACADE, colour,
               (rng.uniform(1.8, 3.5), rng.uniform(2.8, 3.6), float(rng.integers(0, 3)), rng.uniform(0, 10)))
         x += width + rng.uniform(0, 6)
@@ -347,7 +334,7 @@ def _street_furniture(b: _Builder, rng, street: _Street, sign: float) -> None:
             kind = rng.random()
             if kind < 0.35:
                 height = rng.uniform(5, 8)
-                b.cylinder(x, y, rng.uniform(0.07, 0.12), 0.0, height, POLE, _jitter(rng, (0.45, 0.46, 0.48)))
+                b.cylinder(x, y, rng.uniform(0.07, 0.12), 0.0, height, POLE, jitter(rng, (0.45, 0.46, 0.48)))
                 if rng.random() < 0.7:  # lamp head reaching over the road
                     b.box((x - 0.15, min(y, y - sign * 1.2), height - 0.2), (x + 0.15, max(y, y - sign * 1.2), height),
                           POLE, (0.35, 0.35, 0.37))
@@ -357,7 +344,7 @@ def _street_furniture(b: _Builder, rng, street: _Street, sign: float) -> None:
                 b.box((x - 0.03, y - size / 2, 2.0), (x + 0.03, y + size / 2, 2.0 + size), SIGN,
                       SIGN_COLOURS[rng.integers(len(SIGN_COLOURS))])
             elif kind < 0.6 + 0.4 * (1.2 - street.urban) and street.sidewalk_w > 1.5:
-                _tree(b, rng, x, sign * (kerb + street.verge_w + rng.uniform(0.6, street.sidewalk_w - 0.6)))
+                props.tree(b, rng, x, sign * (kerb + street.verge_w + rng.uniform(0.6, street.sidewalk_w - 0.6)))
         x += rng.uniform(8, 25)
 
 
@@ -371,80 +358,15 @@ def _traffic(b: _Builder, rng, street: _Street, parking: bool, speed: float) -> 
                 length = rng.uniform(3.8, 4.9)
                 if rng.random() < density and not street.in_side_street(x - 1, x + length + 1, sign):
                     y_c = sign * (street.road_half - rng.uniform(1.0, 1.25))
-                    _car(b, rng, x, y_c, length, 0.0)
+                    props.car(b, rng, x, y_c, length, 0.0)
                 x += length + rng.uniform(0.8, 3.0)
     n_oncoming = rng.integers(1, 5)
     for _ in range(n_oncoming):
         x0 = rng.uniform(10, street.x_end)
-        _car(b, rng, x0, LANE_WIDTH_M / 2 + rng.uniform(-0.3, 0.3), rng.uniform(3.8, 4.9), -rng.uniform(0.8, 1.8))
+        props.car(b, rng, x0, LANE_WIDTH_M / 2 + rng.uniform(-0.3, 0.3), rng.uniform(3.8, 4.9), -rng.uniform(0.8, 1.8))
     if rng.random() < 0.5:
         # never slower than the ego car, so it cannot be caught up with on a long drive
-        _car(b, rng, rng.uniform(12, 30), -LANE_WIDTH_M / 2, rng.uniform(3.8, 4.9), speed * rng.uniform(1.0, 1.1))
-
-
-def _tree(b: _Builder, rng, x, y):
-    trunk_h = rng.uniform(1.8, 3.2)
-    radius = rng.uniform(1.2, 2.6)
-    b.cylinder(x, y, rng.uniform(0.12, 0.25), 0.0, trunk_h + radius * 0.5, TRUNK, _jitter(rng, (0.30, 0.22, 0.15), 0.2))
-    b.ellipsoid((x, y, trunk_h + radius * 0.9), (radius, radius, radius * rng.uniform(0.9, 1.4)), FOLIAGE,
-                _leaf_colour(rng), (rng.uniform(0, 100), 0, 0, 0))
-
-
-def _leaf_colour(rng):
-    return _jitter(rng, (0.15, 0.30, 0.08), 0.25)
-
-
-def _bush(b: _Builder, rng, x, y, size):
-    """A bush: 2-5 overlapping ellipsoids sitting on the ground, ``size`` metres across."""
-    colour = _leaf_colour(rng)
-    obj = rng.uniform(0, 100)
-    for _ in range(int(rng.integers(2, 6))):
-        r = size * rng.uniform(0.3, 0.55)
-        cx, cy = x + rng.uniform(-0.5, 0.5) * size, y + rng.uniform(-0.3, 0.3) * size
-        b.ellipsoid((cx, cy, r * rng.uniform(0.5, 0.9)), (r * rng.uniform(1.0, 1.4), r, r * rng.uniform(0.7, 1.1)),
-                    FOLIAGE, _jitter(rng, colour, 0.08), (obj + rng.uniform(0, 3), 0, 0, 0))
-
-
-def _tree_mass(b: _Builder, rng, x, y, big=False):
-    """A group of trees whose canopies merge and come down low: 1-3 trunks, 3-7 overlapping
-    ellipsoids from about 0.5 m above the ground up to 6-14 m."""
-    colour = _leaf_colour(rng)
-    obj = rng.uniform(0, 100)
-    extent = rng.uniform(6, 16) if big else rng.uniform(4, 9)
-    top = rng.uniform(6, 14) if big else rng.uniform(4.5, 9)
-    for _ in range(int(rng.integers(1, 4))):
-        b.cylinder(x + rng.uniform(-0.3, 0.3) * extent, y + rng.uniform(-1, 1), rng.uniform(0.12, 0.3), 0.0, top * 0.6,
-                   TRUNK, _jitter(rng, (0.30, 0.22, 0.15), 0.2))
-    for i in range(int(rng.integers(3, 8))):
-        rx = extent * rng.uniform(0.2, 0.35)
-        rz = top * rng.uniform(0.25, 0.45)
-        cz = rng.uniform(rz + 0.3, max(rz + 0.4, top - rz))
-        b.ellipsoid((x + rng.uniform(-0.5, 0.5) * extent, y + rng.uniform(-1.5, 1.5), cz), (rx, rx * rng.uniform(0.8, 1.2), rz),
-                    FOLIAGE, _jitter(rng, colour, 0.1), (obj + i * 0.37, 0, 0, 0))
-
-
-def _hedge(b: _Builder, rng, x0, x1, y0, y1, height):
-    """A clipped hedge (a box, leaf-textured), in pieces of a few metres with slightly varying tops."""
-    colour = _leaf_colour(rng) * np.array([1.0, 1.05, 1.2])
-    x = x0
-    while x < x1:
-        xe = min(x1, x + rng.uniform(2.5, 6.0))
-        h = height * rng.uniform(0.93, 1.07)
-        b.box((x, y0, 0.0), (xe, y1, h), HEDGE, _jitter(rng, colour, 0.05), (rng.uniform(0, 100), 0, 0, 0))
-        x = xe
-
-
-def _wall(b: _Builder, rng, x0, x1, y0, y1, height):
-    """A low garden wall, rendered (style 0) or brick (style 1)."""
-    brick = rng.random() < 0.5
-    colour = _jitter(rng, (0.58, 0.30, 0.22) if brick else (0.62, 0.60, 0.56), 0.1)
-    b.box((x0, y0, 0.0), (x1, y1, height), WALL, colour, (0, 0, float(brick), 0))
-
-
-def _fence(b: _Builder, rng, x0, x1, y0, y1, height):
-    """A wooden board fence (thin box) with posts."""
-    colour = _jitter(rng, (0.45, 0.33, 0.22) if rng.random() < 0.6 else (0.55, 0.55, 0.52), 0.15)
-    b.box((x0, y0, 0.0), (x1, y1, height), FENCE, colour)
+        props.car(b, rng, rng.uniform(12, 30), -LANE_WIDTH_M / 2, rng.uniform(3.8, 4.9), speed * rng.uniform(1.0, 1.1))
 
 
 def _houses(b: _Builder, rng, street: _Street, sign: float) -> None:
@@ -465,12 +387,12 @@ def _houses(b: _Builder, rng, street: _Street, sign: float) -> None:
         depth = rng.uniform(8, 12)
         height = rng.uniform(2.8, 3.2) * int(rng.integers(1, 3)) + rng.uniform(0.3, 0.8)
         y0, y1 = sorted((sign * (outer + setback), sign * (outer + setback + depth)))
-        colour = _jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
+        colour = jitter(rng, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))])
         style = float(2 if rng.random() < 0.35 else 0)
         b.box((hx0, y0, 0.0), (hx0 + width, y1, height), FACADE, colour,
               (rng.uniform(2.2, 3.5), rng.uniform(2.7, 3.1), style, rng.uniform(0, 10)))
         # a stepped roof: two narrowing slabs along the ridge, dark tiles
-        roof = _jitter(rng, (0.30, 0.14, 0.10) if rng.random() < 0.6 else (0.16, 0.16, 0.17), 0.15)
+        roof = jitter(rng, (0.30, 0.14, 0.10) if rng.random() < 0.6 else (0.16, 0.16, 0.17), 0.15)
         ym, half = (y0 + y1) / 2, (y1 - y0) / 2
         for step, frac in ((0.0, 0.85), (1.0, 0.5)):
             b.box((hx0 - 0.3, ym - half * frac, height + step), (hx0 + width + 0.3, ym + half * frac, height + step + 1.0),
@@ -484,20 +406,20 @@ def _houses(b: _Builder, rng, street: _Street, sign: float) -> None:
             if c - a < 0.5:
                 continue
             if line < 0.45:
-                _hedge(b, rng, a, c, yl0, yl1, rng.uniform(1.0, 2.5) if rng.random() < 0.5 else rng.uniform(0.6, 1.2))
+                props.hedge(b, rng, a, c, yl0, yl1, rng.uniform(1.0, 2.5) if rng.random() < 0.5 else rng.uniform(0.6, 1.2))
             elif line < 0.65:
                 yf0, yf1 = sorted((sign * (outer + 0.3), sign * (outer + 0.36)))
-                _fence(b, rng, a, c, yf0, yf1, rng.uniform(0.8, 1.8))
+                props.fence(b, rng, a, c, yf0, yf1, rng.uniform(0.8, 1.8))
             elif line < 0.8:
-                _wall(b, rng, a, c, yl0, yl0 + 0.3, rng.uniform(0.4, 0.9))
+                props.wall(b, rng, a, c, yl0, yl0 + 0.3, rng.uniform(0.4, 0.9))
         # the garden
         for _ in range(int(rng.integers(0, 4))):
-            _bush(b, rng, rng.uniform(x, x1), sign * (outer + rng.uniform(1.5, max(2.0, setback - 0.5))),
+            props.bush(b, rng, rng.uniform(x, x1), sign * (outer + rng.uniform(1.5, max(2.0, setback - 0.5))),
                   rng.uniform(0.8, 2.2))
         if rng.random() < 0.45:
-            _tree_mass(b, rng, rng.uniform(x, x1), sign * (outer + setback + rng.uniform(-1, depth + 4)))
+            props.tree_mass(b, rng, rng.uniform(x, x1), sign * (outer + setback + rng.uniform(-1, depth + 4)))
         elif rng.random() < 0.4:
-            _tree(b, rng, rng.uniform(x, x1), sign * (outer + rng.uniform(2, setback)))
+            props.tree(b, rng, rng.uniform(x, x1), sign * (outer + rng.uniform(2, setback)))
         x = x1
 
 
@@ -512,20 +434,9 @@ def _verge_plants(b: _Builder, rng, street: _Street, sign: float) -> None:
         if not street.in_side_street(x - 1, x + length + 1, sign):
             kind = rng.random()
             if kind < 0.45:
-                _bush(b, rng, x + length / 2, sign * (inner + street.verge_w / 2), min(street.verge_w + 0.4, rng.uniform(0.8, 2.0)))
+                props.bush(b, rng, x + length / 2, sign * (inner + street.verge_w / 2), min(street.verge_w + 0.4, rng.uniform(0.8, 2.0)))
                 length = 2.0
             elif kind < 0.7 and street.sidewalk_w == 0:
                 y0, y1 = sorted((sign * (inner + 0.2), sign * (inner + 0.2 + min(1.2, street.verge_w - 0.3))))
-                _hedge(b, rng, x, x + length, y0, y1, rng.uniform(1.0, 2.5))
+                props.hedge(b, rng, x, x + length, y0, y1, rng.uniform(1.0, 2.5))
         x += length + rng.uniform(3, 20)
-
-
-def _car(b: _Builder, rng, x, y_c, length, speed):
-    width = rng.uniform(1.65, 1.9)
-    paint = _jitter(rng, CAR_PAINTS[rng.integers(len(CAR_PAINTS))], 0.05)
-    body_top = rng.uniform(0.85, 1.0)
-    b.box((x, y_c - width / 2, 0.18), (x + length, y_c + width / 2, body_top), CAR_BODY, paint, speed=speed)
-    cabin_h = rng.uniform(0.45, 0.6)
-    inset = length * rng.uniform(0.18, 0.28)
-    b.box((x + inset, y_c - width / 2 + 0.1, body_top), (x + length - inset * 0.8, y_c + width / 2 - 0.1, body_top + cabin_h),
-          CAR_CABIN, paint, speed=speed)

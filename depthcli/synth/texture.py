@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .scene import (CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, NOISE_TILE, POLE, SIDEWALK, SIGN, TRUNK, WALL,
-                    Scene)
+from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL
+from .scene import NOISE_TILE, Scene
 
 if TYPE_CHECKING:  # render imports this module
     from .render import Surface

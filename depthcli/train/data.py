@@ -124,8 +124,8 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     depth 0 and not scored there.
 
     Raises:
-        DataError: a frame is smaller than the crop by more than ``pad_limit``, or (``on_bad_file="stop"``) a file of the
-            drawn frame cannot be read.
+        DataError: a frame is smaller than the crop by more than ``pad_limit``, or
+            (``on_bad_file="stop"``) a file of the drawn frame cannot be read.
 
     With ``on_bad_file="skip"``, a frame whose files cannot be read is reported once (a
     :class:`BadFileWarning` naming the file) and another frame is drawn from the same
@@ -172,16 +172,9 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     else:
         sparse = frame.sparse_m
     crop_h, crop_w = crop_hw
-    short_h, short_w = max(0, crop_h - shape[0]), max(0, crop_w - shape[1])
-    if short_h > pad_limit or short_w > pad_limit:
-        raise DataError(f"{sample.rgb}: frame is {shape[1]}x{shape[0]}, smaller than the {crop_w}x{crop_h} crop; "
-                        "use a smaller --crop")
-    rgb_frame, dense, valid = frame.rgb, frame.dense_m, frame.dense_valid
-    if short_h or short_w:  # pad at the bottom / right as inference pads to the stride (image: replicate)
-        pad = ((0, short_h), (0, short_w))
-        rgb_frame = np.pad(rgb_frame, pad + ((0, 0),), mode="edge")
-        sparse, dense, valid = (np.pad(a, pad) for a in (sparse, dense, valid))  # no depth, not scored
-        shape = dense.shape
+    rgb_frame, sparse, dense, valid = pad_to_crop(frame.rgb, sparse, frame.dense_m, frame.dense_valid, crop_hw,
+                                                  pad_limit, sample.rgb)
+    shape = dense.shape
     top = int(rng.integers(shape[0] - crop_h + 1))
     left = int(rng.integers(shape[1] - crop_w + 1))
     mirror = flip and bool(rng.random() < 0.5)
@@ -192,10 +185,11 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
 
     rgb = cut(rgb_frame)
     sparse = cut(sparse)
-    if style is not None and rng.random() < style_prob:
-        rgb = augmentations.real_style(rgb, style, rng)
-    if style is not None and rng.random() < detail_prob:
-        rgb = augmentations.photo_detail(rgb, style, rng)
+    if style is not None:  # appearance of real photos
+        if rng.random() < style_prob:
+            rgb = augmentations.real_style(rgb, style, rng)
+        if rng.random() < detail_prob:
+            rgb = augmentations.photo_detail(rgb, style, rng)
     if augment:  # camera and LiDAR changes for transfer to real sensors (depthcli.augment)
         rgb = augmentations.camera(rgb, rng)
         sparse = augmentations.lidar(sparse, rng)
@@ -206,6 +200,26 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
         "dense_valid": cut(valid),
         "synthetic": np.array(is_synthetic),
     }
+
+
+def pad_to_crop(rgb: np.ndarray, sparse: np.ndarray, dense: np.ndarray, valid: np.ndarray, crop_hw: tuple[int, int],
+                pad_limit: int, name: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pad a frame up to ``pad_limit`` px smaller than the crop at the bottom / right, as inference pads.
+
+    The image is edge-replicated; sparse and dense depth are 0 and ``valid`` False there.
+
+    Raises:
+        DataError: the frame is smaller than the crop by more than ``pad_limit``.
+    """
+    (height, width), (crop_h, crop_w) = dense.shape, crop_hw
+    short_h, short_w = max(0, crop_h - height), max(0, crop_w - width)
+    if short_h > pad_limit or short_w > pad_limit:
+        raise DataError(f"{name}: frame is {width}x{height}, smaller than the {crop_w}x{crop_h} crop; "
+                        "use a smaller --crop")
+    if not (short_h or short_w):
+        return rgb, sparse, dense, valid
+    pad = ((0, short_h), (0, short_w))
+    return (np.pad(rgb, pad + ((0, 0),), mode="edge"), *(np.pad(a, pad) for a in (sparse, dense, valid)))
 
 
 def bottom_centre_crop(array: np.ndarray, height: int, width: int) -> np.ndarray:

@@ -249,14 +249,48 @@ def check_crop(cfg: TrainConfig, model_config: ModelConfig) -> None:
                             f"the network stride {model_config.stride}")
 
 
+def starting_point(cfg: TrainConfig, model_config: ModelConfig, checkpoint: dict | None,
+                   model_overrides: dict[str, Any] | None) -> tuple[TrainConfig, ModelConfig, dict | None]:
+    """``(cfg, model config, initial weights or None)`` of a run.
+
+    Resuming, the checkpoint gives the model config and the seed (data order depends on it).
+    Fine-tuning (``cfg.weights``), the verified weights give the model config, with
+    ``model_overrides`` applied over it, and the initial state dict.
+    """
+    if checkpoint is not None:
+        cfg = dataclasses.replace(cfg, seed=int(checkpoint["train_config"]["seed"]))
+        model_config, initial = ModelConfig.from_dict(checkpoint["config"]), None
+    elif cfg.weights is not None:
+        model_config, initial, _ = load_resolved(cfg.weights)
+        try:
+            model_config = ModelConfig.from_dict({**model_config.to_dict(), **(model_overrides or {})})
+        except (TypeError, ValueError) as exc:
+            raise DataError(f"--model-config over --weights {cfg.weights}: {exc}") from None
+    else:
+        initial = None
+    if cfg.freeze == "dg" and model_config.arch != "full":
+        raise DataError("--freeze dg needs the full SG -> DG architecture (the single-network ablation has no DG)")
+    return cfg, model_config, initial
+
+
+def load_initial(model: DepthModel, initial: dict | None, cfg: TrainConfig) -> None:
+    """Load the fine-tuning start, if any; a model config that changed a layer's shape fails in one line."""
+    if initial is None:
+        return
+    try:
+        model.load_state_dict(initial)
+    except RuntimeError as exc:
+        raise DataError(f"--weights {cfg.weights} do not fit the model config ({str(exc).splitlines()[0]}); "
+                        "drop --model-config fields that change layer shapes") from None
+
+
 def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume: str | None = None,
-          on_event: Callable[[str, dict], None] | None = None,
-          model_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+          on_event: Callable[[str, dict], None] | None = None, model_overrides: dict[str, Any] | None = None
+          ) -> dict[str, Any]:
     """Train, writing the run folder ``cfg.out`` (see :mod:`depthcli.train.run_folder`).
 
     Args:
-        resume: None, a checkpoint path, or ``"auto"`` (``out/ckpt.pt`` if it exists). The
-            model config and the seed come from the checkpoint.
+        resume: None, a checkpoint path, or ``"auto"`` (``out/ckpt.pt`` if it exists).
         on_event: ``(kind, payload)`` callback for progress (``start``, ``step``, ``val``,
             ``checkpoint``, ``done``); rank 0 only.
         model_overrides: with ``cfg.weights``, ModelConfig fields that replace the weights' own
@@ -277,32 +311,16 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     if main:
         out.mkdir(parents=True, exist_ok=True)
 
-    # -- resume: the checkpoint decides the model shape and the seed (data order depends on it)
+    # -- resume (the checkpoint decides the model shape and the seed) or fine-tune (the weights decide the shape)
     checkpoint = run.read_resume_checkpoint(out, resume)
-    initial = None
-    if checkpoint is not None:
-        model_config = ModelConfig.from_dict(checkpoint["config"])
-        cfg = dataclasses.replace(cfg, seed=int(checkpoint["train_config"]["seed"]))
-    elif cfg.weights is not None:  # fine-tuning: the trained weights decide the model shape
-        model_config, initial, _ = load_resolved(cfg.weights)
-        try:
-            model_config = ModelConfig.from_dict({**model_config.to_dict(), **(model_overrides or {})})
-        except (TypeError, ValueError) as exc:
-            raise DataError(f"--model-config over --weights {cfg.weights}: {exc}") from None
-    if cfg.freeze == "dg" and model_config.arch != "full":
-        raise DataError("--freeze dg needs the full SG -> DG architecture (the single-network ablation has no DG)")
+    cfg, model_config, initial = starting_point(cfg, model_config, checkpoint, model_overrides)
     check_crop(cfg, model_config)
 
     # -- data, model, discriminators, optimisers
     splits = build_splits(cfg, roots)
     torch.manual_seed(cfg.seed)
     state = TrainState.create(model_config, cfg, device)
-    if initial is not None:
-        try:
-            state.model.load_state_dict(initial)
-        except RuntimeError as exc:
-            raise DataError(f"--weights {cfg.weights} do not fit the model config "
-                            f"({str(exc).splitlines()[0]}); drop --model-config fields that change layer shapes") from None
+    load_initial(state.model, initial, cfg)
     freeze(state.model, cfg)
     start_step = state.load(checkpoint, device) if checkpoint is not None else 0
     nets = prepare_step(state, cfg, world, device)
