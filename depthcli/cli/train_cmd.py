@@ -129,7 +129,8 @@ _TO_FIELD = {
               help="dg: keep DG fixed, so only SG learns (transfer of estimation; completion stays as it was).")
 @click.option("--style-photos", type=click.Path(path_type=Path, exists=True, file_okay=False), default=None,
               metavar="DIR", help="Real photographs (no depth needed): training images take their low-frequency "
-                                  "Fourier amplitude (colour, light) half of the time, for transfer to real cameras.")
+                                  "Fourier amplitude (colour, light; style_prob, default 0.5) and their fine detail "
+                                  "(detail_prob in --config, default 0), for transfer to real cameras.")
 @click.option("--resume", default=None, metavar="PATH|auto", help="Continue from a checkpoint (auto: RUN_DIR/ckpt.pt if any).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar; the JSONL log is still written.")
 @handle_errors
