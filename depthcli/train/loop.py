@@ -280,7 +280,9 @@ def load_initial(model: DepthModel, initial: dict | None, cfg: TrainConfig) -> N
     try:
         model.load_state_dict(initial)
     except RuntimeError as exc:
-        raise DataError(f"--weights {cfg.weights} do not fit the model config ({str(exc).splitlines()[0]}); "
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        first = (lines[1] if len(lines) > 1 else lines[0] if lines else "mismatch")[:200]  # lines[0] is a header
+        raise DataError(f"--weights {cfg.weights} do not fit the model config ({first}); "
                         "drop --model-config fields that change layer shapes") from None
 
 
