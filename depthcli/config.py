@@ -33,7 +33,9 @@ class ModelConfig:
             ablation: one SG-shaped network that regresses dense depth from RGB).
         dg_input: ``"sparse"`` (the paper's DG: one sparse-depth channel in, depth out) or
             ``"fill"`` (DG sees a pyramid fill of its input, the validity mask and the fill
-            level, and predicts a residual on the fill; see ``models.pyramid_fill``).
+            level, and predicts a residual on the fill; see ``fills.pyramid_fill``) or ``"gate"``
+            (DG weighs the classical fills of ``fills.gate_candidates`` per pixel and corrects
+            their blend).
         rgb_lowpass_px: sigma, in pixels of the network's input, of a fixed Gaussian blur that SG
             applies to the RGB image before its first layer (0 = none). It removes the finest
             image detail, where procedural renders and real photographs differ most, in training
@@ -60,8 +62,8 @@ class ModelConfig:
             raise ValueError("need 0 < min_depth_m < max_depth_m")
         if self.arch not in ("full", "single"):
             raise ValueError(f"arch must be 'full' or 'single', got {self.arch!r}")
-        if self.dg_input not in ("sparse", "fill"):
-            raise ValueError(f"dg_input must be 'sparse' or 'fill', got {self.dg_input!r}")
+        if self.dg_input not in ("sparse", "fill", "gate"):
+            raise ValueError(f"dg_input must be 'sparse', 'fill' or 'gate', got {self.dg_input!r}")
         if not 0.0 <= self.rgb_lowpass_px <= 8.0:
             raise ValueError(f"rgb_lowpass_px must be in [0, 8], got {self.rgb_lowpass_px}")
 

@@ -8,8 +8,10 @@ Names follow the paper (Atapour-Abarghouei & Breckon, 3DV 2019, section 3):
 * **DG**, the *dense generator*: sparse depth -> dense depth ``y_d``. Same shape as SG, but each
   encoder layer is a residual block. Its only input is depth (0 = no measurement), so it
   completes LiDAR scans on its own, with no RGB. The paper's DG reads the sparse channel as it
-  is (``dg_input="sparse"``); ``dg_input="fill"`` first fills it with :func:`pyramid_fill` and
-  predicts a residual on that fill, which makes it indifferent to the input's density.
+  is (``dg_input="sparse"``); ``dg_input="fill"`` first fills it with
+  :func:`~depthcli.fills.pyramid_fill` and predicts a residual on that fill, which makes it
+  indifferent to the input's density; ``dg_input="gate"`` weighs several classical fills per
+  pixel (:func:`~depthcli.fills.gate_candidates`) and corrects their blend.
 * **D_S / D_R**, conditional DCGAN-style discriminators that see (RGB, depth) pairs; used only
   by training.
 
@@ -25,6 +27,7 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
+from .fills import GATE_CANDIDATES, gate_candidates, line_interpolation, pyramid_fill, rowcol_fill  # noqa: F401 (re-exported)
 
 LEAKY_SLOPE = 0.2
 #: initial output of SG and DG as a fraction of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
@@ -33,6 +36,12 @@ INIT_DEPTH_FRACTION = 0.1875
 FILL_INPUT_CHANNELS = 4
 #: a fill-input DG's residual is ``conv * max_depth_m * RESIDUAL_SCALE`` (a unit conv output = 8 m at 80 m)
 RESIDUAL_SCALE = 0.1
+#: a gated DG sees [log pyramid fill, log ratio of every other candidate to it, fill level, row / column span, mask]
+GATE_INPUT_CHANNELS = len(GATE_CANDIDATES) + 4
+#: a gated DG's correction is a factor ``exp(GATE_LOG_RESIDUAL * conv)`` on the blend (a unit conv output = x1.105)
+GATE_LOG_RESIDUAL = 0.1
+#: initial logit of the pyramid fill (the others start at 0): a new gated DG answers ~0.94 pyramid + 0.06 the rest
+GATE_INIT_LOGIT = 4.5
 
 
 class ConvBNAct(nn.Sequential):
@@ -168,102 +177,6 @@ class GaussianBlur(nn.Module):
         return nn.functional.conv2d(image, self.column.to(image.dtype), groups=self.channels)
 
 
-def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Fill every pixel from the measurements nearby: the coarse-to-fine push-pull of a depth map.
-
-    Level ``l`` averages the valid pixels of each ``2**l x 2**l`` block; a pixel takes the
-    finest level at which its block holds a measurement (measured pixels keep their value),
-    coarse levels being upsampled bilinearly so the fill is smooth where it is far from any
-    return. The result depends on where the returns are, not on how many there are.
-
-    Args:
-        sparse: ``B x 1 x H x W`` metres, 0 = none; H and W multiples of ``2**levels``.
-        levels: coarsest level.
-
-    Returns:
-        ``(fill B x 1 x H x W metres, level B x 1 x H x W in [0, 1])``: the fill, and the level
-        it came from divided by ``levels`` (0 at a measurement; a proxy of the distance to the
-        nearest return). Pixels of an image with no measurement at all get 0 and level 1.
-    """
-    valid = (sparse > 0).to(sparse.dtype)
-    sums, weights = [sparse * valid], [valid]
-    for _ in range(levels):
-        sums.append(nn.functional.avg_pool2d(sums[-1], 2) * 4)
-        weights.append(nn.functional.avg_pool2d(weights[-1], 2) * 4)
-    fill = sums[-1] / weights[-1].clamp(min=1e-6)
-    found = (weights[-1] > 0).to(sparse.dtype)
-    level = torch.full_like(fill, float(levels))
-    for index in range(levels - 1, -1, -1):
-        here = (weights[index] > 0).to(sparse.dtype)
-        up_fill = nn.functional.interpolate(fill, scale_factor=2, mode="bilinear", align_corners=False)
-        up_found = nn.functional.interpolate(found, scale_factor=2, mode="nearest")
-        up_level = nn.functional.interpolate(level, scale_factor=2, mode="nearest")
-        # bilinear upsampling mixes in empty coarse blocks (value 0): renormalise by the found mask
-        up_norm = nn.functional.interpolate(found, scale_factor=2, mode="bilinear", align_corners=False)
-        up_fill = up_fill / up_norm.clamp(min=1e-6) * up_found
-        value = sums[index] / weights[index].clamp(min=1e-6)
-        fill = here * value + (1 - here) * up_fill
-        level = here * index + (1 - here) * up_level
-        found = torch.maximum(here, up_found)
-    return fill, level / levels
-
-
-def _positions(like: torch.Tensor, dim: int) -> torch.Tensor:
-    """0, 1, 2, ... along ``dim``, in ``like``'s shape (int64).
-
-    From a running sum rather than ``arange(size)``: in a traced or exported graph the sizes
-    then follow the input instead of being frozen at the example's.
-    """
-    return torch.cumsum(torch.ones_like(like, dtype=torch.int64), dim=dim) - 1
-
-
-def _neighbour_returns(valid: torch.Tensor, index: torch.Tensor, dim: int):
-    """Position of the last return at or before, and of the first at or after, each pixel along ``dim``.
-
-    ``-1`` where there is none before, the line length where there is none after. Built from a
-    running count of the returns and a rank -> position table (cumsum, scatter, gather), which
-    every export target has (ONNX has no running maximum); every size comes from tensors.
-    """
-    count = torch.cumsum(valid.to(torch.int64), dim=dim)  # returns at or before each pixel; a return's rank
-    size = index.amax(dim=dim, keepdim=True) + 1  # the line length, as a tensor
-    # slot 0: none before; slots 1..n: the n returns' positions; the rest: none after (size)
-    table = torch.cat([index, index.narrow(dim, 0, 1), index.narrow(dim, 0, 1)], dim=dim)
-    slot = _positions(table, dim)
-    table = torch.zeros_like(table) + size
-    # pixels without a return write into the last slot, which is reset to "none after" below
-    table = torch.scatter(table, dim, torch.where(valid, count, size + 1), index)
-    table = torch.where(slot == 0, torch.full_like(table, -1), torch.where(slot == size + 1, size, table))
-    before = torch.gather(table, dim, count)
-    after = torch.gather(table, dim, count + (~valid).to(torch.int64))
-    return before, after, size
-
-
-def line_interpolation(depth: torch.Tensor, dim: int) -> torch.Tensor:
-    """Linear interpolation along ``dim`` between the measurements of each line; 0 outside them.
-
-    A pixel between two returns of its row (``dim=-1``) or column (``dim=-2``) gets the
-    linear blend of the two; pixels before the first or after the last return stay 0.
-
-    Args:
-        depth: ``B x 1 x H x W`` metres, 0 = none.
-    """
-    valid = depth > 0
-    index = _positions(depth, dim)
-    before, after, size = _neighbour_returns(valid, index, dim)
-    inside = (before >= 0) & (after < size)
-    low = torch.gather(depth, dim, before.clamp(min=0))
-    high = torch.gather(depth, dim, torch.minimum(after, size - 1))
-    span = (after - before).clamp(min=1).to(depth.dtype)
-    weight = (index - before).to(depth.dtype) / span
-    blend = low + (high - low) * weight
-    return torch.where(valid, depth, torch.where(inside, blend, torch.zeros_like(depth)))
-
-
-def rowcol_fill(depth: torch.Tensor) -> torch.Tensor:
-    """Separable interpolation: along rows between returns, then along columns (0 where neither reaches)."""
-    return line_interpolation(line_interpolation(depth, -1), -2)
-
-
 class DenseGenerator(UNet):
     """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres.
 
@@ -273,25 +186,37 @@ class DenseGenerator(UNet):
     already answers the pyramid fill). The row/column fill (:func:`rowcol_fill`, pixels it does
     not reach taking the pyramid fill) is the strongest classical completion where scan lines
     are dense along the row; the network learns where to trust which.
+    ``"gate"``: the network sees the classical fills of :func:`gate_candidates` (log depths,
+    each relative to the pyramid fill, so nothing depends on the scene's scale or the input's
+    density) with their geometry, and answers per pixel a softmax weight for each fill and a
+    multiplicative correction of the blend. Where every candidate agrees (a measurement, or a
+    dense input such as SG's output) only the correction acts.
     """
 
     def __init__(self, config: ModelConfig):
-        fill_input = config.dg_input == "fill"
-        super().__init__(FILL_INPUT_CHANNELS if fill_input else 1, config, residual=True,
-                         init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
-        self.fill_input = fill_input
+        in_ch = {"sparse": 1, "fill": FILL_INPUT_CHANNELS, "gate": GATE_INPUT_CHANNELS}[config.dg_input]
+        super().__init__(in_ch, config, residual=True, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
+        self.dg_input = config.dg_input
+        self.fill_input = config.dg_input == "fill"
         self.max_depth_m = config.max_depth_m
         self.min_depth_m = config.min_depth_m
         self.levels = config.num_levels
-        if self.fill_input:  # the head's conv gives the residual (its bounded sigmoid output is not used)
+        if self.dg_input == "gate":  # one logit per candidate + the correction; the sigmoid head is not used
+            self.head.conv = nn.Conv2d(self.head.conv.in_channels, len(GATE_CANDIDATES) + 1, 3, padding=1)
+            nn.init.zeros_(self.head.conv.bias)
+            nn.init.constant_(self.head.conv.bias[:1], GATE_INIT_LOGIT)
+        if self.dg_input != "sparse":  # the head's conv gives the residual (its bounded sigmoid output is not used)
             nn.init.zeros_(self.head.conv.weight)
+        if self.fill_input:
             nn.init.zeros_(self.head.conv.bias)
 
     def forward(self, sparse: torch.Tensor) -> torch.Tensor:
         # the depth heads answer in fp32; under reduced precision DG computes in its own dtype
         sparse = sparse.to(self.head.conv.weight.dtype)
-        if not self.fill_input:
+        if self.dg_input == "sparse":
             return super().forward(sparse / self.max_depth_m)
+        if self.dg_input == "gate":
+            return self._gated(sparse)
         fill, level = pyramid_fill(sparse.float(), self.levels)
         lines = rowcol_fill(sparse.float())
         lines = torch.where(lines > 0, lines, fill)
@@ -300,6 +225,16 @@ class DenseGenerator(UNet):
         features = self._features(x)
         residual = self.head.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
         return (fill + residual).clamp(self.min_depth_m, self.max_depth_m)
+
+    def _gated(self, sparse: torch.Tensor) -> torch.Tensor:
+        """Fills -> log-relative features -> U-Net -> per-pixel weights and correction -> depth."""
+        candidates, geometry = gate_candidates(sparse.float(), self.levels)
+        log_depth = torch.log(candidates.clamp(min=self.min_depth_m, max=self.max_depth_m))
+        x = torch.cat([log_depth[:, :1] / math.log(self.max_depth_m), log_depth[:, 1:] - log_depth[:, :1], geometry], dim=1)
+        out = self.head.conv(self._features(x.to(sparse.dtype))).float()
+        weights = torch.softmax(out[:, :-1], dim=1)
+        blend = (weights * candidates).sum(dim=1, keepdim=True)
+        return (blend * torch.exp(GATE_LOG_RESIDUAL * out[:, -1:])).clamp(self.min_depth_m, self.max_depth_m)
 
 
 class DepthModel(nn.Module):

@@ -110,8 +110,9 @@ def test_onnx_without_package_is_one_readable_error(monkeypatch, tiny_model):
 
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
-def test_the_fill_input_dg_with_a_blurred_sg_exports_at_any_size(tmp_path, fmt):
-    """The shipped kind of model: DG's row/column fill and SG's input blur follow each input's size."""
+@pytest.mark.parametrize("dg_input", ["fill", "gate"])
+def test_fill_and_gated_dgs_with_a_blurred_sg_export_at_any_size(tmp_path, fmt, dg_input):
+    """The shipped kinds of model: DG's classical fills and SG's input blur follow each input's size."""
     import dataclasses
 
     from depthcli.config import PRESETS
@@ -120,9 +121,12 @@ def test_the_fill_input_dg_with_a_blurred_sg_exports_at_any_size(tmp_path, fmt):
     if fmt == "onnx":
         pytest.importorskip("onnx", reason="ONNX export needs the optional 'onnx' package")
         ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime'")
-    config = dataclasses.replace(PRESETS["tiny"], dg_input="fill", rgb_lowpass_px=1.0)
+    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, rgb_lowpass_px=1.0)
     torch.manual_seed(1)
     model = DepthModel(config).eval()
+    for module in model.dg.modules():  # a trained DG: the gate and the correction vary with the input
+        if isinstance(module, torch.nn.Conv2d) and not module.weight.abs().sum():
+            torch.nn.init.normal_(module.weight, std=0.05)
     weights = tmp_path / "fill.pt"
     save_checkpoint(weights, config, model.state_dict())
     for task in ("estimate", "complete"):

@@ -165,6 +165,59 @@ def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual():
     assert loss.item() < 0.5 * first
 
 
+def test_gate_candidates_are_the_classical_fills():
+    from depthcli.fills import GATE_CANDIDATES, gate_candidates, pyramid_fill
+
+    sparse = torch.zeros(1, 1, 16, 16)
+    sparse[0, 0, 4, 2], sparse[0, 0, 4, 10] = 10.0, 26.0  # two returns on row 4
+    sparse[0, 0, 12, 10] = 6.0  # one below the second: column 10 holds 26 m (row 4) and 6 m (row 12)
+    candidates, geometry = gate_candidates(sparse, 4)
+    c = {name: candidates[0, i] for i, name in enumerate(GATE_CANDIDATES)}
+    pyramid = pyramid_fill(sparse, 4)[0][0, 0]
+    assert candidates.shape == (1, len(GATE_CANDIDATES), 16, 16) and geometry.shape == (1, 4, 16, 16)
+    for name, value in c.items():  # every fill keeps the measurements
+        assert value[4, 2] == 10.0 and value[4, 10] == 26.0 and value[12, 10] == 6.0, name
+    assert torch.isclose(c["row"][4, 4], torch.tensor(14.0))  # 10 + (26 - 10) * 2 / 8
+    assert c["row_nearest"][4, 5] == 10.0 and c["row_nearest"][4, 7] == 26.0
+    assert torch.isclose(c["column"][8, 10], torch.tensor(16.0))  # halfway between 26 and 6
+    assert c["column_nearest"][6, 10] == 26.0 and c["column_nearest"][10, 10] == 6.0
+    assert c["column_foreground"][6, 10] == 6.0  # the nearer of the two, whichever is closer in the image
+    assert torch.isclose(c["rowcol"][4, 6], torch.tensor(18.0))
+    assert torch.equal(c["row"][0, 0], pyramid[0, 0]) and torch.equal(c["column"][8, 3], pyramid[8, 3])  # out of reach
+    level, row_span, column_span, mask = geometry[0]
+    assert mask[4, 2] == 1 and mask.sum() == 3
+    assert row_span[4, 5] > 0 and row_span[4, 2] == 0 and row_span[5, 5] == 0  # between returns only
+    assert column_span[8, 10] > 0 and column_span[8, 3] == 0 and torch.equal(level, pyramid_fill(sparse, 4)[1][0, 0])
+
+
+def test_gated_dg_keeps_its_input_at_the_start_and_learns():
+    import dataclasses
+
+    from depthcli.models import DenseGenerator, pyramid_fill
+
+    config = dataclasses.replace(PRESETS["tiny"], dg_input="gate")
+    dg = DenseGenerator(config)
+    sparse = torch.zeros(2, 1, 16, 24)
+    sparse[:, :, ::4, ::3] = torch.rand(2, 1, 4, 8) * 20 + 5
+    given = sparse > 0
+    out = dg(sparse)
+    torch.testing.assert_close(out[given], sparse[given])  # every fill agrees at a measurement
+    fill = pyramid_fill(sparse, config.num_levels)[0]
+    assert ((out - fill).abs() / fill).median() < 0.05  # a new gated DG answers about the pyramid fill
+    dense = torch.rand(1, 1, 16, 24) * 30 + 2
+    torch.testing.assert_close(dg(dense), dense)  # a dense input (SG's output) passes unchanged at the start
+    target = torch.full_like(sparse, 12.0)
+    optimiser = torch.optim.Adam(dg.parameters(), lr=1e-2)
+    first = None
+    for _ in range(30):
+        loss = (dg(sparse) - target).abs().mean()
+        first = first if first is not None else loss.item()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    assert loss.item() < 0.5 * first
+
+
 def test_rgb_lowpass_blurs_sg_input_and_keeps_checkpoints_compatible():
     import dataclasses
 

@@ -73,7 +73,7 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights)
     assert result.exit_code == 0, result.output
     assert "3 scans (1 with annotated depth)" in result.output and "val step 6: val_selection_cropped RMSE" in result.output
     predictor = load_model(str(tmp_path / "run" / "final.pt"), "cpu", "fp32")
-    assert predictor.config.dg_input == "fill"
+    assert predictor.config.dg_input == "gate"
     sparse = np.zeros((16, 32), np.float32)
     sparse[::4, ::3] = 7.0
     dense = predictor.complete([sparse])[0]

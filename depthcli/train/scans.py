@@ -61,7 +61,9 @@ class ScanConfig:
         scores on ``val_dirs`` (val_selection-layout folders, e.g. realval completion sets).
         dense_fraction: share of samples whose input is SG's output on the scan's image.
         accumulated_fraction: share of the samples of frames with annotated ground truth whose
-        input is ``accumulated_keep`` of it (the rest is the target).
+        input is ``accumulated_keep`` of it (the rest is the target). dg_input: the DG trained
+        (``"gate"`` or ``"fill"``, see ``models.DenseGenerator``). input_weight: weight of an L1
+        term at the input's own returns (DG's answer there should be what it was given).
     """
 
     out: str
@@ -79,6 +81,8 @@ class ScanConfig:
     dense_fraction: float = 0.15
     accumulated_fraction: float = 0.25
     accumulated_keep: tuple[float, float] = (0.05, 0.5)
+    dg_input: str = "gate"
+    input_weight: float = 0.2
 
 
 @dataclass
@@ -175,7 +179,8 @@ def split_scan(scan: Scan, cfg: ScanConfig, rng: np.random.Generator,
     else:
         k = int(rng.choice(cfg.ring_steps))
         chosen = (scan.ring % k) == rng.integers(k)
-        keep = 1.0 if rng.random() < cfg.full_rings else rng.uniform(*cfg.keep_range)
+        # all rings in full would hold nothing out: k = 1 always drops points
+        keep = 1.0 if k > 1 and rng.random() < cfg.full_rings else rng.uniform(*cfg.keep_range)
         chosen &= rng.random(len(chosen)) < keep
     source, target = np.zeros(height * width, np.float32), np.zeros(height * width, np.float32)
     source[scan.pixel[chosen]] = scan.depth_m[chosen]
@@ -219,13 +224,21 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
     return split_scan(scan, cfg, rng, dense if use_sg else None)
 
 
-def fill_model(init: str | None) -> tuple[DepthModel, str]:
-    """The starting model: ``init``'s weights with a fill-input DG (its own if it has one, else new)."""
+def fill_model(init: str | None, dg_input: str = "gate") -> tuple[DepthModel, str]:
+    """The starting model: ``init``'s weights with a ``dg_input`` DG (``"fill"`` or ``"gate"``).
+
+    ``init``'s own DG continues if it already has that input; otherwise a new DG starts from
+    every tensor of ``init``'s DG whose shape fits (the U-Net's inner layers), the rest new.
+    """
     config, state, resolved = load_resolved(init)
-    if config.dg_input == "fill":
+    if config.dg_input == dg_input:
         return build_model(config, state, str(resolved.path)), str(resolved.path)
-    model = DepthModel(dataclasses.replace(config, dg_input="fill"))
+    model = DepthModel(dataclasses.replace(config, dg_input=dg_input))
     model.sg.load_state_dict({k[3:]: v for k, v in state.items() if k.startswith("sg.")})
+    dg_state = model.dg.state_dict()
+    fits = {k[3:]: v for k, v in state.items() if k.startswith("dg.") and k[3:] in dg_state
+            and dg_state[k[3:]].shape == v.shape and not k.startswith("dg.head.")}
+    model.dg.load_state_dict({**dg_state, **fits})
     return model, str(resolved.path)
 
 
@@ -238,6 +251,17 @@ def score_dirs(model: DepthModel, dirs: list[Path], samples_of: Callable[[Path],
         metrics = evaluate_completion(predictor.complete, samples_of(folder), split=folder.name).metrics
         results[folder.name] = {"rmse_mm": metrics["rmse_mm"], "mae_mm": metrics["mae_mm"]}
     return results
+
+
+def scan_loss(dense: torch.Tensor, source: torch.Tensor, target: torch.Tensor, input_weight: float) -> torch.Tensor | None:
+    """L1 (m) on the held-out returns + ``input_weight`` x L1 on the input's returns; None without held-out returns."""
+    held_out, given = target > 0, source > 0
+    if not held_out.any():
+        return None
+    loss = (dense - target).abs()[held_out].mean()
+    if input_weight > 0 and given.any() and not given.all():  # a dense input (SG's output) is no measurement
+        loss = loss + input_weight * (dense - source).abs()[given].mean()
+    return loss
 
 
 def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | None = None, val_dirs: tuple[Path, ...] = (),
@@ -263,7 +287,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     gt_cache: dict[Path, np.ndarray] = {}
     if any(s.shape[0] < cfg.crop_hw[0] or s.shape[1] < cfg.crop_hw[1] for s in scans):
         raise DataError(f"--crop {cfg.crop_hw[0]}x{cfg.crop_hw[1]} is larger than some scans' images")
-    model, init_path = fill_model(init)
+    model, init_path = fill_model(init, cfg.dg_input)
     model = model.to(where).train()
     if cfg.crop_hw[0] % model.config.stride or cfg.crop_hw[1] % model.config.stride:
         raise DataError(f"--crop must be a multiple of the network stride {model.config.stride}")
@@ -283,8 +307,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
         pairs = [draw_pair(scans[rng.integers(len(scans))], cfg, rng, dense, gt_cache) for _ in range(cfg.batch_size)]
         source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(where)
         target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(where)
-        held_out = target > 0
-        loss = (model.complete(source) - target).abs()[held_out].mean() if held_out.any() else None
+        loss = scan_loss(model.complete(source), source, target, cfg.input_weight)
         if loss is not None:
             optimiser.zero_grad(set_to_none=True)
             loss.backward()

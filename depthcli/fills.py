@@ -1,0 +1,180 @@
+"""Classical completions of a sparse depth map, in torch: the inputs of the fill-input and gated DGs.
+
+All take ``B x 1 x H x W`` metres with 0 = no measurement, are element-wise or pooling
+operations (no learned parameters) and export to TorchScript and ONNX: every size comes from
+the input tensors.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+
+def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Fill every pixel from the measurements nearby: the coarse-to-fine push-pull of a depth map.
+
+    Level ``l`` averages the valid pixels of each ``2**l x 2**l`` block; a pixel takes the
+    finest level at which its block holds a measurement (measured pixels keep their value),
+    coarse levels being upsampled bilinearly so the fill is smooth where it is far from any
+    return. The result depends on where the returns are, not on how many there are.
+
+    Args:
+        sparse: ``B x 1 x H x W`` metres, 0 = none; H and W multiples of ``2**levels``.
+        levels: coarsest level.
+
+    Returns:
+        ``(fill B x 1 x H x W metres, level B x 1 x H x W in [0, 1])``: the fill, and the level
+        it came from divided by ``levels`` (0 at a measurement; a proxy of the distance to the
+        nearest return). Pixels of an image with no measurement at all get 0 and level 1.
+    """
+    valid = (sparse > 0).to(sparse.dtype)
+    sums, weights = [sparse * valid], [valid]
+    for _ in range(levels):
+        sums.append(nn.functional.avg_pool2d(sums[-1], 2) * 4)
+        weights.append(nn.functional.avg_pool2d(weights[-1], 2) * 4)
+    fill = sums[-1] / weights[-1].clamp(min=1e-6)
+    found = (weights[-1] > 0).to(sparse.dtype)
+    level = torch.full_like(fill, float(levels))
+    for index in range(levels - 1, -1, -1):
+        here = (weights[index] > 0).to(sparse.dtype)
+        up_fill = nn.functional.interpolate(fill, scale_factor=2, mode="bilinear", align_corners=False)
+        up_found = nn.functional.interpolate(found, scale_factor=2, mode="nearest")
+        up_level = nn.functional.interpolate(level, scale_factor=2, mode="nearest")
+        # bilinear upsampling mixes in empty coarse blocks (value 0): renormalise by the found mask
+        up_norm = nn.functional.interpolate(found, scale_factor=2, mode="bilinear", align_corners=False)
+        up_fill = up_fill / up_norm.clamp(min=1e-6) * up_found
+        value = sums[index] / weights[index].clamp(min=1e-6)
+        fill = here * value + (1 - here) * up_fill
+        level = here * index + (1 - here) * up_level
+        found = torch.maximum(here, up_found)
+    return fill, level / levels
+
+
+def _positions(like: torch.Tensor, dim: int) -> torch.Tensor:
+    """0, 1, 2, ... along ``dim``, in ``like``'s shape (int64).
+
+    From a running sum rather than ``arange(size)``: in a traced or exported graph the sizes
+    then follow the input instead of being frozen at the example's.
+    """
+    return torch.cumsum(torch.ones_like(like, dtype=torch.int64), dim=dim) - 1
+
+
+def _neighbour_returns(valid: torch.Tensor, index: torch.Tensor, dim: int):
+    """Position of the last return at or before, and of the first at or after, each pixel along ``dim``.
+
+    ``-1`` where there is none before, the line length where there is none after. Built from a
+    running count of the returns and a rank -> position table (cumsum, scatter, gather), which
+    every export target has (ONNX has no running maximum); every size comes from tensors.
+    """
+    count = torch.cumsum(valid.to(torch.int64), dim=dim)  # returns at or before each pixel; a return's rank
+    size = index.amax(dim=dim, keepdim=True) + 1  # the line length, as a tensor
+    # slot 0: none before; slots 1..n: the n returns' positions; the rest: none after (size)
+    table = torch.cat([index, index.narrow(dim, 0, 1), index.narrow(dim, 0, 1)], dim=dim)
+    slot = _positions(table, dim)
+    table = torch.zeros_like(table) + size
+    # pixels without a return write into the last slot, which is reset to "none after" below
+    table = torch.scatter(table, dim, torch.where(valid, count, size + 1), index)
+    table = torch.where(slot == 0, torch.full_like(table, -1), torch.where(slot == size + 1, size, table))
+    before = torch.gather(table, dim, count)
+    after = torch.gather(table, dim, count + (~valid).to(torch.int64))
+    return before, after, size
+
+
+class LineNeighbours(NamedTuple):
+    """The measurements on either side of every pixel along one image axis (see :func:`line_neighbours`)."""
+
+    valid: torch.Tensor  #: the pixel itself is a measurement
+    inside: torch.Tensor  #: a measurement lies on both sides (or the pixel is one)
+    low: torch.Tensor  #: depth of the last measurement at or before the pixel
+    high: torch.Tensor  #: depth of the first measurement at or after it
+    weight: torch.Tensor  #: the pixel's position between them, 0 (at ``low``) .. 1 (at ``high``)
+    span: torch.Tensor  #: pixels from ``low`` to ``high`` (1 at a measurement)
+
+
+def line_neighbours(depth: torch.Tensor, dim: int) -> LineNeighbours:
+    """The nearest measurements before and after each pixel of ``depth`` (``B x 1 x H x W``, 0 = none) along ``dim``."""
+    valid = depth > 0
+    index = _positions(depth, dim)
+    before, after, size = _neighbour_returns(valid, index, dim)
+    inside = (before >= 0) & (after < size)
+    low = torch.gather(depth, dim, before.clamp(min=0))
+    high = torch.gather(depth, dim, torch.minimum(after, size - 1))
+    span = (after - before).clamp(min=1).to(depth.dtype)
+    weight = (index - before).to(depth.dtype) / span
+    return LineNeighbours(valid, inside, low, high, weight, span)
+
+
+def _on_line(lines: LineNeighbours, depth: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+    """``depth`` at measurements, ``value`` between two of them, 0 outside."""
+    return torch.where(lines.valid, depth, torch.where(lines.inside, value, torch.zeros_like(depth)))
+
+
+def line_interpolation(depth: torch.Tensor, dim: int) -> torch.Tensor:
+    """Linear interpolation along ``dim`` between the measurements of each line; 0 outside them.
+
+    A pixel between two returns of its row (``dim=-1``) or column (``dim=-2``) gets the
+    linear blend of the two; pixels before the first or after the last return stay 0.
+
+    Args:
+        depth: ``B x 1 x H x W`` metres, 0 = none.
+    """
+    lines = line_neighbours(depth, dim)
+    return _on_line(lines, depth, lines.low + (lines.high - lines.low) * lines.weight)
+
+
+def rowcol_fill(depth: torch.Tensor) -> torch.Tensor:
+    """Separable interpolation: along rows between returns, then along columns (0 where neither reaches)."""
+    return line_interpolation(line_interpolation(depth, -1), -2)
+
+
+#: the classical fills a gated DG chooses among, per pixel (see :func:`gate_candidates`)
+GATE_CANDIDATES = ("pyramid", "rowcol", "row", "column", "row_nearest", "column_nearest", "column_foreground")
+#: spans (pixels between the two measurements around a pixel) are fed as log1p(span) / log1p(this)
+SPAN_SCALE_PX = 255.0
+
+
+def gate_candidates(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The classical completions of ``sparse`` that a gated DG weighs, and the geometry it weighs them by.
+
+    Candidates, in :data:`GATE_CANDIDATES` order, each ``B x 1 x H x W`` metres:
+
+    * ``pyramid``: :func:`pyramid_fill`, defined everywhere (the fallback of the others).
+    * ``rowcol``: :func:`rowcol_fill`; ``row`` / ``column``: linear along one axis only.
+    * ``row_nearest`` / ``column_nearest``: the nearer of the two measurements along the axis
+      (a depth edge between them stays sharp).
+    * ``column_foreground``: the nearer in depth of the two above and below (thin foreground
+      objects between scan lines; far points seen through them).
+
+    Each candidate answers the measured depth at a measurement and falls back to the pyramid fill
+    where its lines do not reach. Geometry, ``B x 4 x H x W``: the pyramid fill's level, and the
+    row and column spans (``log1p(span) / log1p(SPAN_SCALE_PX)``, 0 at measurements and where
+    the line does not reach), and the validity mask.
+
+    Returns:
+        ``(candidates B x K x H x W metres, geometry B x 4 x H x W)``.
+    """
+    pyramid, level = pyramid_fill(sparse, levels)
+    rows, columns = line_neighbours(sparse, -1), line_neighbours(sparse, -2)
+    row = _on_line(rows, sparse, rows.low + (rows.high - rows.low) * rows.weight)
+    column = _on_line(columns, sparse, columns.low + (columns.high - columns.low) * columns.weight)
+    found = {
+        "pyramid": pyramid,
+        "rowcol": line_interpolation(row, -2),
+        "row": row,
+        "column": column,
+        "row_nearest": _on_line(rows, sparse, torch.where(rows.weight <= 0.5, rows.low, rows.high)),
+        "column_nearest": _on_line(columns, sparse, torch.where(columns.weight <= 0.5, columns.low, columns.high)),
+        "column_foreground": _on_line(columns, sparse, torch.minimum(columns.low, columns.high)),
+    }
+    candidates = torch.cat([torch.where(found[name] > 0, found[name], pyramid) for name in GATE_CANDIDATES], dim=1)
+
+    def span(lines: LineNeighbours) -> torch.Tensor:
+        between = lines.inside & ~lines.valid
+        return torch.where(between, torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX), torch.zeros_like(lines.span))
+
+    geometry = torch.cat([level, span(rows), span(columns), (sparse > 0).to(sparse.dtype)], dim=1)
+    return candidates, geometry
