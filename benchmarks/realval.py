@@ -3,6 +3,7 @@
     python benchmarks/realval.py                                  # default weights + every baseline
     python benchmarks/realval.py --weights a.pt --weights b.pt    # several models side by side
     python benchmarks/realval.py --no-baselines --weights run/final.pt --json out.json
+    python benchmarks/realval.py --frames test_000000,train_000003   # only these frames (e.g. those not fitted)
 
 Builds the completion and estimation sets with ``../shared/realval/build.py`` into a temporary
 folder (or uses ``--sets DIR`` built before), then scores with the same code as
@@ -58,12 +59,27 @@ def main() -> None:
     parser.add_argument("--no-baselines", action="store_true")
     parser.add_argument("--no-default", action="store_true", help="without --weights: score no model")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--frames", default=None, metavar="NAME,...",
+                        help="score only these frames (realval names such as test_000000) [all 11]")
     args = parser.parse_args()
 
     from depthcli.inference import load_model
 
     with tempfile.TemporaryDirectory() as tmp:
         sets = args.sets or build_sets(args.realval, Path(tmp) / "sets")
+        names = sorted(p.stem for p in (sets / "estimation" / "rgb").glob("*.png"))  # the order of split.txt
+        chosen = set(args.frames.split(",")) if args.frames else set(names)
+        if chosen - set(names):
+            parser.error(f"--frames: no such frame(s) {sorted(chosen - set(names))}; the frames are {names}")
+        n_frames = len(chosen)
+
+        def completion_samples(protocol):
+            samples, _ = index_val_selection(sets / "completion" / protocol, layout="folder")
+            return [s for s in samples if s.rgb.name.split("_image_")[0] in chosen]
+
+        def estimation_items():
+            items, _ = index_eigen(read_eigen_list(sets / "estimation" / "split.txt"), sets / "estimation" / "kitti_raw")
+            return [item for item, name in zip(items, names) if name in chosen]
         weights = args.weights or ([] if args.no_default else [None])
         methods: dict[str, tuple] = {}
         if not args.no_baselines:
@@ -76,7 +92,7 @@ def main() -> None:
         for method, (complete, estimate) in methods.items():
             row = results.setdefault(method, {})
             for protocol in PROTOCOLS:
-                samples, _ = index_val_selection(sets / "completion" / protocol, layout="folder")
+                samples = completion_samples(protocol)
                 errors: list = []
                 fill = recording_kept_error(complete, errors) if estimate is not None else complete
                 metrics = evaluate_completion(fill, samples, split=protocol).metrics
@@ -84,16 +100,15 @@ def main() -> None:
                 if errors:
                     row[protocol]["kept_mm"] = float(np.median(np.concatenate(errors)) * 1000.0)
             if estimate is not None:
-                items, _ = index_eigen(read_eigen_list(sets / "estimation" / "split.txt"),
-                                       sets / "estimation" / "kitti_raw")
+                items = estimation_items()
                 row["estimation"] = evaluate_estimation(estimate, items, sets / "estimation" / "kitti_raw").metrics
-        items, _ = index_eigen(read_eigen_list(sets / "estimation" / "split.txt"), sets / "estimation" / "kitti_raw")
+        items = estimation_items()
         constant = evaluate_estimation(mean_depth_estimator(MEAN_DEPTH_M), items, sets / "estimation" / "kitti_raw")
         results[f"constant {MEAN_DEPTH_M} m"] = {"estimation": constant.metrics}
         road = evaluate_estimation(ground_plane_estimator(MEAN_DEPTH_M), items, sets / "estimation" / "kitti_raw")
         results[f"flat road, capped at {MEAN_DEPTH_M} m"] = {"estimation": road.metrics}
 
-    print("Completion, RMSE / MAE mm on held-out returns (11 real frames)\n")
+    print(f"Completion, RMSE / MAE mm on held-out returns ({n_frames} real frames)\n")
     print("| method | " + " | ".join(PROTOCOLS) + " |")
     print("|---|" + "---|" * len(PROTOCOLS))
     for method, row in results.items():

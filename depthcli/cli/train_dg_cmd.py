@@ -10,6 +10,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from .common import console, handle_errors
 from .train_cmd import _crop
 
+#: without a terminal (output to a log file) a line every this many steps replaces the progress bar
+LOG_LINE_EVERY = 250
+
 
 def _ints(value: str) -> tuple[int, ...]:
     try:
@@ -71,6 +74,9 @@ def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop
                           f"starting from {payload['init']}; device {payload['device']}")
         elif kind == "step":
             progress.update(task, completed=payload["step"], info=f"loss {payload['loss']:.3f} m")
+            if not console.is_terminal and not quiet and payload["step"] % LOG_LINE_EVERY == 0:  # a log file: no bar
+                console.print(f"step {payload['step']}/{steps}: loss {payload['loss']:.3f} m, "
+                              f"{payload['seconds'] / payload['step']:.2f} s/step")
         elif kind == "val":
             console.print(f"val step {payload['step']}: " + "; ".join(
                 f"{name} RMSE {m['rmse_mm']:.0f} / MAE {m['mae_mm']:.0f} mm" for name, m in payload["val"].items()))
