@@ -86,3 +86,30 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights)
                                        "--weights", str(tiny_weights)])
     assert result.exit_code == 2 and "no scans found" in result.output
 
+
+
+def test_scan_loss_scores_held_out_returns_and_the_input_kept():
+    from depthcli.train.scans import scan_loss
+
+    source = torch.zeros(1, 1, 2, 4)
+    source[0, 0, 0, 0] = 10.0
+    target = torch.zeros(1, 1, 2, 4)
+    target[0, 0, 1, :2] = 20.0
+    dense = torch.full((1, 1, 2, 4), 20.0)
+    dense[0, 0, 1, 0] = 23.0  # held-out errors 3 m and 0 m; 10 m off at the input's return
+    assert torch.isclose(scan_loss(dense, source, target, 0.0, "l1"), torch.tensor(1.5))
+    rmse = (4.5 + 1e-6) ** 0.5
+    assert torch.isclose(scan_loss(dense, source, target, 0.0, "l1+rmse"), torch.tensor(1.5 + rmse))
+    assert torch.isclose(scan_loss(dense, source, target, 0.1, "l1"), torch.tensor(1.5 + 1.0))
+    dense_input = torch.full_like(source, 5.0)  # SG's output: every pixel set, none of them a measurement
+    assert torch.isclose(scan_loss(dense, dense_input, target, 0.1, "l1"), torch.tensor(1.5))
+    assert scan_loss(dense, source, torch.zeros_like(target), 0.1) is None
+
+
+def test_split_scan_with_every_ring_always_holds_points_out():
+    scan = Scan((4, 8), np.arange(32), np.full(32, 9.0, np.float32), np.arange(32) % 4)
+    cfg = ScanConfig(out="unused", crop_hw=(4, 8), crop_band=4, ring_steps=(1,), full_rings=1.0, keep_range=(0.5, 0.5))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        source, target = split_scan(scan, cfg, rng)
+        assert (target > 0).any() and (source > 0).sum() < 32

@@ -63,7 +63,10 @@ class ScanConfig:
         accumulated_fraction: share of the samples of frames with annotated ground truth whose
         input is ``accumulated_keep`` of it (the rest is the target). dg_input: the DG trained
         (``"gate"`` or ``"fill"``, see ``models.DenseGenerator``). input_weight: weight of an L1
-        term at the input's own returns (DG's answer there should be what it was given).
+        term at the input's own returns (DG's answer there should be what it was given). loss:
+        on the held-out returns, ``"l1"`` (their mean absolute error) or ``"l1+rmse"`` (that plus
+        the batch's root mean squared error: the two figures completion is judged by; L1 alone
+        picks one side of a depth edge, which the squared error punishes when it is the wrong one).
     """
 
     out: str
@@ -83,6 +86,7 @@ class ScanConfig:
     accumulated_keep: tuple[float, float] = (0.05, 0.5)
     dg_input: str = "gate"
     input_weight: float = 0.2
+    loss: str = "l1+rmse"
 
 
 @dataclass
@@ -253,12 +257,17 @@ def score_dirs(model: DepthModel, dirs: list[Path], samples_of: Callable[[Path],
     return results
 
 
-def scan_loss(dense: torch.Tensor, source: torch.Tensor, target: torch.Tensor, input_weight: float) -> torch.Tensor | None:
-    """L1 (m) on the held-out returns + ``input_weight`` x L1 on the input's returns; None without held-out returns."""
+def scan_loss(dense: torch.Tensor, source: torch.Tensor, target: torch.Tensor, input_weight: float,
+              kind: str = "l1+rmse") -> torch.Tensor | None:
+    """Error (m) on the held-out returns (``kind``: see :class:`ScanConfig`) + ``input_weight`` x L1 on the input's
+    returns; None without held-out returns."""
     held_out, given = target > 0, source > 0
     if not held_out.any():
         return None
-    loss = (dense - target).abs()[held_out].mean()
+    error = (dense - target)[held_out]
+    loss = error.abs().mean()
+    if kind == "l1+rmse":
+        loss = loss + error.square().mean().add(1e-6).sqrt()
     if input_weight > 0 and given.any() and not given.all():  # a dense input (SG's output) is no measurement
         loss = loss + input_weight * (dense - source).abs()[given].mean()
     return loss
@@ -307,7 +316,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
         pairs = [draw_pair(scans[rng.integers(len(scans))], cfg, rng, dense, gt_cache) for _ in range(cfg.batch_size)]
         source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(where)
         target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(where)
-        loss = scan_loss(model.complete(source), source, target, cfg.input_weight)
+        loss = scan_loss(model.complete(source), source, target, cfg.input_weight, cfg.loss)
         if loss is not None:
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
