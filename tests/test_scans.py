@@ -73,7 +73,7 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights)
     assert result.exit_code == 0, result.output
     assert "3 scans (1 with annotated depth)" in result.output and "val step 6: val_selection_cropped RMSE" in result.output
     predictor = load_model(str(tmp_path / "run" / "final.pt"), "cpu", "fp32")
-    assert predictor.config.dg_input == "gate"
+    assert predictor.config.dg_input == "fill"
     sparse = np.zeros((16, 32), np.float32)
     sparse[::4, ::3] = 7.0
     dense = predictor.complete([sparse])[0]
@@ -82,6 +82,15 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights)
     start = read_checkpoint(tiny_weights, read_sidecar(tiny_weights))["model"]
     sg = [k for k in start if k.startswith("sg.")]
     assert sg and all(torch.equal(trained[k], start[k]) for k in sg)  # SG is copied unchanged
+    # the gated design, from the fill DG just trained: its inner layers carry over, input and head start new
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(raw), "--out", str(tmp_path / "gate"), "--weights",
+                                       str(tmp_path / "run" / "final.pt"), "--steps", "2", "-b", "2", "--crop", "16x32",
+                                       "--dg-input", "gate", "--loss", "l1", "--device", "cpu", "-q"])
+    assert result.exit_code == 0, result.output
+    gated = read_checkpoint(tmp_path / "gate" / "final.pt", read_sidecar(tmp_path / "gate" / "final.pt"))
+    assert gated["config"]["dg_input"] == "gate"
+    inner = [k for k in trained if k.startswith("dg.up.")]
+    assert inner and all(gated["model"][k].shape == trained[k].shape for k in inner)
     result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path), "--out", str(tmp_path / "r2"),
                                        "--weights", str(tiny_weights)])
     assert result.exit_code == 2 and "no scans found" in result.output

@@ -14,7 +14,7 @@ pixels as input and the rest as the target.
 
 So that ``estimate`` (DG on SG's dense output) stays sound, a ``dense_fraction`` of the samples
 gives DG the frozen SG's output on the scan's camera image instead (where ``image_02/data``
-has it), with every return as the target.
+has it; SG sees the whole frame, as in ``estimate``), with every return as the target.
 
 A scan's rings come from its point order: a spinning LiDAR stores each laser's turn in
 azimuth order, so the azimuth jumps back where a new ring starts (KITTI raw scans, and the ones
@@ -41,7 +41,7 @@ from ..evaluate import evaluate_completion
 from ..inference import DepthPredictor, build_model, pick_device
 from ..io import read_calib_file, read_kitti_depth, read_rgb, read_velodyne_points
 from ..models import DepthModel
-from ..transforms import rgb_to_tensor
+from ..transforms import crop_to, pad_to_stride, rgb_to_tensor
 from ..weights import load_resolved, save_checkpoint
 
 #: a new ring starts where the azimuth jumps back by more than this (radians; a point step is ~0.003)
@@ -84,7 +84,7 @@ class ScanConfig:
     dense_fraction: float = 0.15
     accumulated_fraction: float = 0.25
     accumulated_keep: tuple[float, float] = (0.05, 0.5)
-    dg_input: str = "gate"
+    dg_input: str = "fill"
     input_weight: float = 0.2
     loss: str = "l1+rmse"
 
@@ -196,21 +196,27 @@ def split_scan(scan: Scan, cfg: ScanConfig, rng: np.random.Generator,
 def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[slice, slice]], np.ndarray]:
     """``(scan, crop) -> SG's depth on that crop of the scan's image`` (frozen SG, no gradient).
 
-    SG sees only the crop, not the whole frame as in ``estimate``: close enough for DG to learn
-    what SG's outputs look like, at a fraction of the cost.
+    SG sees the whole frame, padded as ``estimate`` pads it, and its answer is then cut to the
+    crop: SG reads depth from where a pixel sits in the frame, so SG on a crop alone would be a
+    different input from the one ``estimate`` gives DG. SG is frozen, so each frame's answer is
+    computed once and kept (float16).
     """
+    cache: dict[Path, np.ndarray] = {}
 
     @torch.no_grad()
     def dense(scan: Scan, cut: tuple[slice, slice]) -> np.ndarray:
-        was_training = model.sg.training
-        model.sg.eval()
-        try:
-            rgb = read_rgb(scan.rgb)[cut]
-        except InputError as exc:
-            raise DataError(str(exc)) from None
-        depth = model.sg(rgb_to_tensor([rgb]).to(device))[0, 0].float().cpu().numpy()
-        model.sg.train(was_training)
-        return depth
+        if scan.rgb not in cache:
+            was_training = model.sg.training
+            model.sg.eval()
+            try:
+                rgb = read_rgb(scan.rgb)
+            except InputError as exc:
+                raise DataError(str(exc)) from None
+            padded, size = pad_to_stride(rgb_to_tensor([rgb]), model.config.stride, "replicate")
+            depth = crop_to(model.sg(padded.to(device)), size)[0, 0].float().cpu().numpy()
+            model.sg.train(was_training)
+            cache[scan.rgb] = depth.astype(np.float16)
+        return cache[scan.rgb][cut].astype(np.float32)
 
     return dense
 
@@ -228,7 +234,7 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
     return split_scan(scan, cfg, rng, dense if use_sg else None)
 
 
-def fill_model(init: str | None, dg_input: str = "gate") -> tuple[DepthModel, str]:
+def fill_model(init: str | None, dg_input: str = "fill") -> tuple[DepthModel, str]:
     """The starting model: ``init``'s weights with a ``dg_input`` DG (``"fill"`` or ``"gate"``).
 
     ``init``'s own DG continues if it already has that input; otherwise a new DG starts from
