@@ -122,3 +122,20 @@ def test_split_scan_with_every_ring_always_holds_points_out():
     for _ in range(20):
         source, target = split_scan(scan, cfg, rng)
         assert (target > 0).any() and (source > 0).sum() < 32
+
+
+def test_dense_samples_target_the_returns_or_the_input_itself(tmp_path):
+    from depthcli.train.scans import draw_pair
+
+    rng = np.random.default_rng(0)
+    scan = Scan((32, 64), rng.choice(32 * 64, 300, replace=False), rng.uniform(2, 50, 300).astype(np.float32),
+                rng.integers(0, 8, 300), rgb=tmp_path / "frame.png")
+    sg = lambda s, cut: np.full((16, 32), 9.0, np.float32)  # noqa: E731 (SG's dense answer on the crop)
+    for target_kind in ("returns", "input"):
+        cfg = ScanConfig(out="unused", crop_hw=(16, 32), crop_band=32, dense_fraction=1.0, dense_target=target_kind)
+        source, target = draw_pair(scan, cfg, rng, sg, {})
+        assert (source == 9.0).all()
+        if target_kind == "input":
+            np.testing.assert_array_equal(target, source)  # DG learns to pass a dense input through
+        else:
+            assert 0 < (target > 0).sum() < target.size and set(np.unique(target[target > 0])) <= set(scan.depth_m)

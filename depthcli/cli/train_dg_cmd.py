@@ -45,6 +45,9 @@ def _ints(value: str) -> tuple[int, ...]:
                    "measured worse on real scans, docs/training.md).")
 @click.option("--loss", type=click.Choice(["l1+rmse", "l1"]), default="l1+rmse", show_default=True,
               help="On the held-out returns: their MAE + RMSE (the two figures completion is judged by), or L1 alone.")
+@click.option("--dense-target", type=click.Choice(["returns", "input"]), default="returns", show_default=True,
+              help="On SG's output: learn the scan's returns (DG corrects SG: estimate changes) or the input "
+                   "itself (estimate stays SG's answer).")
 @click.option("--val-dir", "val_dirs", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
               help="Folders in the val_selection_cropped layout to score (RMSE / MAE mm) during training; repeatable.")
 @click.option("--val-every", type=click.IntRange(min=1), default=500, show_default=True)
@@ -52,8 +55,8 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("--device", default="auto", show_default=True)
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
-def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop, ring_steps, dg_input, loss, val_dirs,
-                 val_every, seed, device, quiet) -> None:
+def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop, ring_steps, dg_input, loss, dense_target,
+                 val_dirs, val_every, seed, device, quiet) -> None:
     """Fit DG to a LiDAR's own scans, no ground truth needed.
 
     Each step splits a scan into input rings / points and the held-out rest, and trains DG to
@@ -67,7 +70,7 @@ def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop
 
     cfg = ScanConfig(out=str(out), steps=steps, batch_size=batch_size, lr=lr, crop_hw=_crop(crop),
                      ring_steps=_ints(ring_steps), seed=seed, val_every=val_every, dg_input=dg_input,
-                     loss=loss)
+                     loss=loss, dense_target=dense_target)
     progress = Progress(TextColumn("[bold]train-dg"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeRemainingColumn(), console=console, disable=quiet)
     task = progress.add_task("train-dg", total=steps, info="")

@@ -67,6 +67,9 @@ class ScanConfig:
         on the held-out returns, ``"l1"`` (their mean absolute error) or ``"l1+rmse"`` (that plus
         the batch's root mean squared error: the two figures completion is judged by; L1 alone
         picks one side of a depth edge, which the squared error punishes when it is the wrong one).
+        dense_target: what DG learns on SG's dense output: ``"returns"`` (the scan's returns: DG
+        corrects SG, and ``estimate`` changes) or ``"input"`` (SG's output itself: DG passes a
+        dense input through, so ``estimate`` stays SG's answer whatever the scans teach DG).
     """
 
     out: str
@@ -87,6 +90,7 @@ class ScanConfig:
     dg_input: str = "fill"
     input_weight: float = 0.2
     loss: str = "l1+rmse"
+    dense_target: str = "returns"
 
 
 @dataclass
@@ -231,7 +235,8 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
                 raise DataError(str(exc)) from None
         return split_scan(scan, cfg, rng, accumulated=gt_cache[scan.annotated])
     use_sg = scan.rgb is not None and rng.random() < cfg.dense_fraction
-    return split_scan(scan, cfg, rng, dense if use_sg else None)
+    source, target = split_scan(scan, cfg, rng, dense if use_sg else None)
+    return (source, source.copy()) if use_sg and cfg.dense_target == "input" else (source, target)
 
 
 def fill_model(init: str | None, dg_input: str = "fill") -> tuple[DepthModel, str]:
