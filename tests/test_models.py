@@ -143,6 +143,20 @@ def test_pyramid_fill_keeps_measurements_fills_everything_and_ignores_density():
     assert (empty_fill == 0).all() and (empty_level == 1).all()
 
 
+def _halves_its_error_on_a_constant_scene(dg, sparse: torch.Tensor) -> bool:
+    """30 Adam steps towards a 12 m plane: does DG's L1 fall below half of where it started?"""
+    target = torch.full_like(sparse, 12.0)
+    optimiser = torch.optim.Adam(dg.parameters(), lr=1e-2)
+    first = None
+    for _ in range(30):
+        loss = (dg(sparse) - target).abs().mean()
+        first = first if first is not None else loss.item()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    return loss.item() < 0.5 * first
+
+
 def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual():
     import dataclasses
 
@@ -153,16 +167,7 @@ def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual():
     sparse = torch.zeros(2, 1, 16, 24)
     sparse[:, :, ::4, ::3] = torch.rand(2, 1, 4, 8) * 20 + 5
     torch.testing.assert_close(dg(sparse), pyramid_fill(sparse, config.num_levels)[0])
-    target = torch.full_like(sparse, 12.0)
-    optimiser = torch.optim.Adam(dg.parameters(), lr=1e-2)
-    first = None
-    for _ in range(30):
-        loss = (dg(sparse) - target).abs().mean()
-        first = first if first is not None else loss.item()
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-    assert loss.item() < 0.5 * first
+    assert _halves_its_error_on_a_constant_scene(dg, sparse)
 
 
 def test_gate_candidates_are_the_classical_fills():
@@ -206,16 +211,7 @@ def test_gated_dg_keeps_its_input_at_the_start_and_learns():
     assert ((out - fill).abs() / fill).median() < 0.05  # a new gated DG answers about the pyramid fill
     dense = torch.rand(1, 1, 16, 24) * 30 + 2
     torch.testing.assert_close(dg(dense), dense)  # a dense input (SG's output) passes unchanged at the start
-    target = torch.full_like(sparse, 12.0)
-    optimiser = torch.optim.Adam(dg.parameters(), lr=1e-2)
-    first = None
-    for _ in range(30):
-        loss = (dg(sparse) - target).abs().mean()
-        first = first if first is not None else loss.item()
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-    assert loss.item() < 0.5 * first
+    assert _halves_its_error_on_a_constant_scene(dg, sparse)
 
 
 def test_rgb_lowpass_blurs_sg_input_and_keeps_checkpoints_compatible():
