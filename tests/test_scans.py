@@ -112,6 +112,8 @@ def test_scan_loss_scores_held_out_returns_and_the_input_kept():
     assert torch.isclose(scan_loss(dense, source, target, 0.1, "l1"), torch.tensor(1.5 + 1.0))
     dense_input = torch.full_like(source, 5.0)  # SG's output: every pixel set, none of them a measurement
     assert torch.isclose(scan_loss(dense, dense_input, target, 0.1, "l1"), torch.tensor(1.5))
+    batch = scan_loss(dense.repeat(2, 1, 1, 1), torch.cat([source, dense_input]), target.repeat(2, 1, 1, 1), 0.1, "l1")
+    assert torch.isclose(batch, torch.tensor(1.5 + 1.0))  # only the sparse sample's return counts as given
     assert scan_loss(dense, source, torch.zeros_like(target), 0.1) is None
 
 

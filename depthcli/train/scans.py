@@ -14,7 +14,9 @@ pixels as input and the rest as the target.
 
 So that ``estimate`` (DG on SG's dense output) stays sound, a ``dense_fraction`` of the samples
 gives DG the frozen SG's output on the scan's camera image instead (where ``image_02/data``
-has it; SG sees the whole frame, as in ``estimate``), with every return as the target.
+has it; SG sees the whole frame, as in ``estimate``). Their target is every return of the crop
+(DG learns to correct SG) or, with ``dense_target="input"``, SG's output itself (DG passes it
+through, and ``estimate`` stays SG's answer).
 
 A scan's rings come from its point order: a spinning LiDAR stores each laser's turn in
 azimuth order, so the azimuth jumps back where a new ring starts (KITTI raw scans, and the ones
@@ -279,8 +281,9 @@ def scan_loss(dense: torch.Tensor, source: torch.Tensor, target: torch.Tensor, i
     loss = error.abs().mean()
     if kind == "l1+rmse":
         loss = loss + error.square().mean().add(1e-6).sqrt()
-    if input_weight > 0 and given.any() and not given.all():  # a dense input (SG's output) is no measurement
-        loss = loss + input_weight * (dense - source).abs()[given].mean()
+    measured = given & ~given.flatten(1).all(dim=1).view(-1, 1, 1, 1)  # a dense input (SG's output) is no measurement
+    if input_weight > 0 and measured.any():
+        loss = loss + input_weight * (dense - source).abs()[measured].mean()
     return loss
 
 
