@@ -77,9 +77,8 @@ def main() -> None:
             samples, _ = index_val_selection(sets / "completion" / protocol, layout="folder")
             return [s for s in samples if s.rgb.name.split("_image_")[0] in chosen]
 
-        def estimation_items():
-            items, _ = index_eigen(read_eigen_list(sets / "estimation" / "split.txt"), sets / "estimation" / "kitti_raw")
-            return [item for item, name in zip(items, names) if name in chosen]
+        items, _ = index_eigen(read_eigen_list(sets / "estimation" / "split.txt"), sets / "estimation" / "kitti_raw")
+        items = [item for item, name in zip(items, names) if name in chosen]
         weights = args.weights or ([] if args.no_default else [None])
         methods: dict[str, tuple] = {}
         if not args.no_baselines:
@@ -100,9 +99,7 @@ def main() -> None:
                 if errors:
                     row[protocol]["kept_mm"] = float(np.median(np.concatenate(errors)) * 1000.0)
             if estimate is not None:
-                items = estimation_items()
                 row["estimation"] = evaluate_estimation(estimate, items, sets / "estimation" / "kitti_raw").metrics
-        items = estimation_items()
         constant = evaluate_estimation(mean_depth_estimator(MEAN_DEPTH_M), items, sets / "estimation" / "kitti_raw")
         results[f"constant {MEAN_DEPTH_M} m"] = {"estimation": constant.metrics}
         road = evaluate_estimation(ground_plane_estimator(MEAN_DEPTH_M), items, sets / "estimation" / "kitti_raw")

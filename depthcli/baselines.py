@@ -62,12 +62,12 @@ def nearest_fill(sparse_m: np.ndarray) -> np.ndarray:
 def rowcol_fill(sparse_m: np.ndarray) -> np.ndarray:
     """Separable linear interpolation: rows, then columns, then nearest for the rest.
 
-    The row / column passes are :func:`depthcli.models.rowcol_fill`, the same function the
+    The row / column passes are :func:`depthcli.fills.rowcol_fill`, the same function the
     fill-input DG computes on its input.
     """
     import torch
 
-    from .models import rowcol_fill as rowcol_tensor
+    from .fills import rowcol_fill as rowcol_tensor
 
     sparse = np.where(_valid(sparse_m), sparse_m, 0.0).astype(np.float32)
     with torch.no_grad():

@@ -113,6 +113,11 @@ def _on_line(lines: LineNeighbours, depth: torch.Tensor, value: torch.Tensor) ->
     return torch.where(lines.valid, depth, torch.where(lines.inside, value, torch.zeros_like(depth)))
 
 
+def _linear(lines: LineNeighbours, depth: torch.Tensor) -> torch.Tensor:
+    """The linear blend of the two measurements around each pixel (see :func:`line_interpolation`)."""
+    return _on_line(lines, depth, lines.low + (lines.high - lines.low) * lines.weight)
+
+
 def line_interpolation(depth: torch.Tensor, dim: int) -> torch.Tensor:
     """Linear interpolation along ``dim`` between the measurements of each line; 0 outside them.
 
@@ -122,8 +127,7 @@ def line_interpolation(depth: torch.Tensor, dim: int) -> torch.Tensor:
     Args:
         depth: ``B x 1 x H x W`` metres, 0 = none.
     """
-    lines = line_neighbours(depth, dim)
-    return _on_line(lines, depth, lines.low + (lines.high - lines.low) * lines.weight)
+    return _linear(line_neighbours(depth, dim), depth)
 
 
 def rowcol_fill(depth: torch.Tensor) -> torch.Tensor:
@@ -159,8 +163,7 @@ def gate_candidates(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, to
     """
     pyramid, level = pyramid_fill(sparse, levels)
     rows, columns = line_neighbours(sparse, -1), line_neighbours(sparse, -2)
-    row = _on_line(rows, sparse, rows.low + (rows.high - rows.low) * rows.weight)
-    column = _on_line(columns, sparse, columns.low + (columns.high - columns.low) * columns.weight)
+    row, column = _linear(rows, sparse), _linear(columns, sparse)
     found = {
         "pyramid": pyramid,
         "rowcol": line_interpolation(row, -2),

@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
-from .fills import GATE_CANDIDATES, gate_candidates, line_interpolation, pyramid_fill, rowcol_fill  # noqa: F401 (re-exported)
+from .fills import GATE_CANDIDATES, gate_candidates, pyramid_fill, rowcol_fill
 
 LEAKY_SLOPE = 0.2
 #: initial output of SG and DG as a fraction of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
@@ -197,7 +197,6 @@ class DenseGenerator(UNet):
         in_ch = {"sparse": 1, "fill": FILL_INPUT_CHANNELS, "gate": GATE_INPUT_CHANNELS}[config.dg_input]
         super().__init__(in_ch, config, residual=True, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
         self.dg_input = config.dg_input
-        self.fill_input = config.dg_input == "fill"
         self.max_depth_m = config.max_depth_m
         self.min_depth_m = config.min_depth_m
         self.levels = config.num_levels
@@ -207,7 +206,7 @@ class DenseGenerator(UNet):
             nn.init.constant_(self.head.conv.bias[:1], GATE_INIT_LOGIT)
         if self.dg_input != "sparse":  # the head's conv gives the residual (its bounded sigmoid output is not used)
             nn.init.zeros_(self.head.conv.weight)
-        if self.fill_input:
+        if self.dg_input == "fill":
             nn.init.zeros_(self.head.conv.bias)
 
     def forward(self, sparse: torch.Tensor) -> torch.Tensor:
