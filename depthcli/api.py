@@ -110,7 +110,8 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
             DG's own output there too.
 
     Returns:
-        ``H x W float32`` metres in (0, max_depth_m] (a list for a list input).
+        ``H x W float32`` metres in (0, max_depth_m] (a list for a list input); near returns
+        beyond max_depth_m, up to their fill.
 
     Raises:
         InputError: NaN / inf / negative values, wrong shape, 8-bit or colour "depth" files.

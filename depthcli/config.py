@@ -11,7 +11,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-#: KITTI evaluation caps depth at 80 m; the networks' output range is (min_depth_m, max_depth_m].
+#: KITTI evaluation caps depth at 80 m; the networks' output range is (min_depth_m, max_depth_m]
+#: (a completion of returns beyond it may reach their fill, see DenseGenerator).
 DEFAULT_MAX_DEPTH_M = 80.0
 DEFAULT_MIN_DEPTH_M = 1e-3
 
@@ -27,13 +28,15 @@ class ModelConfig:
         num_levels: number of stride-2 encoder levels; the network stride is ``2**num_levels``.
         disc_width: channels of the discriminators' first layer.
         disc_layers: number of stride-2 layers in each discriminator.
-        max_depth_m: upper bound of every depth output, in metres.
+        max_depth_m: upper bound of SG's output and of DG's answer, in metres, except that a
+            fill / gate DG never cuts a fill of returns beyond it (a scan reaching 120 m).
         min_depth_m: lower bound of the dense outputs, in metres (outputs are > 0).
         arch: ``"full"`` (SG -> DG, the paper's model) or ``"single"`` (the paper's SN
             ablation: one SG-shaped network that regresses dense depth from RGB).
         dg_input: ``"sparse"`` (the paper's DG: one sparse-depth channel in, depth out) or
             ``"fill"`` (DG sees a pyramid fill of its input, the validity mask and the fill
-            level, and predicts a residual on the fill; see ``fills.pyramid_fill``) or ``"gate"``
+            level, and predicts a residual on the fill; see ``fills.pyramid_fill``), ``"lines"``
+            (as ``"fill"``, plus the row and column fills of ``fills.line_channels``) or ``"gate"``
             (DG weighs the classical fills of ``fills.gate_candidates`` per pixel and corrects
             their blend).
         rgb_lowpass_px: sigma, in pixels of the network's input, of a fixed Gaussian blur that SG
@@ -62,8 +65,8 @@ class ModelConfig:
             raise ValueError("need 0 < min_depth_m < max_depth_m")
         if self.arch not in ("full", "single"):
             raise ValueError(f"arch must be 'full' or 'single', got {self.arch!r}")
-        if self.dg_input not in ("sparse", "fill", "gate"):
-            raise ValueError(f"dg_input must be 'sparse', 'fill' or 'gate', got {self.dg_input!r}")
+        if self.dg_input not in ("sparse", "fill", "lines", "gate"):
+            raise ValueError(f"dg_input must be 'sparse', 'fill', 'lines' or 'gate', got {self.dg_input!r}")
         if not 0.0 <= self.rgb_lowpass_px <= 8.0:
             raise ValueError(f"rgb_lowpass_px must be in [0, 8], got {self.rgb_lowpass_px}")
 

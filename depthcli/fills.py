@@ -135,10 +135,35 @@ def rowcol_fill(depth: torch.Tensor) -> torch.Tensor:
     return line_interpolation(line_interpolation(depth, -1), -2)
 
 
-#: the classical fills a gated DG chooses among, per pixel (see :func:`gate_candidates`)
-GATE_CANDIDATES = ("pyramid", "rowcol", "row", "column", "row_nearest", "column_nearest", "column_foreground")
 #: spans (pixels between the two measurements around a pixel) are fed as log1p(span) / log1p(this)
 SPAN_SCALE_PX = 255.0
+
+
+def line_channels(sparse: torch.Tensor, fallback: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per axis (row, then column): the linear and the nearer-return fill, and the span between the returns.
+
+    A scan's returns lie on laser rings that run along image rows: where a pixel sits between
+    two returns of its own ring a few pixels apart, the row fill is nearly exact, and where the
+    two are far apart or disagree it is not. These channels let a DG tell the two apart.
+
+    Returns:
+        ``(depths B x 4 x H x W metres: row, row_nearest, column, column_nearest, each
+        ``fallback`` where its line does not reach; spans B x 2 x H x W: log1p(span) /
+        log1p(SPAN_SCALE_PX) between returns, 0 at a return and where the line does not reach)``.
+    """
+    depths, spans = [], []
+    for dim in (-1, -2):
+        lines = line_neighbours(sparse, dim)
+        for value in (_linear(lines, sparse),
+                      _on_line(lines, sparse, torch.where(lines.weight <= 0.5, lines.low, lines.high))):
+            depths.append(torch.where(value > 0, value, fallback))
+        between = lines.inside & ~lines.valid
+        spans.append(torch.where(between, torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX), torch.zeros_like(lines.span)))
+    return torch.cat(depths, dim=1), torch.cat(spans, dim=1)
+
+
+#: the classical fills a gated DG chooses among, per pixel (see :func:`gate_candidates`)
+GATE_CANDIDATES = ("pyramid", "rowcol", "row", "column", "row_nearest", "column_nearest", "column_foreground")
 
 
 def gate_candidates(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:

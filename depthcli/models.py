@@ -10,7 +10,8 @@ Names follow the paper (Atapour-Abarghouei & Breckon, 3DV 2019, section 3):
   completes LiDAR scans on its own, with no RGB. The paper's DG reads the sparse channel as it
   is (``dg_input="sparse"``); ``dg_input="fill"`` first fills it with
   :func:`~depthcli.fills.pyramid_fill` and predicts a residual on that fill, which makes it
-  indifferent to the input's density; ``dg_input="gate"`` weighs several classical fills per
+  indifferent to the input's density; ``dg_input="lines"`` adds what lies along the pixel's
+  row and column (:func:`~depthcli.fills.line_channels`); ``dg_input="gate"`` weighs several classical fills per
   pixel (:func:`~depthcli.fills.gate_candidates`) and corrects their blend.
 * **D_S / D_R**, conditional DCGAN-style discriminators that see (RGB, depth) pairs; used only
   by training.
@@ -27,13 +28,15 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
-from .fills import GATE_CANDIDATES, gate_candidates, pyramid_fill, rowcol_fill
+from .fills import GATE_CANDIDATES, gate_candidates, line_channels, pyramid_fill, rowcol_fill
 
 LEAKY_SLOPE = 0.2
 #: initial output of SG and DG as a fraction of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
 INIT_DEPTH_FRACTION = 0.1875
 #: a fill-input DG sees [pyramid fill, row/column fill, validity mask, fill level]
 FILL_INPUT_CHANNELS = 4
+#: a lines-input DG sees those and, per axis, the linear and nearer-return fill and the span (:func:`line_channels`)
+LINES_INPUT_CHANNELS = FILL_INPUT_CHANNELS + 6
 #: a fill-input DG's residual is ``conv * max_depth_m * RESIDUAL_SCALE`` (a unit conv output = 8 m at 80 m)
 RESIDUAL_SCALE = 0.1
 #: a gated DG sees [log pyramid fill, log ratio of every other candidate to it, fill level, row / column span, mask]
@@ -186,6 +189,9 @@ class DenseGenerator(UNet):
     already answers the pyramid fill). The row/column fill (:func:`rowcol_fill`, pixels it does
     not reach taking the pyramid fill) is the strongest classical completion where scan lines
     are dense along the row; the network learns where to trust which.
+    ``"lines"``: as ``"fill"``, with six more input channels from :func:`line_channels`: along
+    the row and along the column, the linear and the nearer-return fill and how far apart the
+    two returns are. A fill DG warm-starts a lines DG exactly (the new channels' weights at 0).
     ``"gate"``: the network sees the classical fills of :func:`gate_candidates` (log depths,
     each relative to the pyramid fill, so nothing depends on the scene's scale or the input's
     density) with their geometry, and answers per pixel a softmax weight for each fill and a
@@ -194,7 +200,7 @@ class DenseGenerator(UNet):
     """
 
     def __init__(self, config: ModelConfig):
-        in_ch = {"sparse": 1, "fill": FILL_INPUT_CHANNELS, "gate": GATE_INPUT_CHANNELS}[config.dg_input]
+        in_ch = {"sparse": 1, "fill": FILL_INPUT_CHANNELS, "lines": LINES_INPUT_CHANNELS, "gate": GATE_INPUT_CHANNELS}[config.dg_input]
         super().__init__(in_ch, config, residual=True, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
         self.dg_input = config.dg_input
         self.max_depth_m = config.max_depth_m
@@ -206,7 +212,7 @@ class DenseGenerator(UNet):
             nn.init.constant_(self.head.conv.bias[:1], GATE_INIT_LOGIT)
         if self.dg_input != "sparse":  # the head's conv gives the residual (its bounded sigmoid output is not used)
             nn.init.zeros_(self.head.conv.weight)
-        if self.dg_input == "fill":
+        if self.dg_input in ("fill", "lines"):
             nn.init.zeros_(self.head.conv.bias)
 
     def forward(self, sparse: torch.Tensor) -> torch.Tensor:
@@ -220,10 +226,21 @@ class DenseGenerator(UNet):
         lines = rowcol_fill(sparse.float())
         lines = torch.where(lines > 0, lines, fill)
         x = torch.cat([fill / self.max_depth_m, lines / self.max_depth_m, (sparse > 0).float(), level], dim=1)
+        if self.dg_input == "lines":
+            depths, spans = line_channels(sparse.float(), fill)
+            x = torch.cat([x, depths / self.max_depth_m, spans], dim=1)
         x = x.to(sparse.dtype)
         features = self._features(x)
         residual = self.head.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
-        return (fill + residual).clamp(self.min_depth_m, self.max_depth_m)
+        return self._bounded(fill + residual, fill)
+
+    def _bounded(self, depth: torch.Tensor, fill: torch.Tensor) -> torch.Tensor:
+        """Clamp to ``[min_depth_m, max(max_depth_m, fill)]``: returns beyond max_depth_m are not cut down.
+
+        A completion of a scan with returns past 80 m (the HDL-64E reaches ~120 m) may answer
+        up to the pyramid fill of those returns; everywhere else the bound is max_depth_m.
+        """
+        return torch.minimum(depth.clamp(min=self.min_depth_m), fill.clamp(min=self.max_depth_m))
 
     def _gated(self, sparse: torch.Tensor) -> torch.Tensor:
         """Fills -> log-relative features -> U-Net -> per-pixel weights and correction -> depth."""
@@ -233,7 +250,7 @@ class DenseGenerator(UNet):
         out = self.head.conv(self._features(x.to(sparse.dtype))).float()
         weights = torch.softmax(out[:, :-1], dim=1)
         blend = (weights * candidates).sum(dim=1, keepdim=True)
-        return (blend * torch.exp(GATE_LOG_RESIDUAL * out[:, -1:])).clamp(self.min_depth_m, self.max_depth_m)
+        return self._bounded(blend * torch.exp(GATE_LOG_RESIDUAL * out[:, -1:]), candidates[:, :1])
 
 
 class DepthModel(nn.Module):

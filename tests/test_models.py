@@ -157,17 +157,39 @@ def _halves_its_error_on_a_constant_scene(dg, sparse: torch.Tensor) -> bool:
     return loss.item() < 0.5 * first
 
 
-def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual():
+@pytest.mark.parametrize("dg_input", ["fill", "lines"])
+def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual(dg_input):
     import dataclasses
 
     from depthcli.models import DenseGenerator, pyramid_fill
 
-    config = dataclasses.replace(PRESETS["tiny"], dg_input="fill")
+    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input)
     dg = DenseGenerator(config)
     sparse = torch.zeros(2, 1, 16, 24)
     sparse[:, :, ::4, ::3] = torch.rand(2, 1, 4, 8) * 20 + 5
     torch.testing.assert_close(dg(sparse), pyramid_fill(sparse, config.num_levels)[0])
     assert _halves_its_error_on_a_constant_scene(dg, sparse)
+
+
+@pytest.mark.parametrize("dg_input", ["fill", "gate"])
+def test_dg_answers_far_returns_beyond_max_depth_and_no_further_than_their_fill(dg_input):
+    import dataclasses
+
+    from depthcli.models import DenseGenerator, pyramid_fill
+
+    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input)
+    dg = DenseGenerator(config)
+    sparse = torch.zeros(1, 1, 16, 24)
+    sparse[:, :, ::4, :12:3] = 20.0  # near returns on the left,
+    sparse[:, :, ::4, 12::3] = 110.0  # returns past max_depth_m (80 m) on the right
+    fill = pyramid_fill(sparse, config.num_levels)[0]
+    out = dg(sparse)
+    assert out[..., 13:].min() > config.max_depth_m  # not cut to 80 m
+    with torch.no_grad():  # a DG pushing every pixel far stays within max(max_depth_m, fill)
+        dg.head.conv.bias.fill_(50.0)
+    out = dg(sparse)
+    assert torch.all(out <= torch.clamp(fill, min=config.max_depth_m) + 1e-4)
+    assert torch.isclose(out[0, 0, 0, 0], torch.tensor(config.max_depth_m))
 
 
 def test_gate_candidates_are_the_classical_fills():
@@ -193,6 +215,26 @@ def test_gate_candidates_are_the_classical_fills():
     assert mask[4, 2] == 1 and mask.sum() == 3
     assert row_span[4, 5] > 0 and row_span[4, 2] == 0 and row_span[5, 5] == 0  # between returns only
     assert column_span[8, 10] > 0 and column_span[8, 3] == 0 and torch.equal(level, pyramid_fill(sparse, 4)[1][0, 0])
+
+
+def test_line_channels_are_the_fills_along_each_axis_and_their_spans():
+    from depthcli.fills import SPAN_SCALE_PX, line_channels
+
+    sparse = torch.zeros(1, 1, 16, 16)
+    sparse[0, 0, 4, 2], sparse[0, 0, 4, 10] = 10.0, 26.0  # two returns on row 4, 8 pixels apart
+    sparse[0, 0, 12, 10] = 6.0  # column 10 holds 26 m (row 4) and 6 m (row 12)
+    fallback = torch.full_like(sparse, 50.0)
+    depths, spans = line_channels(sparse, fallback)
+    row, row_nearest, column, column_nearest = depths[0]
+    row_span, column_span = spans[0]
+    assert depths.shape == (1, 4, 16, 16) and spans.shape == (1, 2, 16, 16)
+    assert torch.isclose(row[4, 4], torch.tensor(14.0)) and row_nearest[4, 5] == 10.0 and row_nearest[4, 7] == 26.0
+    assert torch.isclose(column[8, 10], torch.tensor(16.0)) and column_nearest[10, 10] == 6.0
+    assert row[4, 10] == 26.0 and column[12, 10] == 6.0  # a return keeps its depth
+    assert row[0, 0] == 50.0 and column[8, 3] == 50.0  # out of reach: the fallback
+    assert torch.isclose(row_span[4, 5], torch.log1p(torch.tensor(8.0)) / torch.log1p(torch.tensor(SPAN_SCALE_PX)))
+    assert row_span[4, 2] == 0 and row_span[5, 5] == 0 and column_span[8, 3] == 0
+    assert torch.isclose(column_span[8, 10], row_span[4, 5])  # 26 m and 6 m are 8 rows apart
 
 
 def test_gated_dg_keeps_its_input_at_the_start_and_learns():

@@ -97,6 +97,32 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights)
 
 
 
+def test_a_fill_dg_becomes_a_lines_dg_that_answers_the_same(tmp_path, tiny_config):
+    import dataclasses
+
+    from depthcli.fills import pyramid_fill
+    from depthcli.models import DepthModel
+    from depthcli.train.scans import fill_model
+    from depthcli.weights import save_checkpoint
+
+    config = dataclasses.replace(tiny_config, dg_input="fill")
+    torch.manual_seed(3)
+    fill = DepthModel(config).eval()
+    with torch.no_grad():  # a trained-looking residual, so that "the same answer" means something
+        fill.dg.head.conv.weight.normal_(0.0, 0.05)
+    save_checkpoint(tmp_path / "fill.pt", config, fill.state_dict(), meta={})
+    lines, _ = fill_model(str(tmp_path / "fill.pt"), "lines")
+    lines.eval()
+    assert lines.config.dg_input == "lines"
+    sparse = torch.zeros(1, 1, 32, 64)
+    sparse[:, :, ::3, ::2] = torch.rand(1, 1, 11, 32) * 30 + 3
+    with torch.no_grad():
+        before, after = fill.dg(sparse), lines.dg(sparse)
+    assert (before - pyramid_fill(sparse, config.num_levels)[0]).abs().max() > 0.1
+    torch.testing.assert_close(after, before)
+    assert lines.dg.down[0].body[0][0].weight[:, 4:].abs().sum() == 0  # the new channels start silent
+
+
 def test_scan_loss_scores_held_out_returns_and_the_input_kept():
     from depthcli.train.scans import scan_loss
 

@@ -242,10 +242,12 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
 
 
 def fill_model(init: str | None, dg_input: str = "fill") -> tuple[DepthModel, str]:
-    """The starting model: ``init``'s weights with a ``dg_input`` DG (``"fill"`` or ``"gate"``).
+    """The starting model: ``init``'s weights with a ``dg_input`` DG (``"fill"``, ``"lines"`` or ``"gate"``).
 
-    ``init``'s own DG continues if it already has that input; otherwise a new DG starts from
-    every tensor of ``init``'s DG whose shape fits (the U-Net's inner layers), the rest new.
+    ``init``'s own DG continues if it already has that input. A fill DG becomes a lines DG
+    exactly: its tensors are kept, the weights of the six new input channels start at 0, so
+    the new DG answers what the old one did. Otherwise a new DG starts from every tensor of
+    ``init``'s DG whose shape fits (the U-Net's inner layers), the rest new.
     """
     config, state, resolved = load_resolved(init)
     if config.dg_input == dg_input:
@@ -253,8 +255,17 @@ def fill_model(init: str | None, dg_input: str = "fill") -> tuple[DepthModel, st
     model = DepthModel(dataclasses.replace(config, dg_input=dg_input))
     model.sg.load_state_dict({k[3:]: v for k, v in state.items() if k.startswith("sg.")})
     dg_state = model.dg.state_dict()
-    fits = {k[3:]: v for k, v in state.items() if k.startswith("dg.") and k[3:] in dg_state
-            and dg_state[k[3:]].shape == v.shape and not k.startswith("dg.head.")}
+    extend = (config.dg_input, dg_input) == ("fill", "lines")
+    fits = {}
+    for key, value in state.items():
+        name = key[3:]
+        if not key.startswith("dg.") or name not in dg_state or (key.startswith("dg.head.") and not extend):
+            continue
+        new = dg_state[name]
+        if new.shape == value.shape:
+            fits[name] = value
+        elif extend and new.dim() == 4 and new.shape[0] == value.shape[0] and new.shape[1] > value.shape[1]:
+            fits[name] = torch.cat([value, value.new_zeros(new.shape[0], new.shape[1] - value.shape[1], *new.shape[2:])], dim=1)
     model.dg.load_state_dict({**dg_state, **fits})
     return model, str(resolved.path)
 
