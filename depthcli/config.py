@@ -36,7 +36,8 @@ class ModelConfig:
         dg_input: ``"sparse"`` (the paper's DG: one sparse-depth channel in, depth out) or
             ``"fill"`` (DG sees a pyramid fill of its input, the validity mask and the fill
             level, and predicts a residual on the fill; see ``fills.pyramid_fill``), ``"lines"``
-            (as ``"fill"``, plus the row and column fills of ``fills.line_channels``) or ``"gate"``
+            (as ``"fill"``, plus the row and column fills of ``fills.line_channels``), ``"snap"``
+            (as ``"lines"``, and DG may take one of those fills per pixel) or ``"gate"``
             (DG weighs the classical fills of ``fills.gate_candidates`` per pixel and corrects
             their blend).
         rgb_lowpass_px: sigma, in pixels of the network's input, of a fixed Gaussian blur that SG
@@ -65,8 +66,8 @@ class ModelConfig:
             raise ValueError("need 0 < min_depth_m < max_depth_m")
         if self.arch not in ("full", "single"):
             raise ValueError(f"arch must be 'full' or 'single', got {self.arch!r}")
-        if self.dg_input not in ("sparse", "fill", "lines", "gate"):
-            raise ValueError(f"dg_input must be 'sparse', 'fill', 'lines' or 'gate', got {self.dg_input!r}")
+        if self.dg_input not in ("sparse", "fill", "lines", "snap", "gate"):
+            raise ValueError(f"dg_input must be 'sparse', 'fill', 'lines', 'snap' or 'gate', got {self.dg_input!r}")
         if not 0.0 <= self.rgb_lowpass_px <= 8.0:
             raise ValueError(f"rgb_lowpass_px must be in [0, 8], got {self.rgb_lowpass_px}")
 

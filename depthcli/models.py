@@ -11,7 +11,8 @@ Names follow the paper (Atapour-Abarghouei & Breckon, 3DV 2019, section 3):
   is (``dg_input="sparse"``); ``dg_input="fill"`` first fills it with
   :func:`~depthcli.fills.pyramid_fill` and predicts a residual on that fill, which makes it
   indifferent to the input's density; ``dg_input="lines"`` adds what lies along the pixel's
-  row and column (:func:`~depthcli.fills.line_channels`); ``dg_input="gate"`` weighs several classical fills per
+  row and column (:func:`~depthcli.fills.line_channels`), ``"snap"`` also lets DG take one of
+  those line fills as it is; ``dg_input="gate"`` weighs several classical fills per
   pixel (:func:`~depthcli.fills.gate_candidates`) and corrects their blend.
 * **D_S / D_R**, conditional DCGAN-style discriminators that see (RGB, depth) pairs; used only
   by training.
@@ -37,6 +38,12 @@ INIT_DEPTH_FRACTION = 0.1875
 FILL_INPUT_CHANNELS = 4
 #: a lines-input DG sees those and, per axis, the linear and nearer-return fill and the span (:func:`line_channels`)
 LINES_INPUT_CHANNELS = FILL_INPUT_CHANNELS + 6
+#: the line fills a lines DG may snap to (row, row nearest, column, column nearest)
+LINE_FILLS = 4
+#: their initial logit against the residual answer's 0: a new snap DG answers ~99 % fill + residual
+SNAP_INIT_LOGIT = -6.0
+#: the snap logits are ``conv * SNAP_LOGIT_SCALE``, so that they move as fast as the residual does
+SNAP_LOGIT_SCALE = 10.0
 #: a fill-input DG's residual is ``conv * max_depth_m * RESIDUAL_SCALE`` (a unit conv output = 8 m at 80 m)
 RESIDUAL_SCALE = 0.1
 #: a gated DG sees [log pyramid fill, log ratio of every other candidate to it, fill level, row / column span, mask]
@@ -191,7 +198,11 @@ class DenseGenerator(UNet):
     are dense along the row; the network learns where to trust which.
     ``"lines"``: as ``"fill"``, with six more input channels from :func:`line_channels`: along
     the row and along the column, the linear and the nearer-return fill and how far apart the
-    two returns are. A fill DG warm-starts a lines DG exactly (the new channels' weights at 0).
+    two returns are. Their weights start at 0, so a fill DG warm-starts a lines DG exactly.
+    ``"snap"``: as ``"lines"``, and a second head answers per pixel a softmax weight for the
+    residual answer and for each of those four line fills, so that DG can take a fill between
+    two returns of one laser ring as it is, where it is nearly exact. The snaps start at
+    weight ~0.25 % each.
     ``"gate"``: the network sees the classical fills of :func:`gate_candidates` (log depths,
     each relative to the pyramid fill, so nothing depends on the scene's scale or the input's
     density) with their geometry, and answers per pixel a softmax weight for each fill and a
@@ -200,7 +211,8 @@ class DenseGenerator(UNet):
     """
 
     def __init__(self, config: ModelConfig):
-        in_ch = {"sparse": 1, "fill": FILL_INPUT_CHANNELS, "lines": LINES_INPUT_CHANNELS, "gate": GATE_INPUT_CHANNELS}[config.dg_input]
+        in_ch = {"sparse": 1, "fill": FILL_INPUT_CHANNELS, "lines": LINES_INPUT_CHANNELS, "snap": LINES_INPUT_CHANNELS,
+                 "gate": GATE_INPUT_CHANNELS}[config.dg_input]
         super().__init__(in_ch, config, residual=True, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
         self.dg_input = config.dg_input
         self.max_depth_m = config.max_depth_m
@@ -212,8 +224,12 @@ class DenseGenerator(UNet):
             nn.init.constant_(self.head.conv.bias[:1], GATE_INIT_LOGIT)
         if self.dg_input != "sparse":  # the head's conv gives the residual (its bounded sigmoid output is not used)
             nn.init.zeros_(self.head.conv.weight)
-        if self.dg_input in ("fill", "lines"):
+        if self.dg_input in ("fill", "lines", "snap"):
             nn.init.zeros_(self.head.conv.bias)
+        if self.dg_input == "snap":  # one logit per line fill against the residual answer's 0
+            self.snap = nn.Conv2d(self.head.conv.in_channels, LINE_FILLS, 3, padding=1)
+            nn.init.zeros_(self.snap.weight)
+            nn.init.constant_(self.snap.bias, SNAP_INIT_LOGIT / SNAP_LOGIT_SCALE)
 
     def forward(self, sparse: torch.Tensor) -> torch.Tensor:
         # the depth heads answer in fp32; under reduced precision DG computes in its own dtype
@@ -226,13 +242,18 @@ class DenseGenerator(UNet):
         lines = rowcol_fill(sparse.float())
         lines = torch.where(lines > 0, lines, fill)
         x = torch.cat([fill / self.max_depth_m, lines / self.max_depth_m, (sparse > 0).float(), level], dim=1)
-        if self.dg_input == "lines":
+        if self.dg_input in ("lines", "snap"):
             depths, spans = line_channels(sparse.float(), fill)
             x = torch.cat([x, depths / self.max_depth_m, spans], dim=1)
         x = x.to(sparse.dtype)
         features = self._features(x)
         residual = self.head.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
-        return self._bounded(fill + residual, fill)
+        if self.dg_input != "snap":
+            return self._bounded(fill + residual, fill)
+        logits = self.snap(features).float() * SNAP_LOGIT_SCALE
+        weights = torch.softmax(torch.cat([torch.zeros_like(logits[:, :1]), logits], dim=1), dim=1)
+        blend = weights[:, :1] * (fill + residual) + (weights[:, 1:] * depths).sum(dim=1, keepdim=True)
+        return self._bounded(blend, fill)
 
     def _bounded(self, depth: torch.Tensor, fill: torch.Tensor) -> torch.Tensor:
         """Clamp to ``[min_depth_m, max(max_depth_m, fill)]``: returns beyond max_depth_m are not cut down.

@@ -110,8 +110,8 @@ def test_onnx_without_package_is_one_readable_error(monkeypatch, tiny_model):
 
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
-@pytest.mark.parametrize("dg_input", ["fill", "lines", "gate"])
-def test_fill_lines_and_gated_dgs_with_a_blurred_sg_export_at_any_size(tmp_path, fmt, dg_input):
+@pytest.mark.parametrize("dg_input", ["fill", "lines", "snap", "gate"])
+def test_fill_lines_snap_and_gated_dgs_with_a_blurred_sg_export_at_any_size(tmp_path, fmt, dg_input):
     """The shipped kinds of model: DG's classical fills and SG's input blur follow each input's size."""
     import dataclasses
 

@@ -157,7 +157,7 @@ def _halves_its_error_on_a_constant_scene(dg, sparse: torch.Tensor) -> bool:
     return loss.item() < 0.5 * first
 
 
-@pytest.mark.parametrize("dg_input", ["fill", "lines"])
+@pytest.mark.parametrize("dg_input", ["fill", "lines", "snap"])
 def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual(dg_input):
     import dataclasses
 
@@ -167,11 +167,12 @@ def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual(dg_input):
     dg = DenseGenerator(config)
     sparse = torch.zeros(2, 1, 16, 24)
     sparse[:, :, ::4, ::3] = torch.rand(2, 1, 4, 8) * 20 + 5
-    torch.testing.assert_close(dg(sparse), pyramid_fill(sparse, config.num_levels)[0])
+    snaps = {"rtol": 0.02, "atol": 1e-3} if dg_input == "snap" else {}  # the snaps start at ~1 %
+    torch.testing.assert_close(dg(sparse), pyramid_fill(sparse, config.num_levels)[0], **snaps)
     assert _halves_its_error_on_a_constant_scene(dg, sparse)
 
 
-@pytest.mark.parametrize("dg_input", ["fill", "gate"])
+@pytest.mark.parametrize("dg_input", ["fill", "snap", "gate"])
 def test_dg_answers_far_returns_beyond_max_depth_and_no_further_than_their_fill(dg_input):
     import dataclasses
 
@@ -235,6 +236,25 @@ def test_line_channels_are_the_fills_along_each_axis_and_their_spans():
     assert torch.isclose(row_span[4, 5], torch.log1p(torch.tensor(8.0)) / torch.log1p(torch.tensor(SPAN_SCALE_PX)))
     assert row_span[4, 2] == 0 and row_span[5, 5] == 0 and column_span[8, 3] == 0
     assert torch.isclose(column_span[8, 10], row_span[4, 5])  # 26 m and 6 m are 8 rows apart
+
+
+def test_snap_dg_takes_a_line_fill_where_its_logit_says_so():
+    import dataclasses
+
+    from depthcli.fills import line_channels
+    from depthcli.models import DenseGenerator, pyramid_fill
+
+    config = dataclasses.replace(PRESETS["tiny"], dg_input="snap")
+    dg = DenseGenerator(config)
+    sparse = torch.zeros(1, 1, 16, 24)
+    sparse[:, :, ::4, ::5] = torch.rand(1, 1, 4, 5) * 20 + 5
+    fill = pyramid_fill(sparse, config.num_levels)[0]
+    row = line_channels(sparse, fill)[0][:, :1]
+    assert ((dg(sparse) - fill).abs() / fill).max() < 0.02  # at the start: about the fill
+    with torch.no_grad():
+        dg.snap.bias.copy_(torch.tensor([2.0, -2.0, -2.0, -2.0]))  # logits x10: all weight on the row's linear fill
+    torch.testing.assert_close(dg(sparse), row)
+    assert not torch.allclose(row, fill)
 
 
 def test_gated_dg_keeps_its_input_at_the_start_and_learns():

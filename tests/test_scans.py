@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from click.testing import CliRunner
 
@@ -97,7 +98,8 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights)
 
 
 
-def test_a_fill_dg_becomes_a_lines_dg_that_answers_the_same(tmp_path, tiny_config):
+@pytest.mark.parametrize("dg_input", ["lines", "snap"])
+def test_a_fill_dg_becomes_a_lines_or_snap_dg_that_answers_the_same(tmp_path, tiny_config, dg_input):
     import dataclasses
 
     from depthcli.fills import pyramid_fill
@@ -111,16 +113,19 @@ def test_a_fill_dg_becomes_a_lines_dg_that_answers_the_same(tmp_path, tiny_confi
     with torch.no_grad():  # a trained-looking residual, so that "the same answer" means something
         fill.dg.head.conv.weight.normal_(0.0, 0.05)
     save_checkpoint(tmp_path / "fill.pt", config, fill.state_dict(), meta={})
-    lines, _ = fill_model(str(tmp_path / "fill.pt"), "lines")
+    lines, _ = fill_model(str(tmp_path / "fill.pt"), dg_input)
     lines.eval()
-    assert lines.config.dg_input == "lines"
+    assert lines.config.dg_input == dg_input
     sparse = torch.zeros(1, 1, 32, 64)
     sparse[:, :, ::3, ::2] = torch.rand(1, 1, 11, 32) * 30 + 3
     with torch.no_grad():
         before, after = fill.dg(sparse), lines.dg(sparse)
     assert (before - pyramid_fill(sparse, config.num_levels)[0]).abs().max() > 0.1
-    torch.testing.assert_close(after, before)
     assert lines.dg.down[0].body[0][0].weight[:, 4:].abs().sum() == 0  # the new channels start silent
+    if dg_input == "lines":
+        torch.testing.assert_close(after, before)
+    else:
+        assert ((after - before).abs() / before).mean() < 0.005  # the snaps start at ~0.25 % each
 
 
 def test_scan_loss_scores_held_out_returns_and_the_input_kept():

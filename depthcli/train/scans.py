@@ -242,11 +242,12 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
 
 
 def fill_model(init: str | None, dg_input: str = "fill") -> tuple[DepthModel, str]:
-    """The starting model: ``init``'s weights with a ``dg_input`` DG (``"fill"``, ``"lines"`` or ``"gate"``).
+    """The starting model: ``init``'s weights with a ``dg_input`` DG (``"fill"``, ``"lines"``, ``"snap"`` or ``"gate"``).
 
     ``init``'s own DG continues if it already has that input. A fill DG becomes a lines DG
-    exactly: its tensors are kept, the weights of the six new input channels start at 0, so
-    the new DG answers what the old one did. Otherwise a new DG starts from every tensor of
+    whole: its tensors are kept and the weights of the six new input channels start at 0, so
+    the new DG answers what the old one did; a fill or lines DG becomes a snap DG the same way,
+    the snaps starting at ~1 % (see ``models.DenseGenerator``). Otherwise a new DG starts from every tensor of
     ``init``'s DG whose shape fits (the U-Net's inner layers), the rest new.
     """
     config, state, resolved = load_resolved(init)
@@ -255,7 +256,7 @@ def fill_model(init: str | None, dg_input: str = "fill") -> tuple[DepthModel, st
     model = DepthModel(dataclasses.replace(config, dg_input=dg_input))
     model.sg.load_state_dict({k[3:]: v for k, v in state.items() if k.startswith("sg.")})
     dg_state = model.dg.state_dict()
-    extend = (config.dg_input, dg_input) == ("fill", "lines")
+    extend = config.dg_input in ("fill", "lines") and dg_input in ("lines", "snap")
     fits = {}
     for key, value in state.items():
         name = key[3:]
