@@ -113,6 +113,7 @@ def test_a_fill_dg_becomes_a_lines_or_snap_dg_that_answers_the_same(tmp_path, ti
     with torch.no_grad():  # a trained-looking residual, so that "the same answer" means something
         fill.dg.head.conv.weight.normal_(0.0, 0.05)
     save_checkpoint(tmp_path / "fill.pt", config, fill.state_dict(), meta={})
+    assert fill_model(str(tmp_path / "fill.pt"))[0].config.dg_input == "fill"  # by default the design stays
     lines, _ = fill_model(str(tmp_path / "fill.pt"), dg_input)
     lines.eval()
     assert lines.config.dg_input == dg_input

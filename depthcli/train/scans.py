@@ -64,7 +64,8 @@ class ScanConfig:
         dense_fraction: share of samples whose input is SG's output on the scan's image.
         accumulated_fraction: share of the samples of frames with annotated ground truth whose
         input is ``accumulated_keep`` of it (the rest is the target). dg_input: the DG trained
-        (``"gate"`` or ``"fill"``, see ``models.DenseGenerator``). input_weight: weight of an L1
+        (``"fill"``, ``"lines"``, ``"snap"`` or ``"gate"``, see ``models.DenseGenerator``; None:
+        the starting weights' own, ``"fill"`` for the paper's DG). input_weight: weight of an L1
         term at the input's own returns (DG's answer there should be what it was given). loss:
         on the held-out returns, ``"l1"`` (their mean absolute error) or ``"l1+rmse"`` (that plus
         the batch's root mean squared error: the two figures completion is judged by; L1 alone
@@ -89,7 +90,7 @@ class ScanConfig:
     dense_fraction: float = 0.15
     accumulated_fraction: float = 0.25
     accumulated_keep: tuple[float, float] = (0.05, 0.5)
-    dg_input: str = "fill"
+    dg_input: str | None = None
     input_weight: float = 0.2
     loss: str = "l1+rmse"
     dense_target: str = "returns"
@@ -241,7 +242,7 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
     return (source, source.copy()) if use_sg and cfg.dense_target == "input" else (source, target)
 
 
-def fill_model(init: str | None, dg_input: str = "fill") -> tuple[DepthModel, str]:
+def fill_model(init: str | None, dg_input: str | None = None) -> tuple[DepthModel, str]:
     """The starting model: ``init``'s weights with a ``dg_input`` DG (``"fill"``, ``"lines"``, ``"snap"`` or ``"gate"``).
 
     ``init``'s own DG continues if it already has that input. A fill DG becomes a lines DG
@@ -251,6 +252,7 @@ def fill_model(init: str | None, dg_input: str = "fill") -> tuple[DepthModel, st
     ``init``'s DG whose shape fits (the U-Net's inner layers), the rest new.
     """
     config, state, resolved = load_resolved(init)
+    dg_input = dg_input or (config.dg_input if config.dg_input != "sparse" else "fill")
     if config.dg_input == dg_input:
         return build_model(config, state, str(resolved.path)), str(resolved.path)
     model = DepthModel(dataclasses.replace(config, dg_input=dg_input))
