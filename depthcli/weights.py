@@ -98,18 +98,36 @@ def sidecar_path(path: Path) -> Path:
     return path.with_name(path.name + ".sha256")
 
 
-def read_sidecar(path: Path) -> str | None:
-    """The sha256 recorded next to ``path`` in ``<path>.sha256`` (sha256sum format), if any."""
-    side = sidecar_path(path)
+def _sidecar_hashes(path: Path) -> list[str]:
+    """Every sha256 listed in ``<path>.sha256`` (sha256sum format: one ``<hash>  <name>`` per line)."""
     try:
-        token = side.read_text().split()[0].lower()
-    except (OSError, IndexError, UnicodeDecodeError):
-        return None
-    return token if _SHA256_RE.match(token) else None
+        lines = sidecar_path(path).read_text().splitlines()
+    except (OSError, UnicodeDecodeError):
+        return []
+    tokens = [line.split()[0].lower() for line in lines if line.split()]
+    return [token for token in tokens if _SHA256_RE.match(token)]
 
 
-def write_sidecar(path: Path, sha256: str) -> None:
-    atomic_write(sidecar_path(path), f"{sha256}  {path.name}\n".encode(), overwrite=True)
+def read_sidecar(path: Path) -> str | None:
+    """The sha256 recorded next to ``path`` in ``<path>.sha256``, if any.
+
+    A side file lists two hashes only while :func:`save_checkpoint` replaces the file (or after
+    it was killed doing so): then the one that matches the file on disk is its hash.
+    """
+    hashes = _sidecar_hashes(path)
+    if len(hashes) <= 1:
+        return hashes[0] if hashes else None
+    try:
+        actual = sha256_file(path)
+    except OSError:
+        return hashes[0]
+    return actual if actual in hashes else hashes[0]
+
+
+def write_sidecar(path: Path, sha256: str, *also: str) -> None:
+    """Write ``<path>.sha256`` for ``sha256`` (and, while a file is replaced, the hashes in ``also``)."""
+    lines = "".join(f"{digest}  {path.name}\n" for digest in dict.fromkeys((sha256, *also)))
+    atomic_write(sidecar_path(path), lines.encode(), overwrite=True)
 
 
 # ----------------------------------------------------------------------------- manifest
@@ -381,6 +399,10 @@ def save_checkpoint(path: str | os.PathLike, config: ModelConfig, model_state: d
                     meta: dict | None = None, **training_state: Any) -> str:
     """Write a checkpoint atomically (temp file + rename) and its ``.sha256`` side file.
 
+    The two files cannot be replaced in one step, so the side file first lists the new hash
+    and the old file's, then the file is renamed into place, then the side file lists the new
+    hash alone: a process killed at any point leaves a file whose hash the side file holds.
+
     Returns:
         The file's sha256.
     """
@@ -403,8 +425,9 @@ def save_checkpoint(path: str | os.PathLike, config: ModelConfig, model_state: d
     buffer = _io.BytesIO()
     torch.save(payload, buffer)
     data = buffer.getvalue()
-    atomic_write(path, data, overwrite=True)
     sha256 = hashlib.sha256(data).hexdigest()
+    write_sidecar(path, sha256, *_sidecar_hashes(path))
+    atomic_write(path, data, overwrite=True)
     write_sidecar(path, sha256)
     return sha256
 

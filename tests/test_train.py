@@ -340,6 +340,32 @@ def test_a_save_killed_midway_leaves_the_previous_checkpoint(tmp_path, monkeypat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.pt", "ckpt.pt.sha256"]
 
 
+def test_a_save_killed_after_the_rename_leaves_a_verifiable_checkpoint(tmp_path, monkeypatch):
+    from depthcli import weights as weights_module
+    from depthcli.weights import save_checkpoint
+
+    model = torch.nn.Conv2d(1, 1, 1)
+    path = tmp_path / "ckpt.pt"
+    save_checkpoint(path, PRESETS["tiny"], model.state_dict(), step=1)
+    real_write, calls = weights_module.write_sidecar, []
+
+    def dies_at_the_last_side_file(*args):
+        calls.append(args)
+        if len(calls) == 2:  # the new checkpoint is in place, its side file still lists both hashes
+            raise KeyboardInterrupt
+        real_write(*args)
+
+    monkeypatch.setattr(weights_module, "write_sidecar", dies_at_the_last_side_file)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(path, PRESETS["tiny"], model.state_dict(), step=2)
+    monkeypatch.undo()
+    side = tmp_path / "ckpt.pt.sha256"
+    assert len(side.read_text().splitlines()) == 2
+    assert read_checkpoint(path, read_sidecar(path))["step"] == 2  # the new file, its hash intact
+    save_checkpoint(path, PRESETS["tiny"], model.state_dict(), step=3)  # the next save ends the transition
+    assert len(side.read_text().splitlines()) == 1 and read_checkpoint(path, read_sidecar(path))["step"] == 3
+
+
 def test_real_validation_frames_are_scored_at_each_validation_and_select_best(tmp_path, trees):
     from tests.helpers import make_eigen
 
