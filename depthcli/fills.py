@@ -158,7 +158,8 @@ def line_channels(sparse: torch.Tensor, fallback: torch.Tensor) -> tuple[torch.T
                       _on_line(lines, sparse, torch.where(lines.weight <= 0.5, lines.low, lines.high))):
             depths.append(torch.where(value > 0, value, fallback))
         between = lines.inside & ~lines.valid
-        spans.append(torch.where(between, torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX), torch.zeros_like(lines.span)))
+        span = torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX)
+        spans.append(torch.where(between, span, torch.zeros_like(span)))
     return torch.cat(depths, dim=1), torch.cat(spans, dim=1)
 
 

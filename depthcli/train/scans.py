@@ -245,10 +245,11 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
 def fill_model(init: str | None, dg_input: str | None = None) -> tuple[DepthModel, str]:
     """The starting model: ``init``'s weights with a ``dg_input`` DG (``"fill"``, ``"lines"``, ``"snap"`` or ``"gate"``).
 
-    ``init``'s own DG continues if it already has that input. A fill DG becomes a lines DG
-    whole: its tensors are kept and the weights of the six new input channels start at 0, so
-    the new DG answers what the old one did; a fill or lines DG becomes a snap DG the same way,
-    the snaps starting at ~1 % (see ``models.DenseGenerator``). Otherwise a new DG starts from every tensor of
+    ``dg_input`` None keeps ``init``'s design (``"fill"`` for the paper's DG). ``init``'s own DG
+    continues if it already has that input. A fill DG becomes a lines DG whole: its tensors are
+    kept and the weights of the six new input channels start at 0, so the new DG answers what
+    the old one did; a fill or lines DG becomes a snap DG the same way, the snaps starting at
+    ~1 % (see ``models.DenseGenerator``). Otherwise a new DG starts from every tensor of
     ``init``'s DG whose shape fits (the U-Net's inner layers), the rest new.
     """
     config, state, resolved = load_resolved(init)
