@@ -154,13 +154,21 @@ def line_channels(sparse: torch.Tensor, fallback: torch.Tensor) -> tuple[torch.T
     depths, spans = [], []
     for dim in (-1, -2):
         lines = line_neighbours(sparse, dim)
-        for value in (_linear(lines, sparse),
-                      _on_line(lines, sparse, torch.where(lines.weight <= 0.5, lines.low, lines.high))):
+        for value in (_linear(lines, sparse), _nearest(lines, sparse)):
             depths.append(torch.where(value > 0, value, fallback))
-        between = lines.inside & ~lines.valid
-        span = torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX)
-        spans.append(torch.where(between, span, torch.zeros_like(span)))
+        spans.append(_span(lines))
     return torch.cat(depths, dim=1), torch.cat(spans, dim=1)
+
+
+def _nearest(lines: LineNeighbours, depth: torch.Tensor) -> torch.Tensor:
+    """The nearer (in the image) of the two measurements around each pixel; 0 outside them."""
+    return _on_line(lines, depth, torch.where(lines.weight <= 0.5, lines.low, lines.high))
+
+
+def _span(lines: LineNeighbours) -> torch.Tensor:
+    """``log1p(span) / log1p(SPAN_SCALE_PX)`` between two measurements, 0 at one and outside them."""
+    span = torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX)
+    return torch.where(lines.inside & ~lines.valid, span, torch.zeros_like(span))
 
 
 #: the classical fills a gated DG chooses among, per pixel (see :func:`gate_candidates`)
@@ -195,15 +203,10 @@ def gate_candidates(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, to
         "rowcol": line_interpolation(row, -2),
         "row": row,
         "column": column,
-        "row_nearest": _on_line(rows, sparse, torch.where(rows.weight <= 0.5, rows.low, rows.high)),
-        "column_nearest": _on_line(columns, sparse, torch.where(columns.weight <= 0.5, columns.low, columns.high)),
+        "row_nearest": _nearest(rows, sparse),
+        "column_nearest": _nearest(columns, sparse),
         "column_foreground": _on_line(columns, sparse, torch.minimum(columns.low, columns.high)),
     }
     candidates = torch.cat([torch.where(found[name] > 0, found[name], pyramid) for name in GATE_CANDIDATES], dim=1)
-
-    def span(lines: LineNeighbours) -> torch.Tensor:
-        between = lines.inside & ~lines.valid
-        return torch.where(between, torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX), torch.zeros_like(lines.span))
-
-    geometry = torch.cat([level, span(rows), span(columns), (sparse > 0).to(sparse.dtype)], dim=1)
+    geometry = torch.cat([level, _span(rows), _span(columns), (sparse > 0).to(sparse.dtype)], dim=1)
     return candidates, geometry

@@ -129,6 +129,31 @@ def test_a_fill_dg_becomes_a_lines_or_snap_dg_that_answers_the_same(tmp_path, ti
         assert ((after - before).abs() / before).mean() < 0.005  # the snaps start at ~0.25 % each
 
 
+def test_sg_answers_are_computed_once_per_frame_and_the_cache_is_bounded(tmp_path, tiny_model, monkeypatch):
+    from depthcli.train import scans as scans_module
+    from tests.helpers import write_rgb_png
+
+    calls = []
+    hook = tiny_model.sg.register_forward_hook(lambda module, args, out: calls.append(out.shape))
+    monkeypatch.setattr(scans_module, "SG_CACHE_FRAMES", 2)
+    frames = [Scan((HEIGHT, WIDTH), np.zeros(0, np.int64), np.zeros(0, np.float32), np.zeros(0, np.int64),
+                   rgb=tmp_path / f"{i}.png") for i in range(3)]
+    for i, frame in enumerate(frames):
+        write_rgb_png(frame.rgb, HEIGHT, WIDTH, seed=i)
+    dense = scans_module.sg_input(tiny_model, torch.device("cpu"))
+    cut = (slice(0, 8), slice(0, 16))
+    try:
+        first = dense(frames[0], cut)
+        np.testing.assert_array_equal(dense(frames[0], cut), first)  # the same frame: no second SG run
+        assert len(calls) == 1 and first.shape == (8, 16) and first.dtype == np.float32
+        dense(frames[1], cut), dense(frames[2], cut)  # a third frame pushes the oldest (frame 0) out
+        assert len(calls) == 3
+        dense(frames[2], cut), dense(frames[0], cut)
+        assert len(calls) == 4
+    finally:
+        hook.remove()
+
+
 def test_scan_loss_scores_held_out_returns_and_the_input_kept():
     from depthcli.train.scans import scan_loss
 

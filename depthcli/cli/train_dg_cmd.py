@@ -41,9 +41,10 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("--ring-steps", default="1,2,2,4,4,8", show_default=True, metavar="K,...",
               help="Input = every k-th ring of the scan, k drawn from these (your sensor's rings: 2,4 for a 32-beam one).")
 @click.option("--dg-input", type=click.Choice(["fill", "lines", "snap", "gate"]), default=None,
-              help="DG design (default: that of --weights; fill for the paper's DG): fill (residual on the pyramid fill), lines (fill plus the row and column fills; "
-                   "a fill DG starts it exactly), snap (lines, and DG may take a line fill as it is) or gate (weighs classical fills per pixel; measured worse on "
-                   "real scans, docs/training.md).")
+              help="DG design (default: that of --weights; fill for the paper's DG): fill (residual on the "
+                   "pyramid fill), lines (fill plus the row and column fills; a fill DG starts it exactly), snap "
+                   "(lines, and DG may take a line fill as it is) or gate (weighs classical fills per pixel; "
+                   "measured worse on real scans, docs/training.md).")
 @click.option("--loss", type=click.Choice(["l1+rmse", "l1"]), default="l1+rmse", show_default=True,
               help="On the held-out returns: their MAE + RMSE (the two figures completion is judged by), or L1 alone.")
 @click.option("--dense-target", type=click.Choice(["returns", "input"]), default="returns", show_default=True,

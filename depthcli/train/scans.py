@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import OrderedDict
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +47,8 @@ from ..models import DepthModel
 from ..transforms import crop_to, pad_to_stride, rgb_to_tensor
 from ..weights import load_resolved, save_checkpoint
 
+#: SG answers kept for SG-output samples (a frame's answer is reused; beyond this many, the oldest go)
+SG_CACHE_FRAMES = 512
 #: a new ring starts where the azimuth jumps back by more than this (radians; a point step is ~0.003)
 RING_BACKSTEP_RAD = 0.5
 FINAL_NAME = "final.pt"
@@ -206,9 +209,9 @@ def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[s
     SG sees the whole frame, padded as ``estimate`` pads it, and its answer is then cut to the
     crop: SG reads depth from where a pixel sits in the frame, so SG on a crop alone would be a
     different input from the one ``estimate`` gives DG. SG is frozen, so each frame's answer is
-    computed once and kept (float16).
+    computed once and kept (float16; the ``SG_CACHE_FRAMES`` most recently used, ~0.9 MB each at KITTI's size).
     """
-    cache: dict[Path, np.ndarray] = {}
+    cache: OrderedDict[Path, np.ndarray] = OrderedDict()
 
     @torch.no_grad()
     def dense(scan: Scan, cut: tuple[slice, slice]) -> np.ndarray:
@@ -223,6 +226,9 @@ def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[s
             depth = crop_to(model.sg(padded.to(device)), size)[0, 0].float().cpu().numpy()
             model.sg.train(was_training)
             cache[scan.rgb] = depth.astype(np.float16)
+            if len(cache) > SG_CACHE_FRAMES:
+                cache.popitem(last=False)
+        cache.move_to_end(scan.rgb)
         return cache[scan.rgb][cut].astype(np.float32)
 
     return dense
