@@ -54,6 +54,27 @@ def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch
     return fill, level / levels
 
 
+def scan_top(sparse: torch.Tensor, columns: int) -> torch.Tensor:
+    """The first row at which a scan says anything, per column: its top return, or a neighbour's.
+
+    A LiDAR sees nothing above its top ring, so a DG has no evidence there (and no training
+    target: every held-out return lies on a ring). A column's top is the highest return within
+    ``columns`` columns of it, so that a column with no return of its own (a gap in the ring:
+    sky, glass) borrows its neighbours'.
+
+    Args:
+        sparse: ``B x 1 x H x W`` metres, 0 = none.
+
+    Returns:
+        ``B x 1 x 1 x W`` int64 row index; H where no return lies within reach. A dense input
+        (SG's output) has its top at row 0.
+    """
+    rows = _positions(sparse, -2)
+    first = torch.where(sparse > 0, rows, rows.amax(dim=-2, keepdim=True) + 1).amin(dim=-2, keepdim=True)
+    spread = -nn.functional.max_pool2d(-first.to(sparse.dtype), (1, 2 * columns + 1), stride=1, padding=(0, columns))
+    return spread.round().to(torch.int64)
+
+
 def _positions(like: torch.Tensor, dim: int) -> torch.Tensor:
     """0, 1, 2, ... along ``dim``, in ``like``'s shape (int64).
 

@@ -59,3 +59,7 @@ def test_default_completion_does_not_move_when_the_input_density_changes():
     # sparser: half of the scan's returns
     half = np.where(rng.random(sparse_m.shape) < 0.5, sparse_m, 0.0).astype(np.float32)
     assert np.median(np.abs(complete(half, device="cpu") - dense_m) / dense_m) < 0.03
+    # above the top ring (row 134 of this 375-row frame) DG carries its answer up: 31 % of those
+    # pixels were < 0.5 m before it did; now the smallest is 9.1 m
+    above = dense_m[: np.argmax((sparse_m > 0).any(axis=1))]
+    assert above.size > 0 and above.min() > 5.0

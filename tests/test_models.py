@@ -193,6 +193,36 @@ def test_dg_answers_far_returns_beyond_max_depth_and_no_further_than_their_fill(
     assert torch.isclose(out[0, 0, 0, 0], torch.tensor(config.max_depth_m))
 
 
+def test_scan_top_is_the_top_return_of_each_column_or_its_neighbours():
+    from depthcli.fills import scan_top
+
+    sparse = torch.zeros(1, 1, 8, 40)
+    sparse[0, 0, 5, 2], sparse[0, 0, 6, 4], sparse[0, 0, 3, 30] = 10.0, 12.0, 20.0
+    top = scan_top(sparse, 4)[0, 0, 0]
+    assert (top[:7] == 5).all() and (top[7:9] == 6).all()  # columns 0..6 reach row 5 (column 2), 7..8 only row 6
+    assert (top[26:35] == 3).all() and (top[10:26] == 8).all()  # no return within 4 columns: H
+    assert (scan_top(torch.rand(1, 1, 8, 40) + 1, 4) == 0).all()  # a dense input (SG's output): from row 0
+
+
+@pytest.mark.parametrize("dg_input", ["fill", "snap", "gate"])
+def test_dg_carries_its_answer_up_above_the_scan(dg_input):
+    import dataclasses
+
+    from depthcli.models import DenseGenerator
+
+    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input)
+    dg = DenseGenerator(config).eval()
+    sparse = torch.zeros(1, 1, 32, 24)
+    sparse[:, :, 20::2, ::3] = torch.rand(1, 1, 6, 8) * 20 + 5  # a scan's rings in the lower rows only
+    torch.manual_seed(0)
+    with torch.no_grad():  # a trained DG's answer varies from row to row
+        torch.nn.init.normal_(dg.head.conv.weight, std=0.05)
+        out = dg(sparse)
+    assert out[0, 0, 20:].std(dim=0).mean() > 0.1
+    # above the top ring: each column repeats DG's answer at its first row below it, not a depth of its own
+    torch.testing.assert_close(out[0, 0, :20], out[0, 0, 20:21].expand(20, -1))
+
+
 def test_gate_candidates_are_the_classical_fills():
     from depthcli.fills import GATE_CANDIDATES, gate_candidates, pyramid_fill
 
