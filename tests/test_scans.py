@@ -70,11 +70,13 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights)
                                        "--out", str(tmp_path / "run"),
                                        "--weights", str(tiny_weights), "--steps", "6", "-b", "2", "--crop", "16x32",
                                        "--ring-steps", "1,2", "--val-dir", str(val), "--val-every", "3",
-                                       "--device", "cpu"])
+                                       "--annotated-target", "0.7", "--device", "cpu"])
     assert result.exit_code == 0, result.output
     assert "3 scans (1 with annotated depth)" in result.output and "val step 6: val_selection_cropped RMSE" in result.output
     predictor = load_model(str(tmp_path / "run" / "final.pt"), "cpu", "fp32")
     assert predictor.config.dg_input == "fill"
+    meta = read_checkpoint(tmp_path / "run" / "final.pt", read_sidecar(tmp_path / "run" / "final.pt"))["meta"]
+    assert meta["scan_training"]["annotated_target"] == 0.7
     sparse = np.zeros((16, 32), np.float32)
     sparse[::4, ::3] = 7.0
     dense = predictor.complete([sparse])[0]
@@ -198,3 +200,23 @@ def test_dense_samples_target_the_returns_or_the_input_itself(tmp_path):
             np.testing.assert_array_equal(target, source)  # DG learns to pass a dense input through
         else:
             assert 0 < (target > 0).sum() < target.size and set(np.unique(target[target > 0])) <= set(scan.depth_m)
+
+
+def test_annotated_frames_score_scan_splits_between_the_rings_too(tmp_path):
+    from depthcli.train.scans import draw_pair
+
+    rng = np.random.default_rng(0)
+    height, width = 32, 64
+    rows = np.arange(0, height, 4)  # a ring every 4th row: 3 rows of 4 have no return
+    pixel = (rows[:, None] * width + np.arange(width)[None, :]).ravel()
+    scan = Scan((height, width), pixel, np.full(pixel.size, 10.0, np.float32), np.repeat(np.arange(rows.size), width),
+                annotated=tmp_path / "gt.png")
+    ground_truth = np.full((height, width), 12.0, np.float32)
+    write_kitti_depth(scan.annotated, ground_truth)
+    base = dict(out="unused", crop_hw=(16, 32), crop_band=32, ring_steps=(2,), dense_fraction=0.0, accumulated_fraction=0.0)
+    source, target = draw_pair(scan, ScanConfig(**base, annotated_target=1.0), rng, None, {})
+    measured = source > 0
+    assert measured.any() and not (measured & (target > 0)).any()  # the input is never its own target
+    assert (target[~measured] == 12.0).all()  # every other pixel is scored, between the rings too
+    source, target = draw_pair(scan, ScanConfig(**base, annotated_target=0.0), rng, None, {})
+    assert set(np.unique(target)) <= {0.0, 10.0}  # held-out returns only: nothing between the rings

@@ -30,7 +30,8 @@ def _ints(value: str) -> tuple[int, ...]:
               help="KITTI raw layout: <date>/<drive>_sync/velodyne_points/data/*.bin + <date>/calib_*.txt; repeatable.")
 @click.option("--annotated", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
               metavar="KITTI_ROOT", help="KITTI depth-completion root(s) with data_depth_annotated/: frames that have "
-                                         "it also train on a random 5-50 %% of it as a denser input; repeatable.")
+                                         "it also train on a random 5-50 %% of it as a denser input, and on it as the target of "
+                                         "their scan splits (--annotated-target); repeatable.")
 @click.option("--out", type=click.Path(path_type=Path), required=True, metavar="RUN_DIR", help="Run folder (final.pt).")
 @click.option("--weights", default=None, metavar="NAME|PATH",
               help="Starting weights: SG is copied, DG continues if it is a fill-input DG [default: the default].")
@@ -50,6 +51,9 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("--dense-target", type=click.Choice(["returns", "input"]), default="returns", show_default=True,
               help="On SG's output: learn the scan's returns (DG corrects SG: estimate changes) or the input "
                    "itself (estimate stays SG's answer).")
+@click.option("--annotated-target", type=click.FloatRange(0, 1), default=0.5, show_default=True,
+              help="Share of the scan splits of frames with --annotated depth that are scored on it at every pixel "
+                   "the input does not measure (between the rings too), not on the held-out returns alone.")
 @click.option("--val-dir", "val_dirs", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
               help="Folders in the val_selection_cropped layout to score (RMSE / MAE mm) during training; repeatable.")
 @click.option("--val-every", type=click.IntRange(min=1), default=500, show_default=True)
@@ -58,7 +62,7 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
 def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop, ring_steps, dg_input, loss, dense_target,
-                 val_dirs, val_every, seed, device, quiet) -> None:
+                 annotated_target, val_dirs, val_every, seed, device, quiet) -> None:
     """Fit DG to a LiDAR's own scans, no ground truth needed.
 
     Each step splits a scan into input rings / points and the held-out rest, and trains DG to
@@ -72,7 +76,7 @@ def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop
 
     cfg = ScanConfig(out=str(out), steps=steps, batch_size=batch_size, lr=lr, crop_hw=_crop(crop),
                      ring_steps=_ints(ring_steps), seed=seed, val_every=val_every, dg_input=dg_input,
-                     loss=loss, dense_target=dense_target)
+                     loss=loss, dense_target=dense_target, annotated_target=annotated_target)
     progress = Progress(TextColumn("[bold]train-dg"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeRemainingColumn(), console=console, disable=quiet)
     task = progress.add_task("train-dg", total=steps, info="")

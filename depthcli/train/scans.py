@@ -10,7 +10,10 @@ of those points) and the held-out rest, and trains DG with L1 on the held-out re
 Inputs denser than one scan (accumulated scans, KITTI's annotated depth) need their own
 samples: with ``annotated`` ground truth (a KITTI depth-completion root), an
 ``accumulated_fraction`` of the samples of frames that have it take a random 5-50 % of its
-pixels as input and the rest as the target.
+pixels as input and the rest as the target. The held-out returns of a scan lie on its laser
+rings, so ring and point splits alone never teach DG the pixels between rings; an
+``annotated_target`` share of those frames' scan splits is scored on the annotated depth of
+every pixel the input does not measure instead.
 
 So that ``estimate`` (DG on SG's dense output) stays sound, a ``dense_fraction`` of the samples
 gives DG the frozen SG's output on the scan's camera image instead (where ``image_02/data``
@@ -76,6 +79,9 @@ class ScanConfig:
         dense_target: what DG learns on SG's dense output: ``"returns"`` (the scan's returns: DG
         corrects SG, and ``estimate`` changes) or ``"input"`` (SG's output itself: DG passes a
         dense input through, so ``estimate`` stays SG's answer whatever the scans teach DG).
+        annotated_target: share of the ring / point splits of frames with annotated ground
+        truth whose target is that ground truth wherever the input has no return (between the
+        rings too) instead of the held-out returns alone.
     """
 
     out: str
@@ -97,6 +103,7 @@ class ScanConfig:
     input_weight: float = 0.2
     loss: str = "l1+rmse"
     dense_target: str = "returns"
+    annotated_target: float = 0.5
 
 
 @dataclass
@@ -171,12 +178,15 @@ def index_scans(raw_root: Path) -> list[tuple[Path, Path]]:
 
 def split_scan(scan: Scan, cfg: ScanConfig, rng: np.random.Generator,
                dense_input: Callable[[Scan, tuple[slice, slice]], np.ndarray] | None = None,
-               accumulated: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               accumulated: np.ndarray | None = None, ground_truth: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """A random ``(input, held-out)`` pair of ``crop_hw`` depth maps (metres, 0 = none) from one scan.
 
     With ``dense_input`` (``(scan, crop) -> H x W`` metres) the input is that map and every
     return of the crop is the target. With ``accumulated`` (the frame's ``H x W`` annotated
-    depth) a random share of its pixels is the input and the rest the target.
+    depth) a random share of its pixels is the input and the rest the target. With
+    ``ground_truth`` (the same map) the input is a ring / point split of the scan as usual and
+    the target is ``ground_truth`` at every pixel the input does not measure.
     """
     height, width = scan.shape
     crop_h, crop_w = cfg.crop_hw
@@ -200,6 +210,8 @@ def split_scan(scan: Scan, cfg: ScanConfig, rng: np.random.Generator,
     source[scan.pixel[chosen]] = scan.depth_m[chosen]
     target[scan.pixel[~chosen]] = scan.depth_m[~chosen]
     source = dense_input(scan, cut) if dense_input is not None else source.reshape(height, width)[cut]
+    if ground_truth is not None and dense_input is None:
+        return source, np.where(source > 0, 0.0, ground_truth[cut]).astype(np.float32)
     return source, target.reshape(height, width)[cut]
 
 
@@ -236,15 +248,19 @@ def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[s
 
 def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_cache: dict) -> tuple[np.ndarray, np.ndarray]:
     """One training pair of ``scan``: accumulated, SG-dense or ring/point split, by the fractions in ``cfg``."""
-    if scan.annotated is not None and rng.random() < cfg.accumulated_fraction:
+    ground_truth = None
+    if scan.annotated is not None:
         if scan.annotated not in gt_cache:
             try:
                 gt_cache[scan.annotated] = read_kitti_depth(scan.annotated)
             except InputError as exc:
                 raise DataError(str(exc)) from None
-        return split_scan(scan, cfg, rng, accumulated=gt_cache[scan.annotated])
+        if rng.random() < cfg.accumulated_fraction:
+            return split_scan(scan, cfg, rng, accumulated=gt_cache[scan.annotated])
+        if rng.random() < cfg.annotated_target:
+            ground_truth = gt_cache[scan.annotated]
     use_sg = scan.rgb is not None and rng.random() < cfg.dense_fraction
-    source, target = split_scan(scan, cfg, rng, dense if use_sg else None)
+    source, target = split_scan(scan, cfg, rng, dense if use_sg else None, ground_truth=ground_truth)
     return (source, source.copy()) if use_sg and cfg.dense_target == "input" else (source, target)
 
 
