@@ -240,22 +240,42 @@ class DenseGenerator(UNet):
             return super().forward(sparse / self.max_depth_m)
         if self.dg_input == "gate":
             return self._gated(sparse)
+        if self.dg_input == "snap":
+            return self.snap_parts(sparse)[0]
+        fill, _, features = self._filled(sparse)
+        return self._bounded(fill + self._residual(features), fill, sparse)
+
+    def snap_parts(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A snap DG's answer and the choice behind it (training reads the choice).
+
+        Returns:
+            ``(depth B x 1 x H x W, candidates B x 5 x H x W metres, logits B x 5 x H x W)``: the
+            candidates are the residual answer, then the four line fills; ``depth`` is their
+            blend by ``softmax(logits)``, bounded.
+        """
+        sparse = sparse.to(self.head.conv.weight.dtype)
+        fill, depths, features = self._filled(sparse)
+        logits = self.snap(features).float() * SNAP_LOGIT_SCALE
+        logits = torch.cat([torch.zeros_like(logits[:, :1]), logits], dim=1)
+        candidates = torch.cat([fill + self._residual(features), depths], dim=1)
+        blend = (torch.softmax(logits, dim=1) * candidates).sum(dim=1, keepdim=True)
+        return self._bounded(blend, fill, sparse), candidates, logits
+
+    def _filled(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Fills -> U-Net: ``(pyramid fill, line fills B x 4 (lines / snap DG; else the fill), head features)``."""
         fill, level = pyramid_fill(sparse.float(), self.levels)
         lines = rowcol_fill(sparse.float())
         lines = torch.where(lines > 0, lines, fill)
         x = torch.cat([fill / self.max_depth_m, lines / self.max_depth_m, (sparse > 0).float(), level], dim=1)
+        depths = fill
         if self.dg_input in ("lines", "snap"):
             depths, spans = line_channels(sparse.float(), fill)
             x = torch.cat([x, depths / self.max_depth_m, spans], dim=1)
-        x = x.to(sparse.dtype)
-        features = self._features(x)
-        residual = self.head.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
-        if self.dg_input != "snap":
-            return self._bounded(fill + residual, fill, sparse)
-        logits = self.snap(features).float() * SNAP_LOGIT_SCALE
-        weights = torch.softmax(torch.cat([torch.zeros_like(logits[:, :1]), logits], dim=1), dim=1)
-        blend = weights[:, :1] * (fill + residual) + (weights[:, 1:] * depths).sum(dim=1, keepdim=True)
-        return self._bounded(blend, fill, sparse)
+        return fill, depths, self._features(x.to(sparse.dtype))
+
+    def _residual(self, features: torch.Tensor) -> torch.Tensor:
+        """The fill DGs' correction of the pyramid fill, metres."""
+        return self.head.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
 
     def _bounded(self, depth: torch.Tensor, fill: torch.Tensor, sparse: torch.Tensor) -> torch.Tensor:
         """``depth`` clamped to ``[min_depth_m, max(max_depth_m, fill)]``, and carried upwards above the scan.

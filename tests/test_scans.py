@@ -220,3 +220,34 @@ def test_annotated_frames_score_scan_splits_between_the_rings_too(tmp_path):
     assert (target[~measured] == 12.0).all()  # every other pixel is scored, between the rings too
     source, target = draw_pair(scan, ScanConfig(**base, annotated_target=0.0), rng, None, {})
     assert set(np.unique(target)) <= {0.0, 10.0}  # held-out returns only: nothing between the rings
+
+
+def test_choice_loss_teaches_a_snap_dg_to_take_the_exact_line_fill(tiny_config):
+    import dataclasses
+
+    from depthcli.models import DenseGenerator
+    from depthcli.train.scans import choice_loss
+
+    candidates = torch.tensor([10.0, 10.5, 12.0, 9.0, 20.0]).view(1, 5, 1, 1)
+    target, sparse_input = torch.full((1, 1, 1, 1), 10.5), torch.zeros(1, 1, 1, 1)
+    towards = torch.tensor([0.0, 5.0, 0.0, 0.0, 0.0]).view(1, 5, 1, 1)  # logits on the exact candidate
+    away = torch.tensor([0.0, 0.0, 0.0, 0.0, 5.0]).view(1, 5, 1, 1)
+    assert choice_loss(candidates, towards, sparse_input, target) < choice_loss(candidates, away, sparse_input, target)
+    assert choice_loss(candidates, away, torch.ones(1, 1, 1, 1), target) is None  # a dense input has no choice
+    # a slanted plane, every 2nd column measured: the row's linear fill is exact, the other candidates are not
+    torch.manual_seed(0)
+    dg = DenseGenerator(dataclasses.replace(tiny_config, dg_input="snap"))
+    depth = (5.0 + 4.0 * torch.arange(16.0).view(16, 1) + 1.0 * torch.arange(24.0)).expand(2, 1, 16, 24)
+    source = torch.where(torch.arange(24) % 2 == 0, depth, torch.zeros_like(depth))
+    target = torch.where(source > 0, torch.zeros_like(depth), depth)
+    optimiser = torch.optim.Adam(dg.snap.parameters(), lr=1e-2)
+    for _ in range(60):
+        _, candidates, logits = dg.snap_parts(source)
+        loss = choice_loss(candidates, logits, source, target)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    weights = torch.softmax(dg.snap_parts(source)[2], dim=1).permute(1, 0, 2, 3)
+    inside = (target[:, 0] > 0) & (torch.arange(24) < 23)  # the last column has no return after it
+    mean = weights[:, inside].mean(dim=1)  # residual answer, row, row nearest, column, column nearest
+    assert mean.argmax() == 1 and mean[1] > 0.25  # the row's linear fill, from ~0.25 % at the start

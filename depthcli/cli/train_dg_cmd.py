@@ -54,6 +54,9 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("--annotated-target", type=click.FloatRange(0, 1), default=0.5, show_default=True,
               help="Share of the scan splits of frames with --annotated depth that are scored on it at every pixel "
                    "the input does not measure (between the rings too), not on the held-out returns alone.")
+@click.option("--choice-weight", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Snap DG: weight of a cross-entropy that teaches its per-pixel choice of line fill from the "
+                   "candidates' own errors at the held-out returns (0 = off).")
 @click.option("--val-dir", "val_dirs", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
               help="Folders in the val_selection_cropped layout to score (RMSE / MAE mm) during training; repeatable.")
 @click.option("--val-every", type=click.IntRange(min=1), default=500, show_default=True)
@@ -62,7 +65,7 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
 def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop, ring_steps, dg_input, loss, dense_target,
-                 annotated_target, val_dirs, val_every, seed, device, quiet) -> None:
+                 annotated_target, choice_weight, val_dirs, val_every, seed, device, quiet) -> None:
     """Fit DG to a LiDAR's own scans, no ground truth needed.
 
     Each step splits a scan into input rings / points and the held-out rest, and trains DG to
@@ -76,7 +79,8 @@ def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop
 
     cfg = ScanConfig(out=str(out), steps=steps, batch_size=batch_size, lr=lr, crop_hw=_crop(crop),
                      ring_steps=_ints(ring_steps), seed=seed, val_every=val_every, dg_input=dg_input,
-                     loss=loss, dense_target=dense_target, annotated_target=annotated_target)
+                     loss=loss, dense_target=dense_target, annotated_target=annotated_target,
+                     choice_weight=choice_weight)
     progress = Progress(TextColumn("[bold]train-dg"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeRemainingColumn(), console=console, disable=quiet)
     task = progress.add_task("train-dg", total=steps, info="")

@@ -82,6 +82,7 @@ class ScanConfig:
         annotated_target: share of the ring / point splits of frames with annotated ground
         truth whose target is that ground truth wherever the input has no return (between the
         rings too) instead of the held-out returns alone.
+        choice_weight: weight of :func:`choice_loss` (a snap DG only; 0 = off).
     """
 
     out: str
@@ -104,6 +105,7 @@ class ScanConfig:
     loss: str = "l1+rmse"
     dense_target: str = "returns"
     annotated_target: float = 0.5
+    choice_weight: float = 0.0
 
 
 @dataclass
@@ -324,6 +326,28 @@ def scan_loss(dense: torch.Tensor, source: torch.Tensor, target: torch.Tensor, i
     return loss
 
 
+#: a snap DG's choice is taught to weigh each candidate by exp(-its relative error / this) (:func:`choice_loss`)
+CHOICE_TEMPERATURE = 0.02
+
+
+def choice_loss(candidates: torch.Tensor, logits: torch.Tensor, source: torch.Tensor, target: torch.Tensor
+                ) -> torch.Tensor | None:
+    """Cross-entropy of a snap DG's choice (``DenseGenerator.snap_parts``) against its candidates' own errors.
+
+    The blend's loss moves the snap logits only as far as the blend moves, which stays weak
+    where one candidate is nearly exact; this scores the choice itself. At each held-out
+    return of a sparse input the target weighs each candidate by ``exp(-|c - t| / t /
+    CHOICE_TEMPERATURE)``, normalised. None without held-out returns of a sparse input.
+    """
+    sparse = ~(source > 0).flatten(1).all(dim=1).view(-1, 1, 1, 1)  # a dense input (SG's output): every candidate is it
+    held = ((target > 0) & sparse)[:, 0]
+    if not held.any():
+        return None
+    error = (candidates.detach() - target).abs() / target.clamp(min=1e-3)
+    wanted = torch.softmax(-error / CHOICE_TEMPERATURE, dim=1)
+    return -(wanted * torch.log_softmax(logits, dim=1)).sum(dim=1)[held].mean()
+
+
 def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | None = None, val_dirs: tuple[Path, ...] = (),
                       device: str = "auto", on_event: Callable[[str, dict], None] | None = None,
                       annotated: tuple[Path, ...] = ()) -> Path:
@@ -367,7 +391,12 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
         pairs = [draw_pair(scans[rng.integers(len(scans))], cfg, rng, dense, gt_cache) for _ in range(cfg.batch_size)]
         source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(where)
         target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(where)
-        loss = scan_loss(model.complete(source), source, target, cfg.input_weight, cfg.loss)
+        choice = cfg.choice_weight > 0 and model.config.dg_input == "snap"
+        dense_m, candidates, logits = model.dg.snap_parts(source) if choice else (model.complete(source), None, None)
+        loss = scan_loss(dense_m, source, target, cfg.input_weight, cfg.loss)
+        chosen = choice_loss(candidates, logits, source, target) if choice else None
+        if loss is not None and chosen is not None:
+            loss = loss + cfg.choice_weight * chosen
         if loss is not None:
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
