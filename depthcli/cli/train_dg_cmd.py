@@ -51,9 +51,10 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("--dense-target", type=click.Choice(["returns", "input"]), default="returns", show_default=True,
               help="On SG's output: learn the scan's returns (DG corrects SG: estimate changes) or the input "
                    "itself (estimate stays SG's answer).")
-@click.option("--annotated-target", type=click.FloatRange(0, 1), default=0.5, show_default=True,
+@click.option("--annotated-target", type=click.FloatRange(0, 1), default=0.0, show_default=True,
               help="Share of the scan splits of frames with --annotated depth that are scored on it at every pixel "
-                   "the input does not measure (between the rings too), not on the held-out returns alone.")
+                   "the input does not measure (between the rings too), not on the held-out returns alone. "
+                   "With synthetic annotated depth it cost accuracy on real scans (docs/training.md).")
 @click.option("--choice-weight", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="Snap DG: weight of a cross-entropy that teaches its per-pixel choice of line fill from the "
                    "candidates' own errors at the held-out returns (0 = off).")

@@ -104,7 +104,7 @@ class ScanConfig:
     input_weight: float = 0.2
     loss: str = "l1+rmse"
     dense_target: str = "returns"
-    annotated_target: float = 0.5
+    annotated_target: float = 0.0
     choice_weight: float = 0.0
 
 
