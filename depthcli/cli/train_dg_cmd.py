@@ -30,8 +30,8 @@ def _ints(value: str) -> tuple[int, ...]:
               help="KITTI raw layout: <date>/<drive>_sync/velodyne_points/data/*.bin + <date>/calib_*.txt; repeatable.")
 @click.option("--annotated", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
               metavar="KITTI_ROOT", help="KITTI depth-completion root(s) with data_depth_annotated/: frames that have "
-                                         "it also train on a random 5-50 %% of it as a denser input, and on it as the target of "
-                                         "their scan splits (--annotated-target); repeatable.")
+                                         "it also train on a random 5-50 % of it as a denser input (and, with --annotated-target, "
+                                         "on it as their scan splits' target); repeatable.")
 @click.option("--out", type=click.Path(path_type=Path), required=True, metavar="RUN_DIR", help="Run folder (final.pt).")
 @click.option("--weights", default=None, metavar="NAME|PATH",
               help="Starting weights: SG is copied, DG continues if it is a fill-input DG [default: the default].")

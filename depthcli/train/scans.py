@@ -259,7 +259,7 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
                 raise DataError(str(exc)) from None
         if rng.random() < cfg.accumulated_fraction:
             return split_scan(scan, cfg, rng, accumulated=gt_cache[scan.annotated])
-        if rng.random() < cfg.annotated_target:
+        if cfg.annotated_target > 0 and rng.random() < cfg.annotated_target:  # 0: the random draws of before
             ground_truth = gt_cache[scan.annotated]
     use_sg = scan.rgb is not None and rng.random() < cfg.dense_fraction
     source, target = split_scan(scan, cfg, rng, dense if use_sg else None, ground_truth=ground_truth)
