@@ -202,3 +202,15 @@ def test_cli_refuses_bad_size_and_variation(tmp_path):
     assert result.exit_code == 2 and "WIDTHxHEIGHT" in result.output
     result = runner.invoke(main, ["synth", str(tmp_path / "s"), "--variations", "snow", "--size", "64x32"])
     assert result.exit_code == 2 and "unknown variation" in result.output
+
+
+def test_mixed_pixels_put_one_return_between_the_surfaces_of_a_depth_edge():
+    ranges = np.array([[10.0, 10.0, 10.0, 30.0, 30.0, np.inf, 30.0]] * 200, np.float32)
+    mixed = lidar.mixed_pixels(ranges, np.random.default_rng(0), probability=1.0)
+    changed = mixed != ranges
+    assert changed[:, [0, 1, 4, 5, 6]].sum() == 0  # only the two beams at the 10 -> 30 m edge; none next to the sky
+    assert (changed.sum(axis=1) == 1).all() and changed[:, 2].any() and changed[:, 3].any()  # one of the two, either
+    assert ((mixed[changed] > 10.0 + 1.9) & (mixed[changed] < 30.0 - 1.9)).all()  # between, never on a surface
+    np.testing.assert_array_equal(lidar.mixed_pixels(ranges, np.random.default_rng(0), probability=0.0), ranges)
+    share = (lidar.mixed_pixels(ranges, np.random.default_rng(1)) != ranges).any(axis=1).mean()
+    assert abs(share - lidar.MIXED_PIXEL_P) < 0.06  # the default probability, per edge

@@ -25,6 +25,12 @@ DROPOUT = 0.03  #: probability that a return is lost on ordinary surfaces
 MAX_RANGE_M = 120.0
 MIN_RANGE_M = 0.9
 BEAM_OFFSET_DEG = 0.04  #: 1-sigma fixed per-laser elevation calibration offset
+#: a laser's two neighbouring beams straddle a depth edge where their ranges differ by more than
+#: max(MIXED_EDGE_M, MIXED_EDGE_REL x the nearer); one of the two then returns a mixed range with
+#: probability MIXED_PIXEL_P (see :func:`mixed_pixels`)
+MIXED_EDGE_M = 1.0
+MIXED_EDGE_REL = 0.1
+MIXED_PIXEL_P = 0.08
 
 
 @dataclass(frozen=True)
@@ -65,8 +71,26 @@ class Scan:
     prim: np.ndarray
 
 
+def mixed_pixels(range_m: np.ndarray, rng: np.random.Generator, probability: float = MIXED_PIXEL_P) -> np.ndarray:
+    """Mixed returns at depth edges: a beam whose footprint covers two surfaces reports a range between them.
+
+    Where two neighbouring beams of one laser (``range_m``: lasers x azimuths, inf = no hit) hit
+    surfaces far apart (:data:`MIXED_EDGE_M`, :data:`MIXED_EDGE_REL`), with ``probability`` one of
+    the two, at random, returns ``near + w (far - near)`` with ``w`` uniform in [0.1, 0.9]: a
+    point floating between the foreground and the background, as real scans have at edges.
+    """
+    near, far = np.fmin(range_m[:, :-1], range_m[:, 1:]), np.fmax(range_m[:, :-1], range_m[:, 1:])
+    with np.errstate(invalid="ignore"):
+        edge = np.isfinite(far) & (far - near > np.maximum(MIXED_EDGE_M, MIXED_EDGE_REL * near))
+    lasers, left = np.nonzero(edge & (rng.random(edge.shape) < probability))
+    mixed = range_m.copy()
+    weight = rng.uniform(0.1, 0.9, left.size)
+    mixed[lasers, left + rng.integers(0, 2, left.size)] = near[lasers, left] + weight * (far - near)[lasers, left]
+    return mixed
+
+
 def scan(lidar: Lidar, pose: RigPose, geometry, material_of, dropout_of, rng: np.random.Generator) -> Scan:
-    """Cast all beams from the LiDAR at ``pose``; add range noise and dropouts.
+    """Cast all beams from the LiDAR at ``pose``; add mixed returns at depth edges, range noise and dropouts.
 
     Args:
         material_of: ``prim (N,) -> reflectance (N,)`` in [0, 1].
@@ -77,7 +101,7 @@ def scan(lidar: Lidar, pose: RigPose, geometry, material_of, dropout_of, rng: np
     bounds = raycast.spherical_bounds(pose.origin, pose.R.T, lidar.elevations_rad, float(lidar.azimuths_rad[0]),
                                       lidar.azimuth_step_rad, len(lidar.azimuths_rad), MAX_RANGE_M)
     hits = raycast.cast(pose.origin, dirs_w, geometry, bounds, max_ground_t=MAX_RANGE_M)
-    range_m = hits.t
+    range_m = mixed_pixels(hits.t, rng)
     beam = np.broadcast_to(np.arange(N_BEAMS)[:, None], range_m.shape)
     ok = np.isfinite(range_m) & (range_m > MIN_RANGE_M) & (range_m < MAX_RANGE_M)
     prim = hits.prim[ok]
