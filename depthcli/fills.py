@@ -71,7 +71,8 @@ def scan_top(sparse: torch.Tensor, columns: int) -> torch.Tensor:
     """
     rows = _positions(sparse, -2)
     first = torch.where(sparse > 0, rows, rows.amax(dim=-2, keepdim=True) + 1).amin(dim=-2, keepdim=True)
-    spread = -nn.functional.max_pool2d(-first.to(sparse.dtype), (1, 2 * columns + 1), stride=1, padding=(0, columns))
+    # pooled in fp32, where row indices are exact (bf16 rounds integers above 256)
+    spread = -nn.functional.max_pool2d(-first.float(), (1, 2 * columns + 1), stride=1, padding=(0, columns))
     return spread.round().to(torch.int64)
 
 

@@ -202,6 +202,9 @@ def test_scan_top_is_the_top_return_of_each_column_or_its_neighbours():
     assert (top[:7] == 5).all() and (top[7:9] == 6).all()  # columns 0..6 reach row 5 (column 2), 7..8 only row 6
     assert (top[26:35] == 3).all() and (top[10:26] == 8).all()  # no return within 4 columns: H
     assert (scan_top(torch.rand(1, 1, 8, 40) + 1, 4) == 0).all()  # a dense input (SG's output): from row 0
+    deep = torch.zeros(1, 1, 384, 16)
+    deep[0, 0, 301, 3] = 5.0
+    assert (scan_top(deep.bfloat16(), 4)[0, 0, 0, :8] == 301).all()  # exact rows under bf16 too (301 is no bf16 number)
 
 
 @pytest.mark.parametrize("dg_input", ["fill", "snap", "gate"])
