@@ -58,7 +58,7 @@ def test_load_scan_projects_like_the_eigen_ground_truth(tmp_path):
     np.testing.assert_array_equal(image.reshape(scan.shape), gt)
 
 
-def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights):
+def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights, monkeypatch):
     raw = tmp_path / "raw"
     make_eigen(raw, frames=((1, 5), (1, 6), (2, 7)))
     make_val_selection(tmp_path / "val", count=1)
@@ -94,6 +94,19 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights)
     assert gated["config"]["dg_input"] == "gate"
     inner = [k for k in trained if k.startswith("dg.up.")]
     assert inner and all(gated["model"][k].shape == trained[k].shape for k in inner)
+    # a snap DG with its choice taught directly: the loop runs snap_parts and the choice loss
+    from depthcli.train import scans as scans_module
+
+    choices = []
+    scored = scans_module.choice_loss
+    monkeypatch.setattr(scans_module, "choice_loss", lambda *args: choices.append(args) or scored(*args))
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(raw), "--out", str(tmp_path / "snap"), "--weights",
+                                       str(tmp_path / "run" / "final.pt"), "--steps", "2", "-b", "2", "--crop", "16x32",
+                                       "--dg-input", "snap", "--choice-weight", "0.5", "--device", "cpu", "-q"])
+    assert result.exit_code == 0, result.output
+    snap = read_checkpoint(tmp_path / "snap" / "final.pt", read_sidecar(tmp_path / "snap" / "final.pt"))
+    assert snap["config"]["dg_input"] == "snap" and snap["meta"]["scan_training"]["choice_weight"] == 0.5
+    assert len(choices) == 2 and choices[0][0].shape[1] == 5  # every step scored the choice among 5 candidates
     result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path), "--out", str(tmp_path / "r2"),
                                        "--weights", str(tiny_weights)])
     assert result.exit_code == 2 and "no scans found" in result.output
