@@ -69,11 +69,28 @@ def scan_top(sparse: torch.Tensor, columns: int) -> torch.Tensor:
         ``B x 1 x 1 x W`` int64 row index; H where no return lies within reach. A dense input
         (SG's output) has its top at row 0.
     """
-    rows = _positions(sparse, -2)
+    return _scan_top(sparse, _positions(sparse, -2), columns)
+
+
+def _scan_top(sparse: torch.Tensor, rows: torch.Tensor, columns: int) -> torch.Tensor:
+    """:func:`scan_top`, given ``rows`` (each pixel's row index, as :func:`_positions` gives it)."""
     first = torch.where(sparse > 0, rows, rows.amax(dim=-2, keepdim=True) + 1).amin(dim=-2, keepdim=True)
     # pooled in fp32, where row indices are exact (bf16 rounds integers above 256)
     spread = -nn.functional.max_pool2d(-first.float(), (1, 2 * columns + 1), stride=1, padding=(0, columns))
     return spread.round().to(torch.int64)
+
+
+def carry_up(depth: torch.Tensor, sparse: torch.Tensor, fallback: torch.Tensor, columns: int) -> torch.Tensor:
+    """``depth`` from each column's :func:`scan_top` down, and ``depth`` at that row above it.
+
+    IP-Basic's upward extension. Columns with no return within ``columns`` columns take
+    ``fallback``; all maps are ``B x 1 x H x W``.
+    """
+    rows = _positions(depth, -2)
+    top = _scan_top(sparse, rows, columns)
+    last = rows.amax(dim=-2, keepdim=True)
+    above = torch.where(top <= last, torch.gather(depth, -2, torch.minimum(top, last)), fallback)
+    return torch.where(rows >= top, depth, above)
 
 
 def _positions(like: torch.Tensor, dim: int) -> torch.Tensor:

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
-from .fills import GATE_CANDIDATES, gate_candidates, line_channels, pyramid_fill, rowcol_fill, scan_top
+from .fills import GATE_CANDIDATES, carry_up, gate_candidates, line_channels, pyramid_fill, rowcol_fill
 
 LEAKY_SLOPE = 0.2
 #: initial output of SG and DG as a fraction of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
@@ -50,7 +50,7 @@ RESIDUAL_SCALE = 0.1
 GATE_INPUT_CHANNELS = len(GATE_CANDIDATES) + 4
 #: a gated DG's correction is a factor ``exp(GATE_LOG_RESIDUAL * conv)`` on the blend (a unit conv output = x1.105)
 GATE_LOG_RESIDUAL = 0.1
-#: a column without a return of its own takes its top from the returns this many columns aside (:func:`scan_top`)
+#: a column without a return of its own takes its top from the returns this many columns aside (fills.scan_top)
 SCAN_TOP_COLUMNS = 16
 #: initial logit of the pyramid fill (the others start at 0): a new gated DG answers ~0.94 pyramid + 0.06 the rest
 GATE_INIT_LOGIT = 4.5
@@ -282,17 +282,13 @@ class DenseGenerator(UNet):
 
         A completion of a scan with returns past 80 m (the HDL-64E reaches ~120 m) may answer
         up to the pyramid fill of those returns; everywhere else the bound is max_depth_m.
-        Above the scan's top ring (:func:`scan_top`) DG has neither evidence nor training: each
-        column there repeats DG's answer at its top row (IP-Basic's upward extension), and
-        takes the pyramid fill where no return lies within reach.
+        Above the scan's top ring (:func:`~depthcli.fills.scan_top`) DG has neither evidence
+        nor training: each column there repeats DG's answer at its top row (IP-Basic's upward
+        extension, :func:`~depthcli.fills.carry_up`), and takes the pyramid fill where no
+        return lies within reach.
         """
         bounded = torch.minimum(depth.clamp(min=self.min_depth_m), fill.clamp(min=self.max_depth_m))
-        top = scan_top(sparse, SCAN_TOP_COLUMNS)
-        rows = torch.cumsum(torch.ones_like(bounded, dtype=torch.int64), dim=-2) - 1
-        last = rows.amax(dim=-2, keepdim=True)
-        carried = torch.gather(bounded, -2, torch.minimum(top, last))
-        above = torch.where(top <= last, carried, fill.clamp(min=self.min_depth_m))
-        return torch.where(rows >= top, bounded, above)
+        return carry_up(bounded, sparse, fill.clamp(min=self.min_depth_m), SCAN_TOP_COLUMNS)
 
     def _gated(self, sparse: torch.Tensor) -> torch.Tensor:
         """Fills -> log-relative features -> U-Net -> per-pixel weights and correction -> depth."""
@@ -302,7 +298,8 @@ class DenseGenerator(UNet):
         out = self.head.conv(self._features(x.to(sparse.dtype))).float()
         weights = torch.softmax(out[:, :-1], dim=1)
         blend = (weights * candidates).sum(dim=1, keepdim=True)
-        return self._bounded(blend * torch.exp(GATE_LOG_RESIDUAL * out[:, -1:]), candidates[:, :1], sparse)
+        corrected = blend * torch.exp(GATE_LOG_RESIDUAL * out[:, -1:])
+        return self._bounded(corrected, candidates[:, :1], sparse)
 
 
 class DepthModel(nn.Module):

@@ -248,19 +248,25 @@ def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[s
     return dense
 
 
+def _annotated_depth(scan: Scan, cache: dict) -> np.ndarray:
+    """``scan``'s annotated depth (metres), read once."""
+    if scan.annotated not in cache:
+        try:
+            cache[scan.annotated] = read_kitti_depth(scan.annotated)
+        except InputError as exc:
+            raise DataError(str(exc)) from None
+    return cache[scan.annotated]
+
+
 def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_cache: dict) -> tuple[np.ndarray, np.ndarray]:
     """One training pair of ``scan``: accumulated, SG-dense or ring/point split, by the fractions in ``cfg``."""
     ground_truth = None
     if scan.annotated is not None:
-        if scan.annotated not in gt_cache:
-            try:
-                gt_cache[scan.annotated] = read_kitti_depth(scan.annotated)
-            except InputError as exc:
-                raise DataError(str(exc)) from None
         if rng.random() < cfg.accumulated_fraction:
-            return split_scan(scan, cfg, rng, accumulated=gt_cache[scan.annotated])
-        if cfg.annotated_target > 0 and rng.random() < cfg.annotated_target:  # 0: the random draws of before
-            ground_truth = gt_cache[scan.annotated]
+            return split_scan(scan, cfg, rng, accumulated=_annotated_depth(scan, gt_cache))
+        # with annotated_target 0 no number is drawn: a seed gives the samples it gave before the option
+        if cfg.annotated_target > 0 and rng.random() < cfg.annotated_target:
+            ground_truth = _annotated_depth(scan, gt_cache)
     use_sg = scan.rgb is not None and rng.random() < cfg.dense_fraction
     source, target = split_scan(scan, cfg, rng, dense if use_sg else None, ground_truth=ground_truth)
     return (source, source.copy()) if use_sg and cfg.dense_target == "input" else (source, target)
