@@ -30,6 +30,7 @@ import numpy as np
 
 from .errors import DataError, InputError
 from .io import read_kitti_depth, read_rgb, read_vkitti_depth
+from .projection import CAM_TO_CAM, VELO_TO_CAM, read_scan_depth
 
 ENV_ROOTS = {
     "kitti_root": "DEPTHMT_KITTI_ROOT",
@@ -91,13 +92,19 @@ def require_dir(path: Path | None, what: str, option: str, env: str) -> Path:
 
 @dataclass(frozen=True)
 class DepthSample:
-    """One frame's files. ``kind`` is ``kitti`` (uint16/256 depth) or ``vkitti`` (cm depth)."""
+    """One frame's files.
+
+    ``kind`` is ``kitti`` (uint16/256 depth PNGs), ``vkitti`` (cm depth PNG) or ``kitti_raw``
+    (``dense`` = ``sparse`` = a velodyne ``.bin`` scan, projected on read with the calibration
+    files in ``calib``, the drive's date folder).
+    """
 
     rgb: Path
     dense: Path
     sparse: Path | None
     kind: str
     sequence: str = ""
+    calib: Path | None = None
 
 
 @dataclass
@@ -161,6 +168,45 @@ def index_kitti_completion(kitti_root: Path, raw_root: Path, split: str) -> tupl
             report.drop("without KITTI raw RGB", raw_root / date / drive / camera / "data" / sparse.name)
         else:
             samples.append(DepthSample(rgb, gt, sparse, "kitti", f"{drive}/{camera}"))
+    report.usable = len(samples)
+    return samples, report
+
+
+def index_kitti_raw(raw_root: Path) -> tuple[list[DepthSample], IndexReport]:
+    """Index KITTI raw drives for training: every ``velodyne_points`` scan with its camera image.
+
+    ``<raw_root>/<date>/<date>_drive_<id>_sync/velodyne_points/data/<frame>.bin`` with
+    ``image_02`` (and ``image_03`` where present) ``/data/<frame>.png`` and the date's
+    ``calib_cam_to_cam.txt`` / ``calib_velo_to_cam.txt``. The scan, projected into the camera on
+    read (nearest return per pixel, as the Eigen ground truth), is both the sparse input and the
+    target: no depth-completion tree is needed. A scan without its image, or a date without its
+    calibration, is counted in the report, not used.
+
+    Raises:
+        DataError: the root is missing, or holds no velodyne scan at all.
+    """
+    raw_root = require_dir(raw_root, "KITTI raw root", "--kitti-raw-root", ENV_ROOTS["kitti_raw_root"])
+    scans = sorted(raw_root.glob("*/*_sync/velodyne_points/data/*.bin"))
+    if not scans:
+        raise DataError(f"{raw_root}: no velodyne scans found; expected "
+                        f"{raw_root}/<date>/<date>_drive_<id>_sync/velodyne_points/data/<frame>.bin")
+    report = IndexReport("kitti raw", raw_root)
+    samples = []
+    for scan in scans:
+        drive_dir = scan.parents[2]
+        date_dir = drive_dir.parent
+        missing = [name for name in (CAM_TO_CAM, VELO_TO_CAM) if not (date_dir / name).is_file()]
+        if missing:
+            report.drop("without the date's calibration", date_dir / missing[0])
+            continue
+        found = False
+        for camera in KITTI_CAMERAS:
+            rgb = rgb_path(drive_dir / camera / "data", scan.stem)
+            if rgb is not None:
+                samples.append(DepthSample(rgb, scan, scan, "kitti_raw", f"{drive_dir.name}/{camera}", date_dir))
+                found = True
+        if not found:
+            report.drop("without its camera image", drive_dir / KITTI_CAMERAS[0] / "data" / f"{scan.stem}.png")
     report.usable = len(samples)
     return samples, report
 
@@ -288,7 +334,12 @@ def read_frame(sample: DepthSample, max_depth_m: float) -> Frame:
     """
     try:
         rgb = read_rgb(sample.rgb)
-        if sample.kind == "kitti":
+        if sample.kind == "kitti_raw":
+            camera = int(sample.rgb.parents[1].name[-1])
+            dense = np.minimum(read_scan_depth(sample.dense, sample.calib, camera, shape=rgb.shape[:2]), max_depth_m)
+            valid = dense > 0
+            sparse, sky = dense, None
+        elif sample.kind == "kitti":
             dense = np.minimum(read_kitti_depth(sample.dense), max_depth_m)
             valid = dense > 0
             sparse = np.minimum(read_kitti_depth(sample.sparse), max_depth_m) if sample.sparse else None
@@ -308,9 +359,15 @@ def read_frame(sample: DepthSample, max_depth_m: float) -> Frame:
     return Frame(rgb, dense.astype(np.float32), valid, sparse, sky)
 
 
-def read_lidar_mask(path: Path) -> np.ndarray:
-    """``H x W bool``: where a real velodyne_raw image has a return (the eq. 2 pattern)."""
+def read_lidar_mask(sample: DepthSample) -> np.ndarray:
+    """``H x W bool``: where a real frame's scan has a return (the eq. 2 pattern).
+
+    A velodyne_raw PNG, or (``kitti_raw``) the projected scan, in the image's size.
+    """
     try:
-        return read_kitti_depth(path) > 0
+        if sample.kind == "kitti_raw":
+            camera = int(sample.rgb.parents[1].name[-1])
+            return read_scan_depth(sample.sparse, sample.calib, camera, sample.rgb) > 0
+        return read_kitti_depth(sample.sparse) > 0
     except InputError as exc:
         raise DataError(str(exc)) from None

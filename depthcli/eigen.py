@@ -16,7 +16,11 @@ import numpy as np
 
 from .data import ENV_ROOTS, IndexReport, require_dir, rgb_path
 from .errors import DataError, InputError
-from .io import read_calib_file, read_kitti_depth, read_rgb, read_text_lines, read_velodyne_points
+from .io import read_kitti_depth, read_text_lines
+from .projection import project_points, projection_matrix, read_scan_depth, velodyne_to_depth
+
+__all__ = ["EigenFrame", "EigenItem", "index_eigen", "project_points", "projection_matrix", "read_eigen_gt",
+           "read_eigen_list", "velodyne_to_depth"]
 
 
 @dataclass(frozen=True)
@@ -56,71 +60,6 @@ def read_eigen_list(path: Path) -> list[EigenFrame]:
     if not frames:
         raise DataError(f"{path}: empty split list")
     return frames
-
-
-def projection_matrix(cam_to_cam: dict[str, np.ndarray], velo_to_cam: dict[str, np.ndarray],
-                      camera: int) -> tuple[np.ndarray, tuple[int, int] | None]:
-    """``P = P_rect_0c @ R_rect_00 @ [R|T]`` (``3 x 4``, velodyne -> image_0c pixels) and the
-    image ``(H, W)`` from ``S_rect_0c`` (None when the calibration has no such entry)."""
-    velo_to_cam_4 = np.eye(4)
-    velo_to_cam_4[:3, :3] = velo_to_cam["R"].reshape(3, 3)
-    velo_to_cam_4[:3, 3] = velo_to_cam["T"].reshape(3)
-    rect = np.eye(4)
-    rect[:3, :3] = cam_to_cam["R_rect_00"].reshape(3, 3)
-    projection = cam_to_cam[f"P_rect_0{camera}"].reshape(3, 4) @ rect @ velo_to_cam_4
-    size = cam_to_cam.get(f"S_rect_0{camera}")
-    shape = (int(size[1]), int(size[0])) if size is not None else None
-    return projection, shape
-
-
-def velodyne_to_depth(points: np.ndarray, cam_to_cam: dict[str, np.ndarray], velo_to_cam: dict[str, np.ndarray],
-                      camera: int, shape: tuple[int, int] | None = None) -> np.ndarray:
-    """Project a velodyne scan into camera ``camera`` (2 or 3): the Eigen-split ground truth.
-
-    ``P = P_rect_0c @ R_rect_00 @ [R|T]`` (:func:`projection_matrix`), returns chosen by
-    :func:`project_points`; depth = the velodyne forward coordinate x.
-
-    Args:
-        points: ``N x 4`` float32 (x, y, z, reflectance).
-        shape: ``(H, W)``; default from ``S_rect_0c`` in the calibration.
-
-    Returns:
-        ``H x W float32`` metres, 0 where no point projects.
-    """
-    projection, default_shape = projection_matrix(cam_to_cam, velo_to_cam, camera)
-    height, width = shape or default_shape
-    pixel, depth, _ = project_points(points, projection, (height, width))
-    out = np.zeros(height * width, dtype=np.float32)
-    out[pixel] = depth
-    return out.reshape(height, width)
-
-
-def project_points(points: np.ndarray, projection: np.ndarray, shape: tuple[int, int]
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The visible returns of a scan: nearest point per pixel, as the Eigen ground truth takes them.
-
-    Points with x < 0 are dropped; pixel = round(u, v) - 1 (monodepth / MATLAB parity); points
-    outside the image are dropped; where several points hit a pixel the nearest wins, chosen
-    explicitly (sorted by pixel and depth), so the order of the points does not matter.
-
-    Returns:
-        ``(flat pixel index, depth = velodyne x in metres, row of the point in points)``.
-    """
-    height, width = shape
-    pts = np.asarray(points, dtype=np.float64)[:, :4].copy()
-    rows = np.flatnonzero(pts[:, 0] >= 0)
-    pts = pts[rows]
-    pts[:, 3] = 1.0
-    image = pts @ projection.T
-    with np.errstate(divide="ignore", invalid="ignore"):  # x == 0 points land at infinity: dropped below
-        u = np.round(image[:, 0] / image[:, 2]) - 1
-        v = np.round(image[:, 1] / image[:, 2]) - 1
-    inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & (u < width) & (v < height)
-    pixel = v[inside].astype(np.int64) * width + u[inside].astype(np.int64)
-    depth, rows = pts[inside, 0], rows[inside]
-    order = np.lexsort((depth, pixel))
-    keep = order[np.unique(pixel[order], return_index=True)[1]]
-    return pixel[keep], depth[keep].astype(np.float32), rows[keep]
 
 
 @dataclass(frozen=True)
@@ -181,20 +120,9 @@ def read_eigen_gt(item: EigenItem, raw_root: Path) -> np.ndarray:
     Raises:
         DataError: unreadable scan / calibration / PNG.
     """
-    try:
-        if item.annotated is not None:
+    if item.annotated is not None:
+        try:
             return read_kitti_depth(item.annotated)
-        date_dir = raw_root / item.frame.date
-        cam_to_cam = read_calib_file(date_dir / "calib_cam_to_cam.txt")
-        velo_to_cam = read_calib_file(date_dir / "calib_velo_to_cam.txt")
-        points = read_velodyne_points(item.velodyne)
-    except InputError as exc:
-        raise DataError(str(exc)) from None
-    for key in ("R_rect_00", f"P_rect_0{item.frame.camera}"):
-        if key not in cam_to_cam:
-            raise DataError(f"{date_dir / 'calib_cam_to_cam.txt'}: no '{key}' entry")
-    for key in ("R", "T"):
-        if key not in velo_to_cam:
-            raise DataError(f"{date_dir / 'calib_velo_to_cam.txt'}: no '{key}' entry")
-    shape = None if f"S_rect_0{item.frame.camera}" in cam_to_cam else read_rgb(item.rgb).shape[:2]
-    return velodyne_to_depth(points, cam_to_cam, velo_to_cam, item.frame.camera, shape)
+        except InputError as exc:
+            raise DataError(str(exc)) from None
+    return read_scan_depth(item.velodyne, raw_root / item.frame.date, item.frame.camera, item.rgb)

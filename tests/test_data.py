@@ -89,7 +89,7 @@ def test_draw_training_sample_is_deterministic_and_uses_real_masks(tmp_path):
     make_vkitti2(tmp_path / "vk", frames=2)
     real, _ = data.index_kitti_completion(tmp_path / "kitti", tmp_path / "raw", "train")
     synthetic, _ = data.index_vkitti(tmp_path / "vk")
-    sources = train_data.TrainSources(tuple(real), tuple(synthetic), tuple(s.sparse for s in real))
+    sources = train_data.TrainSources(tuple(real), tuple(synthetic), tuple(real))
     seen = set()
     for index in range(12):
         a = train_data.draw_training_sample(sources, index, 0, (32, 64), 0.5, 80.0)
@@ -152,7 +152,7 @@ def test_eigen_list_errors_and_annotated_variant(tmp_path):
 def test_a_crop_a_little_taller_than_the_frame_is_padded_like_inference(tmp_path):
     make_kitti(tmp_path / "kitti", tmp_path / "raw", frames=(5,))
     real, _ = data.index_kitti_completion(tmp_path / "kitti", tmp_path / "raw", "train")
-    sources = train_data.TrainSources(tuple(real), (), tuple(s.sparse for s in real))
+    sources = train_data.TrainSources(tuple(real), (), tuple(real))
     frame = data.read_frame(real[0], 80.0)
     height, width = frame.rgb.shape[:2]  # 48 x 96
     sample = train_data.draw_training_sample(sources, 0, 0, (64, 64), 0.5, 80.0, flip=False, pad_limit=31)

@@ -84,7 +84,8 @@ _TO_FIELD = {
 @click.option("--roots", "roots_file", type=click.Path(path_type=Path), metavar="FILE",
               help="JSON with the dataset roots: kitti_root / kitti_raw_root / vkitti_root.")
 @click.option("--kitti-root", type=click.Path(path_type=Path), help="KITTI depth completion root [$DEPTHMT_KITTI_ROOT].")
-@click.option("--kitti-raw-root", type=click.Path(path_type=Path), help="KITTI raw root (RGB) [$DEPTHMT_KITTI_RAW_ROOT].")
+@click.option("--kitti-raw-root", type=click.Path(path_type=Path), help="KITTI raw root: the RGB of --kitti-root; without --kitti-root, its drives' velodyne_points "
+                   "scans (projected with the date's calibration) are the kitti data [$DEPTHMT_KITTI_RAW_ROOT].")
 @click.option("--vkitti-root", type=click.Path(path_type=Path), help="Virtual KITTI 1.3.1 or 2 root [$DEPTHMT_VKITTI_ROOT].")
 @click.option("--config-preset", type=click.Choice(["tiny", "small", "paper"]), default="small", show_default=True,
               help="Model size.")

@@ -96,11 +96,11 @@ def _bad_file(exc: DataError, on_bad_file: str) -> None:
 
 @dataclass(frozen=True)
 class TrainSources:
-    """Training frames of each domain and the real velodyne_raw files used for eq. 2."""
+    """Training frames of each domain and the real frames whose scans are the eq. 2 masks."""
 
     real: tuple[DepthSample, ...]
     synthetic: tuple[DepthSample, ...]
-    lidar_masks: tuple[Path, ...]
+    lidar_masks: tuple[DepthSample, ...]
 
 
 def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: tuple[int, int],
@@ -243,11 +243,18 @@ class Splits:
 def build_splits(cfg: TrainConfig, roots: datasets.DataRoots) -> Splits:
     """Index the requested datasets and choose held-out validation frames.
 
-    KITTI validates on ``data_depth_*/val`` when present, else on val_selection_cropped, else on
-    a held-out tail of each training drive; Virtual KITTI on a held-out tail of each sequence.
+    KITTI is the depth-completion tree, or, with a raw root and no ``kitti_root``, the raw drives'
+    velodyne scans (:func:`depthcli.data.index_kitti_raw`). It validates on ``data_depth_*/val``
+    when present, else on val_selection_cropped, else on a held-out tail of each training drive;
+    Virtual KITTI on a held-out tail of each sequence.
     """
     real, synthetic, val, reports = [], [], {}, []
-    if "kitti" in cfg.data:
+    if "kitti" in cfg.data and roots.kitti_root is None and roots.kitti_raw_root is not None:
+        # raw drives alone: each velodyne scan, projected, is the input and the target
+        real, report = datasets.index_kitti_raw(roots.kitti_raw_root)
+        reports.append(report)
+        real, val["kitti"] = datasets.split_holdout(real, HOLDOUT_FRACTION)
+    elif "kitti" in cfg.data:
         real, report = datasets.index_kitti_completion(roots.kitti_root, roots.kitti_raw_root, "train")
         reports.append(report)
         if (roots.kitti_root / "data_depth_velodyne" / "val").is_dir():
@@ -268,7 +275,7 @@ def build_splits(cfg: TrainConfig, roots: datasets.DataRoots) -> Splits:
                             "the dataset needs at least two frames per sequence")
     val = {domain: _evenly(samples, cfg.val_frames) for domain, samples in val.items()}
     val = {domain: samples for domain, samples in val.items() if samples}
-    masks = tuple(s.sparse for s in real)
+    masks = tuple(real)
     return Splits(TrainSources(tuple(real), tuple(synthetic), masks), val, reports)
 
 
