@@ -21,6 +21,7 @@ from .data import DepthSample
 from .eigen import EigenItem, read_eigen_gt
 from .errors import DataError, InputError
 from .io import read_kitti_depth, read_rgb
+from .projection import read_calib_fx
 from .metrics import (COMPLETION_METRICS, ESTIMATION_METRICS, ESTIMATION_PROTOCOLS, MetricAverager,
                       completion_metrics, crop_mask, estimation_metrics)
 from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY, KITTI_HEIGHT
@@ -78,8 +79,12 @@ def ground_plane_estimator(cap_m: float) -> EstimateFn:
 
 def evaluate_estimation(estimate: EstimateFn, items: list[EigenItem], raw_root: Path,
                         crop: str | None = None, median_scaling: bool = False, protocol: str = "eigen",
-                        progress: ProgressFn | None = None) -> EvalResult:
+                        progress: ProgressFn | None = None, calib_fx: bool = False) -> EvalResult:
     """Eigen-split metrics over ``items``, under ``protocol`` (``eigen`` or ``eigen_benchmark``).
+
+    With ``calib_fx``, ``estimate`` is called as ``estimate([rgb], fx=[fx])`` with each frame's
+    calibrated focal length (``P_rect_0c[0, 0]`` of its date), as ``depthmt estimate --fx`` would
+    be used on that camera.
 
     Ground truth is each item's projected velodyne scan or annotated PNG (whichever the index
     found); valid pixels and the default crop come from the protocol
@@ -100,7 +105,10 @@ def evaluate_estimation(estimate: EstimateFn, items: list[EigenItem], raw_root: 
             raise DataError(str(exc)) from None
         gt = read_eigen_gt(item, raw_root)
         gt_kinds.add("annotated" if item.annotated is not None else "velodyne")
-        pred = estimate([rgb])[0]
+        if calib_fx:
+            pred = estimate([rgb], fx=[read_calib_fx(raw_root / item.frame.date, item.frame.camera)])[0]
+        else:
+            pred = estimate([rgb])[0]
         if pred.shape != gt.shape:
             raise DataError(f"{item.rgb}: prediction is {pred.shape[1]}x{pred.shape[0]} but ground truth is "
                             f"{gt.shape[1]}x{gt.shape[0]}")

@@ -119,3 +119,20 @@ def read_scan_depth(velodyne: Path, date_dir: Path, camera: int, rgb: Path | Non
         except InputError as exc:
             raise DataError(str(exc)) from None
     return velodyne_to_depth(points, cam_to_cam, velo_to_cam, camera, shape)
+
+
+def read_calib_fx(date_dir: Path, camera: int) -> float:
+    """The rectified focal length fx (pixels) of ``image_0<camera>``: ``P_rect_0c[0, 0]`` of the date's calibration.
+
+    Raises:
+        DataError: unreadable calibration or no usable ``P_rect_0c`` line.
+    """
+    try:
+        calib = read_calib_file(date_dir / CAM_TO_CAM)
+    except InputError as exc:
+        raise DataError(str(exc)) from None
+    values = calib.get(f"P_rect_0{camera}")
+    if values is None or values.size != 12 or not np.isfinite(values[0]) or values[0] <= 0:
+        raise DataError(f"{date_dir / CAM_TO_CAM}: no 'P_rect_0{camera}:' line with 12 numbers and fx > 0; "
+                        "use the calibration file of the KITTI raw drive's date")
+    return float(values[0])

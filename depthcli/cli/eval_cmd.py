@@ -94,13 +94,17 @@ def eval_group() -> None:
               help="Evaluation crop [default: the protocol's: garg for eigen, none for eigen_benchmark].")
 @click.option("--median-scaling", is_flag=True, help="Per-image median scaling (for relative-depth models; off for metric ones).")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Score only the first N frames (quick checks).")
+@click.option("--calib-fx", is_flag=True,
+              help="Give the model each frame's calibrated focal length (P_rect_0c of its date), as "
+                   "'depthmt estimate --fx' does: for cameras other than KITTI's.")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="fp32", show_default=True)
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the result as JSON.")
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
 def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source, kitti_raw_root, kitti_root,
-                 data_config, pred_dir, gt_dir, crop, median_scaling, limit, device, precision, json_path, quiet) -> None:
+                 data_config, pred_dir, gt_dir, crop, median_scaling, limit, calib_fx, device, precision, json_path,
+                 quiet) -> None:
     """Monocular depth: the 7 metrics of the paper's Table 1, on the Eigen split or on folders of PNGs."""
     from ..evaluate import evaluate_estimation, ground_plane_estimator, mean_depth_estimator, score_estimation_folders
     from ..metrics import ESTIMATION_PROTOCOLS
@@ -120,6 +124,8 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
         return
     if split_file is None:
         fail("give --split-file (an Eigen-style list, with --kitti-raw-root) or --pred DIR --gt DIR", EXIT_USAGE)
+    if calib_fx and baseline is not None:
+        fail("--calib-fx is for models (the flat road and the mean ignore the camera); drop one of them", EXIT_USAGE)
     from ..data import resolve_roots
     from ..eigen import index_eigen, read_eigen_list
 
@@ -144,7 +150,7 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
     with _progress(quiet) as progress:
         task = progress.add_task("eval", total=len(items))
         result = evaluate_estimation(estimate, items, roots.kitti_raw_root, crop, median_scaling, protocol,
-                                     lambda done, total: progress.update(task, completed=done))
+                                     lambda done, total: progress.update(task, completed=done), calib_fx)
     result.metrics = _clean(result.metrics)
     _print_result(title, method, result, ESTIMATION_COLUMNS, 3, json_path)
 

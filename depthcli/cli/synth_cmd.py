@@ -41,6 +41,10 @@ def _size(ctx, param, value: str) -> tuple:
                    "vkitti: Virtual KITTI 2 tree (clean render, dense depth).")
 @click.option("--size", default=f"{KITTI_WIDTH}x{KITTI_HEIGHT}", show_default=True, callback=_size, metavar="WxH",
               help="Image size; intrinsics are scaled from KITTI's 1242x375 (crops too).")
+@click.option("--fx", type=float, default=None, metavar="PX",
+              help="Another camera: its focal length in pixels (square pixels, principal point where KITTI's "
+                   "is relative to the image); written into the calibration / intrinsic files. Default: "
+                   "KITTI's intrinsics scaled to --size.")
 @click.option("--variations", default="clone,morning,sunset,overcast,fog,rain", show_default=True,
               help="Comma-separated Virtual KITTI variations to render.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
@@ -49,7 +53,7 @@ def _size(ctx, param, value: str) -> tuple:
               help="Write OUT/preview.png: RGB, LiDAR overlay and dense depth of one frame.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar or summary table.")
 @handle_errors
-def synth_cmd(out, scenes, frames, seed, layout, size, variations, workers, preview, quiet) -> None:
+def synth_cmd(out, scenes, frames, seed, layout, size, fx, variations, workers, preview, quiet) -> None:
     """Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR into OUT.
 
     \b
@@ -73,7 +77,7 @@ def synth_cmd(out, scenes, frames, seed, layout, size, variations, workers, prev
 
         try:
             stats = generate(out, scenes, frames, seed=seed, layout=layout, size=size, workers=workers,
-                             variations=names, progress=report, preview=preview)
+                             variations=names, progress=report, preview=preview, fx=fx)
         except ValueError as exc:
             fail(str(exc), EXIT_USAGE)
     if quiet:

@@ -59,10 +59,11 @@ class Settings:
     height: int
     layout: str
     variations: tuple
+    fx: float | None = None
 
     @property
     def camera(self) -> rig.Camera:
-        return rig.Camera(self.width, self.height)
+        return rig.Camera(self.width, self.height, self.fx)
 
     def split(self, scene_index: int) -> str:
         """``train`` or ``val`` for a KITTI-style drive (the last ~20 %, at least one, are val)."""
@@ -319,7 +320,7 @@ def _write_scene_files(settings: Settings) -> None:
 def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
              size: tuple = (KITTI_WIDTH, KITTI_HEIGHT),
              workers: int = 2, variations: tuple = render.VARIATIONS, progress: Optional[Callable] = None,
-             preview: bool = True) -> dict:
+             preview: bool = True, fx: float | None = None) -> dict:
     """Write a synthetic KITTI / Virtual KITTI 2 dataset under ``out`` and return its statistics.
 
     Args:
@@ -328,6 +329,8 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
         scenes: scenes (drives) per domain; frames: frames per scene; seed: the run's seed.
         layout: ``kitti``, ``vkitti`` or ``both``.
         size: ``(width, height)`` in pixels; intrinsics are scaled from KITTI's 1242 x 375.
+        fx: another camera's focal length in pixels (square pixels, principal point at KITTI's
+            relative place); None = KITTI's intrinsics scaled to ``size``.
         workers: processes (1 = in this process). The output does not depend on it.
         variations: Virtual KITTI variations rendered per scene (see ``render.VARIATIONS``).
         progress: called as ``progress(done, total)`` after each frame job.
@@ -352,7 +355,9 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
         raise ValueError(f"size must be at least 16x16 pixels, got {width}x{height}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations))
+    if fx is not None and not (np.isfinite(fx) and 0.1 * width <= fx <= 10 * width):
+        raise ValueError(f"fx must be a focal length in pixels between 0.1 and 10 x the width, got {fx}")
+    settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx)
     start = time.perf_counter()
 
     pass1, pass2 = [], []

@@ -47,11 +47,16 @@ def rotation_xyz(roll: float, pitch: float, yaw: float) -> np.ndarray:
 class Camera:
     """Pinhole image_02 at ``width x height`` pixels; KITTI's intrinsics scaled to that size.
 
+    ``fx`` (pixels, square pixels) gives another camera: its focal length, with the principal
+    point at KITTI's relative place in the image (``KITTI_CX / 1242`` of the width,
+    ``KITTI_CY / 375`` of the height). None: KITTI's fx and fy scaled to the size.
+
     Pixel (r, c) looks along the ray that projects to ``u = c, v = r`` (0-based pixel centres).
     """
 
     width: int
     height: int
+    fx: float | None = None
 
     @property
     def sx(self) -> float:
@@ -64,7 +69,8 @@ class Camera:
     @property
     def K(self) -> np.ndarray:
         """``3 x 3`` intrinsics, pixels."""
-        return np.array([[KITTI_FX * self.sx, 0, KITTI_CX * self.sx], [0, KITTI_FY * self.sy, KITTI_CY * self.sy], [0, 0, 1]])
+        fx, fy = (KITTI_FX * self.sx, KITTI_FY * self.sy) if self.fx is None else (self.fx, self.fx)
+        return np.array([[fx, 0, KITTI_CX * self.sx], [0, fy, KITTI_CY * self.sy], [0, 0, 1]])
 
     def P_rect(self, col: np.ndarray) -> np.ndarray:
         """``3 x 4`` rectified projection with KITTI's translation column rescaled to this size."""
