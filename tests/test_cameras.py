@@ -46,9 +46,13 @@ def test_calibration_intrinsics_and_scans_agree_with_the_camera(other_camera):
     written = io.read_kitti_depth(other_camera / "kitti" / "data_depth_velodyne" / "val" / DRIVE / "proj_depth"
                                   / "velodyne_raw" / "image_02" / sample.rgb.name)
     assert projected.shape == written.shape == (SIZE[1], SIZE[0])
+    # the Eigen projection puts a point at round(u) - 1 (monodepth parity), velodyne_raw at round(u)
+    projected, written = projected[:-1, :-1], written[1:, 1:]
     both = (projected > 0) & (written > 0)
     assert both.sum() > 100 and np.mean((projected > 0) == (written > 0)) > 0.99
-    assert np.median(np.abs(projected[both] - written[both])) < 0.05
+    # Eigen depth is the velodyne x, velodyne_raw the camera z: KITTI's camera sits ~0.27 m ahead of the LiDAR
+    offset = projected[both] - written[both]
+    assert 0.2 < np.median(offset) < 0.35 and np.percentile(np.abs(offset - np.median(offset)), 90) < 0.05
 
 
 def test_eval_gives_the_model_each_frames_calibrated_focal_length(other_camera, tmp_path):

@@ -353,10 +353,10 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     width, height = size
     if width < 16 or height < 16:
         raise ValueError(f"size must be at least 16x16 pixels, got {width}x{height}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     if fx is not None and not (np.isfinite(fx) and 0.1 * width <= fx <= 10 * width):
         raise ValueError(f"fx must be a focal length in pixels between 0.1 and 10 x the width, got {fx}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx)
     start = time.perf_counter()
 
