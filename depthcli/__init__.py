@@ -1,8 +1,9 @@
 """depthmt: monocular depth estimation and LiDAR depth completion for driving scenes.
 
-    >>> from depthcli import estimate, complete
+    >>> from depthcli import estimate, complete, depth_to_points
     >>> depth_m = estimate("frame.png")           # H x W float32 metres
     >>> dense_m = complete("velodyne_raw.png")    # H x W float32 metres
+    >>> points = depth_to_points(depth_m, fx=721.5)  # N x 3 float32: x right, y down, z forward (m)
 
 Importing this package is cheap: torch loads on the first call.
 """
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-__all__ = ["estimate", "complete", "load_model", "__version__"]
+__all__ = ["estimate", "complete", "load_model", "depth_to_points", "point_colors", "__version__"]
 
 
 def __getattr__(name: str):
@@ -20,4 +21,8 @@ def __getattr__(name: str):
         from . import api
 
         return getattr(api, name)
+    if name in ("depth_to_points", "point_colors"):  # numpy only
+        from . import pointcloud
+
+        return getattr(pointcloud, name)
     raise AttributeError(f"module 'depthcli' has no attribute {name!r}")

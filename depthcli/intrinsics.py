@@ -17,6 +17,7 @@ import numpy as np
 
 from .errors import InputError
 from .io import read_calib_file, read_text_lines
+from .pointcloud import Camera
 from .sensors import KITTI_FX
 
 #: the scale is refused outside this range: the resized image would be a few pixels or huge
@@ -71,3 +72,33 @@ def canonical_scale(fx: float | None) -> float:
         raise InputError(f"focal length {fx:g} px would resize the image by {scale:.3g}; "
                          f"expected a focal length between {KITTI_FX / MAX_SCALE:.0f} and {KITTI_FX / MIN_SCALE:.0f} px")
     return scale
+
+
+def read_camera(path: str | os.PathLike) -> Camera:
+    """Focal lengths and principal point in pixels from an intrinsics file (formats as :func:`read_focal_length`).
+
+    From a 3 x 3 K: ``fx = K[0,0]``, ``fy = K[1,1]``, ``(cx, cy) = (K[0,2], K[1,2])``; from a
+    3 x 4 projection P (``P_rect_02`` / ``P2``) the same entries of P.
+
+    Raises:
+        InputError: unreadable file, no camera matrix in it, or a focal length that is not positive.
+    """
+    path = Path(path)
+    lines = read_text_lines(path)
+    values: list[float] = []
+    if lines and ":" not in lines[0]:
+        try:
+            values = [float(v) for v in " ".join(lines).split()]
+        except ValueError:
+            values = []
+        if len(values) != 9:
+            values = []
+    else:
+        calib = read_calib_file(path)
+        values = next((list(calib[key]) for key in ("P_rect_02", "P2") if key in calib and calib[key].size == 12), [])
+    if not values:
+        raise InputError(f"{path}: no focal length found; expected 9 numbers (a 3x3 K, as in KITTI's "
+                         "intrinsics/*.txt) or a KITTI calibration file with P_rect_02 or P2")
+    row = 3 if len(values) == 9 else 4  # K is 3 x 3, P is 3 x 4 (row-major)
+    fx, fy = _check_fx(values[0], path), _check_fx(values[row + 1], path)
+    return Camera(fx, fy, values[2], values[row + 2])
