@@ -34,23 +34,62 @@ def atomic_write(path: str | os.PathLike, data: bytes, overwrite: bool = False) 
         os.fchmod(fd, new_file_mode())  # mkstemp makes 0600; outputs get what open() would give
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
+    except BaseException:
+        discard(tmp_name)
+        raise
+    return place(tmp_name, path, overwrite)
+
+
+def temp_path(path: str | os.PathLike) -> Path:
+    """A new empty hidden temporary file next to ``path`` that keeps its extension.
+
+    For writers that need a file name rather than bytes and pick the container by the
+    extension (OpenCV's ``VideoWriter``): write there, then :func:`place` it. A killed
+    process leaves it for :func:`remove_stale_temps`, never a partial ``path``.
+    """
+    path = Path(path)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.{_tmp_tag()}.", suffix=_TMP_SUFFIX + path.suffix,
+                                    dir=path.parent)
+    try:
+        os.fchmod(fd, new_file_mode())
+    finally:
+        os.close(fd)
+    return Path(tmp_name)
+
+
+def place(tmp: str | os.PathLike, path: str | os.PathLike, overwrite: bool = False) -> bool:
+    """Move the finished temporary file ``tmp`` (same folder) to ``path``; ``tmp`` is gone afterwards.
+
+    As :func:`atomic_write`: renamed over ``path`` with ``overwrite``, else hard-linked only if
+    ``path`` does not exist yet.
+
+    Returns:
+        True when placed; False when ``path`` existed and ``overwrite`` is False.
+    """
+    path = Path(path)
+    try:
         if overwrite:
-            os.replace(tmp_name, path)
+            os.replace(tmp, path)
             return True
         try:
-            os.link(tmp_name, path)
+            os.link(tmp, path)
         except FileExistsError:
             return False
         except OSError:  # filesystems without hard links: best effort no-clobber
             if path.exists():
                 return False
-            os.replace(tmp_name, path)
+            os.replace(tmp, path)
         return True
     finally:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
+        discard(tmp)
+
+
+def discard(tmp: str | os.PathLike) -> None:
+    """Delete a temporary file if it is still there."""
+    try:
+        os.unlink(tmp)
+    except FileNotFoundError:
+        pass
 
 
 def new_file_mode() -> int:
@@ -94,7 +133,8 @@ def remove_stale_temps(folder: str | os.PathLike) -> int:
         return 0
     for entry in entries:
         name = entry.name
-        if not (name.startswith(".") and name.endswith(_TMP_SUFFIX) and f".depthmt-{host}-" in name):
+        is_temp = name.endswith(_TMP_SUFFIX) or Path(name).stem.endswith(_TMP_SUFFIX)  # see temp_path
+        if not (name.startswith(".") and is_temp and f".depthmt-{host}-" in name):
             continue
         try:
             pid = int(name.split(f".depthmt-{host}-", 1)[1].split(".", 1)[0])

@@ -27,8 +27,9 @@ import numpy as np
 from . import io
 from .atomic import atomic_write, remove_stale_temps
 from .errors import DepthmtError, InputError
+from .pointcloud import Camera, depth_to_points, point_colors
 
-FORMATS = ("png16", "npy", "color")
+FORMATS = ("png16", "npy", "color", "ply")
 _GLOB_CHARS = set("*?[")
 
 
@@ -46,9 +47,10 @@ class Job:
 
 @dataclass
 class Plan:
-    jobs: list[Job]
+    jobs: list[Job]  # images (or depth maps)
     outputs: dict[Path, dict[str, Path]]  # src -> {format: output path}
     ignored: int  # non-image files passed over in folders
+    videos: list[Job] = field(default_factory=list)  # outputs: see video_outputs
 
 
 @dataclass
@@ -141,7 +143,7 @@ def discover(inputs: Sequence[str], extensions: Sequence[str], recursive: bool,
 
 
 def output_paths(rel: Path, out_dir: Path, formats: Sequence[str]) -> dict[str, Path]:
-    """Output file of each format for an input at ``rel``: ``.png``, ``.npy``, ``_color.png``."""
+    """Output file of each format for an input at ``rel``: ``.png``, ``.npy``, ``_color.png``, ``.ply``."""
     base = out_dir / rel
     paths = {}
     for fmt in formats:
@@ -151,9 +153,17 @@ def output_paths(rel: Path, out_dir: Path, formats: Sequence[str]) -> dict[str, 
             paths[fmt] = base.with_suffix(".npy")
         elif fmt == "color":
             paths[fmt] = base.with_name(base.stem + "_color.png")
+        elif fmt == "ply":
+            paths[fmt] = base.with_suffix(".ply")
         else:
             raise UsageError(f"unknown output format '{fmt}'; use one of {', '.join(FORMATS)}")
     return paths
+
+
+def video_outputs(rel: Path, out_dir: Path, formats: Sequence[str]) -> tuple[Path, Path | None]:
+    """Where a video at ``rel`` goes: its frames' folder ``<stem>/`` and, with ``color``, ``<stem>_color.mp4``."""
+    folder = out_dir / rel.parent / rel.stem
+    return folder, (folder.with_name(rel.stem + "_color.mp4") if "color" in formats else None)
 
 
 def check_output_dir(out_dir: Path) -> None:
@@ -169,19 +179,41 @@ def check_output_dir(out_dir: Path) -> None:
 
 
 def plan(inputs: Sequence[str], extensions: Sequence[str], out_dir: Path, formats: Sequence[str],
-         recursive: bool) -> Plan:
-    """Discover inputs and map each to its outputs; refuse collisions before any work starts."""
-    jobs, ignored = discover(inputs, extensions, recursive, exclude=out_dir)
+         recursive: bool, video_extensions: Sequence[str] = ()) -> Plan:
+    """Discover inputs and map each to its outputs; refuse collisions before any work starts.
+
+    Files ending in one of ``video_extensions`` become video jobs (:attr:`Plan.videos`), whose
+    frames are written under :func:`video_outputs`'s folder.
+    """
+    jobs, ignored = discover(inputs, tuple(extensions) + tuple(video_extensions), recursive, exclude=out_dir)
     outputs: dict[Path, dict[str, Path]] = {}
     owner: dict[Path, Path] = {}
     input_files = {_real(job.src) for job in jobs}
     unique: list[Job] = []
+    videos: dict[Path, Job] = {}
+    frame_dirs: dict[Path, Path] = {}  # a video's frames folder -> the video
     for job in jobs:
-        if job.src in outputs:
+        if job.src.suffix.lower() not in video_extensions or job.src in videos:
+            continue
+        folder, movie = video_outputs(job.rel, out_dir, formats)
+        for out in (folder, movie):
+            if out is not None and (_real(out) in frame_dirs or _real(out) in owner):
+                raise UsageError(f"{job.src} and {frame_dirs.get(_real(out)) or owner[_real(out)]} would both be "
+                                 f"written to {out}; run them separately or give them different -o folders")
+        frame_dirs[_real(folder)] = job.src
+        if movie is not None:
+            owner[_real(movie)] = job.src
+        videos[job.src] = job
+    for job in jobs:
+        if job.src in outputs or job.src in videos:
             continue  # the same file named twice (e.g. a folder and a glob)
         paths = output_paths(job.rel, out_dir, formats)
         for out in paths.values():
             key = _real(out)
+            clash = next((frame_dirs[d] for d in key.parents if d in frame_dirs), None)
+            if clash is not None:
+                raise UsageError(f"{job.src} would be written to {out}, among the frames of {clash}; "
+                                 "run them separately or give them different -o folders")
             if key in owner:
                 raise UsageError(
                     f"{job.src} and {owner[key]} would both be written to {out}; "
@@ -192,7 +224,7 @@ def plan(inputs: Sequence[str], extensions: Sequence[str], out_dir: Path, format
             owner[key] = job.src
         outputs[job.src] = paths
         unique.append(job)
-    return Plan(unique, outputs, ignored)
+    return Plan(unique, outputs, ignored, list(videos.values()))
 
 
 def parse_shard(text: str) -> tuple[int, int]:
@@ -230,16 +262,41 @@ def shard(jobs: Sequence[Job], k: int, n: int) -> list[Job]:
 # ----------------------------------------------------------------------------- running
 
 
-Encoder = Callable[[np.ndarray], bytes]
+#: ``(depth_m, input array, input path) -> file bytes``: the input is the RGB image or sparse map
+Encoder = Callable[[np.ndarray, np.ndarray, Path], bytes]
 
 
-def make_encoders(formats: Sequence[str], max_depth_m: float, png_compression: int) -> dict[str, Encoder]:
+def make_encoders(formats: Sequence[str], max_depth_m: float, png_compression: int,
+                  ply: Encoder | None = None) -> dict[str, Encoder]:
+    """The encoder of each format; ``ply`` is the caller's (it knows the cameras, see :func:`ply_encoder`)."""
     table: dict[str, Encoder] = {
-        "png16": lambda d: io.encode_kitti_depth(d, png_compression),
-        "npy": io.encode_npy,
-        "color": lambda d: io.encode_color(d, max_depth_m, png_compression),
+        "png16": lambda d, _input, _src: io.encode_kitti_depth(d, png_compression),
+        "npy": lambda d, _input, _src: io.encode_npy(d),
+        "color": lambda d, _input, _src: io.encode_color(d, max_depth_m, png_compression),
     }
+    if ply is not None:
+        table["ply"] = ply
+    missing = [fmt for fmt in formats if fmt not in table]
+    if missing:
+        raise UsageError(f"no encoder for format {missing[0]!r}")
     return {fmt: table[fmt] for fmt in formats}
+
+
+def ply_encoder(camera_of: Callable[[Path], Camera], colour: bool) -> Encoder:
+    """PLY bytes of a depth map's points (:func:`depthcli.pointcloud.depth_to_points`).
+
+    Args:
+        camera_of: input path -> its :class:`~depthcli.pointcloud.Camera`.
+        colour: take each point's colour from the input (an ``H x W x 3`` RGB image).
+    """
+    def encode(depth_m: np.ndarray, source: np.ndarray, src: Path) -> bytes:
+        fx, fy, cx, cy = camera_of(src).resolved(*depth_m.shape)
+        points = depth_to_points(depth_m, fx, fy, cx, cy)
+        colors = point_colors(depth_m, source) if colour else None
+        return io.encode_ply(points, colors, comment=f"depthmt {src.name}: camera frame, x right, y down, z forward, "
+                                                     f"metres\nfx {fx:g} fy {fy:g} cx {cx:g} cy {cy:g} px")
+
+    return encode
 
 
 def run(
@@ -303,7 +360,7 @@ def _pipeline(todo: list[Job], plan: Plan, read, predict, encoders: dict[str, En
         except MemoryError:
             return None, f"{job.src}: not enough memory to decode this image"
 
-    def write(job: Job, depth_m: np.ndarray) -> None:
+    def write(job: Job, depth_m: np.ndarray, source: np.ndarray) -> None:
         try:
             wrote_any = False
             for fmt, encode in encoders.items():
@@ -311,7 +368,7 @@ def _pipeline(todo: list[Job], plan: Plan, read, predict, encoders: dict[str, En
                 if out.exists() and not overwrite:
                     continue
                 out.parent.mkdir(parents=True, exist_ok=True)
-                wrote_any |= atomic_write(out, encode(depth_m), overwrite)
+                wrote_any |= atomic_write(out, encode(depth_m, source, job.src), overwrite)
             done(job.src, "written" if wrote_any else "skipped")
         except OSError as exc:
             done(job.src, "failed", f"{job.src}: cannot write output ({exc.strerror or exc})")
@@ -330,8 +387,8 @@ def _pipeline(todo: list[Job], plan: Plan, read, predict, encoders: dict[str, En
                 for job, _ in batch:
                     done(job.src, "failed", f"{job.src}: the model failed on this image ({str(exc).splitlines()[0][:160]})")
                 return
-            for (job, _), depth_m in zip(batch, outs):
-                writes.append(pool.submit(write, job, depth_m))
+            for (job, source), depth_m in zip(batch, outs):
+                writes.append(pool.submit(write, job, depth_m, source))
             # bound the depth maps waiting to be encoded (a fast GPU outruns the encoders) and
             # drop finished futures, so memory stays flat over any number of images
             while writes and (writes[0].done() or len(writes) > lookahead):

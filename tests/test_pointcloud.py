@@ -6,10 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 import depthcli
 from depthcli import io
+from depthcli.cli import main
 from depthcli.pointcloud import Camera, depth_to_points, point_colors
+from depthcli.sensors import KITTI_FX
+from tests.helpers import write_rgb_png, write_sparse_png
 
 PLY_TYPES = {"float": "<f4", "uchar": "u1"}
 
@@ -83,6 +87,54 @@ def test_ply_round_trip_and_header(tmp_path):
     assert io.write_ply(tmp_path / "b.ply", points[:0])
     assert read_ply(tmp_path / "b.ply")[0][-5:] == ["element vertex 0", "property float x", "property float y",
                                                    "property float z", "end_header"]
+
+
+def test_estimate_ply_matches_the_depth_map_and_the_image(tmp_path, tiny_weights):
+    images = tmp_path / "img"
+    rgb = write_rgb_png(images / "frame.png", 30, 40, 3)
+    calib = tmp_path / "K.txt"
+    calib.write_text("700 0 18.5 0 720 12.25 0 0 1\n")
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, ["estimate", str(images), "-o", str(out), "--weights", str(tiny_weights),
+                                       "--format", "npy", "--format", "ply", "--intrinsics", str(calib)])
+    assert result.exit_code == 0, result.output
+    depth_m = np.load(out / "frame.npy")
+    header, vertex = read_ply(out / "frame.ply")
+    assert "property uchar red" in header and len(vertex) == depth_m.size  # estimate: every pixel valid
+    xyz = np.stack([vertex["x"], vertex["y"], vertex["z"]], 1)
+    np.testing.assert_allclose(xyz, back_project(depth_m, 700, 720, 18.5, 12.25), rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(np.stack([vertex["red"], vertex["green"], vertex["blue"]], 1), rgb.reshape(-1, 3))
+
+
+def test_complete_ply_default_camera_is_kittis_with_the_image_centre(tmp_path, tiny_weights):
+    write_sparse_png(tmp_path / "lidar" / "0000000005.png", 24, 36, 1)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, ["complete", str(tmp_path / "lidar"), "-o", str(out), "--weights",
+                                       str(tiny_weights), "--format", "npy", "--format", "ply"])
+    assert result.exit_code == 0, result.output
+    header, vertex = read_ply(out / "0000000005.ply")
+    assert "property uchar red" not in header  # no image to colour from
+    assert f"comment fx {KITTI_FX:g} fy {KITTI_FX:g} cx 17.5 cy 11.5 px" in header
+    depth_m = np.load(out / "0000000005.npy")
+    xyz = np.stack([vertex["x"], vertex["y"], vertex["z"]], 1)
+    np.testing.assert_allclose(xyz, back_project(depth_m, KITTI_FX, KITTI_FX, 17.5, 11.5), rtol=1e-5, atol=1e-6)
+
+
+def test_complete_takes_fx_and_a_missing_intrinsics_file_fails_that_input_alone(tmp_path, tiny_weights):
+    lidar, calib = tmp_path / "lidar", tmp_path / "intrinsics"
+    write_sparse_png(lidar / "a.png", 20, 30, 1)
+    write_sparse_png(lidar / "b.png", 20, 30, 2)
+    calib.mkdir()
+    (calib / "a.txt").write_text("500 0 14.5 0 500 9.5 0 0 1\n")
+    runner = CliRunner()
+    result = runner.invoke(main, ["complete", str(lidar), "-o", str(tmp_path / "o1"), "--weights", str(tiny_weights),
+                                  "--format", "ply", "--intrinsics", str(calib)])
+    assert result.exit_code == 1 and "b.txt" in result.output and "Traceback" not in result.output
+    assert (tmp_path / "o1" / "a.ply").exists() and not (tmp_path / "o1" / "b.ply").exists()
+    result = runner.invoke(main, ["complete", str(lidar), "-o", str(tmp_path / "o2"), "--weights", str(tiny_weights),
+                                  "--format", "ply", "--fx", "360"])
+    assert result.exit_code == 0, result.output
+    assert "comment fx 360 fy 360 cx 14.5 cy 9.5 px" in read_ply(tmp_path / "o2" / "b.ply")[0]
 
 
 def test_camera_defaults():
