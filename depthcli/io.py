@@ -1,4 +1,4 @@
-"""Disk <-> numpy. The only module that touches OpenCV and Pillow.
+"""Disk <-> numpy. The only module that touches OpenCV and Pillow (video files: :mod:`depthcli.videoio`).
 
 Conventions (see the README's "Formats" section):
 

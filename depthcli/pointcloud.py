@@ -69,11 +69,15 @@ def depth_to_points(depth_m: np.ndarray, fx: float, fy: float | None = None, cx:
     for name, value in (("fx", fx), ("fy", fy)):
         if not np.isfinite(value) or value <= 0:
             raise ValueError(f"{name} = {value} is not a positive number of pixels")
-    rows, cols = np.nonzero(valid_pixels(depth_m))
-    z = depth_m[rows, cols].astype(np.float64)
+    height, width = depth_m.shape
+    valid = valid_pixels(depth_m)
+    z = depth_m[valid].astype(np.float32)
+    # x / z and y / z of each column and row, indexed through broadcast views: no H x W temporaries
+    x_per_z = ((np.arange(width) - cx) / fx).astype(np.float32)
+    y_per_z = ((np.arange(height) - cy) / fy).astype(np.float32)
     points = np.empty((z.size, 3), np.float32)
-    points[:, 0] = (cols - cx) * z / fx
-    points[:, 1] = (rows - cy) * z / fy
+    points[:, 0] = np.broadcast_to(x_per_z[None, :], (height, width))[valid] * z
+    points[:, 1] = np.broadcast_to(y_per_z[:, None], (height, width))[valid] * z
     points[:, 2] = z
     return points
 
