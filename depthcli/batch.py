@@ -200,6 +200,8 @@ def plan(inputs: Sequence[str], extensions: Sequence[str], out_dir: Path, format
             if out is not None and (_real(out) in frame_dirs or _real(out) in owner):
                 raise UsageError(f"{job.src} and {frame_dirs.get(_real(out)) or owner[_real(out)]} would both be "
                                  f"written to {out}; run them separately or give them different -o folders")
+        if movie is not None and _real(movie) in input_files:
+            raise UsageError(f"{movie} would overwrite the input {movie}; choose another -o folder")
         frame_dirs[_real(folder)] = job.src
         if movie is not None:
             owner[_real(movie)] = job.src

@@ -166,6 +166,13 @@ def test_videos_in_folders_mirror_the_structure_and_collisions_are_refused(tmp_p
     clash = run("estimate", tmp_path / "in", "-r", "-o", tmp_path / "o2", "--weights", tiny_weights)
     assert clash.exit_code == 2 and "would both be written to" in clash.output
     assert not (tmp_path / "o2" / "day").exists()
+    (tmp_path / "in" / "day" / "clip.mp4").unlink()
+    # outputs next to the inputs: a second run would take clip_color.mp4 for an input and overwrite it
+    args = ("estimate", tmp_path / "in" / "day", "-o", tmp_path / "in" / "day", "--weights", tiny_weights,
+            "--format", "color")
+    assert run(*args).exit_code == 0 and (tmp_path / "in" / "day" / "clip_color.mp4").exists()
+    again = run(*args)
+    assert again.exit_code == 2 and "clip_color.mp4 would overwrite the input" in again.output
 
 
 def test_too_large_frames_fail_the_video(tmp_path, tiny_weights):
