@@ -211,3 +211,13 @@ def test_console_shows_one_line_per_broken_video_and_no_decoder_chatter(tmp_path
                                                 "truncated, or a format this OpenCV cannot decode); re-copy or "
                                                 "re-encode it, e.g. to H.264 .mp4"]
     assert len(list((tmp_path / "out" / "good").iterdir())) == 2
+
+
+def test_weights_load_when_a_video_turns_out_to_need_them(tmp_path, tiny_weights, monkeypatch):
+    # as for a video whose header announces fewer frames than it holds, all of them done already
+    from depthcli import video
+
+    make_video(tmp_path / "clip.mp4", frames=3)
+    monkeypatch.setattr(video, "probe", lambda *args, **kwargs: (3, False))
+    result = run("estimate", tmp_path / "clip.mp4", "-o", tmp_path / "out", "--weights", tiny_weights)
+    assert result.exit_code == 0 and "3 written" in result.output

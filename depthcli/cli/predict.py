@@ -70,15 +70,24 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     probes = {job.src: video.probe(job, output, formats, stride, overwrite) for job in the_plan.videos}
     pending = [j for j in the_plan.jobs if overwrite or not all(p.exists() for p in the_plan.outputs[j.src].values())]
     predictor = None
-    if pending or any(left for _, left in probes.values()):  # load (and verify) the weights only when there is work
-        from ..inference import load_model
 
-        predictor = load_model(weights, device=device, precision=precision, compile=compile_model)
-        if task == "complete" and not predictor.can_complete:
-            raise batch.UsageError("these weights are a single-network model; they cannot complete depth")
+    def model():
+        nonlocal predictor
+        if predictor is None:
+            from ..inference import load_model
+
+            predictor = load_model(weights, device=device, precision=precision, compile=compile_model)
+            if task == "complete" and not predictor.can_complete:
+                raise batch.UsageError("these weights are a single-network model; they cannot complete depth")
+        return predictor
+
+    # load (and verify) the weights up front only when there is work; a video holding more frames
+    # than its header announces may still need them later (model() loads them then)
+    if pending or any(left for _, left in probes.values()):
+        model()
 
     camera_of = _cameras(fx, intrinsics, resizes=task == "estimate")
-    read, predict, predict_frames = _predictors(task, predictor, camera_of, batch_size, keep_input, max_pixels,
+    read, predict, predict_frames = _predictors(task, model, camera_of, batch_size, keep_input, max_pixels,
                                                 "ply" in formats)
     max_depth_m = predictor.config.max_depth_m if predictor else 80.0
     ply = batch.ply_encoder(lambda src: camera_of(src) or _kitti_camera(), colour=task == "estimate")
@@ -135,8 +144,10 @@ def _plan(task: str, inputs, output: Path, formats, recursive: bool, shard: str 
     return the_plan
 
 
-def _predictors(task: str, predictor, camera_of, batch_size: int, keep_input: bool, max_pixels: int, ply: bool):
+def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, max_pixels: int, ply: bool):
     """``(read, predict, predict_frames)`` for :func:`depthcli.batch.run` and :func:`depthcli.video.run_video`.
+
+    ``model()`` returns the :class:`~depthcli.inference.DepthPredictor`, loading it on first use.
 
     ``read`` looks up each input's camera first, so a missing or bad intrinsics file fails
     that input alone.
@@ -152,17 +163,20 @@ def _predictors(task: str, predictor, camera_of, batch_size: int, keep_input: bo
             camera = camera_of(path)
             return camera.fx if camera is not None else None
 
-        predict = (lambda arrays, sources: predictor.estimate(arrays, batch_size, [focal(s) for s in sources])
-                   ) if predictor else None
-        predict_frames = (lambda src: lambda frames: predictor.estimate(frames, batch_size, focal(src))
-                          ) if predictor else None
+        def predict(arrays, sources):
+            return model().estimate(arrays, batch_size, [focal(s) for s in sources])
+
+        def predict_frames(src):
+            return lambda frames: model().estimate(frames, batch_size, focal(src))
         return read, predict, predict_frames
 
     def read(path):
         if ply:
             camera_of(path)
         return as_sparse(path, max_pixels=max_pixels)
-    predict = (lambda arrays, sources: predictor.complete(arrays, batch_size, keep_input)) if predictor else None
+
+    def predict(arrays, sources):
+        return model().complete(arrays, batch_size, keep_input)
     return read, predict, None
 
 
@@ -173,8 +187,7 @@ def _run_video(video, job, output, formats, predict_frames, camera_of, encoders,
         camera_of(job.src)
     except InputError as exc:
         return video.VideoReport(error=str(exc))
-    predict = predict_frames(job.src) if predict_frames else None
-    return video.run_video(job, output, formats, predict, encoders, batch_size, stride, overwrite, max_pixels,
+    return video.run_video(job, output, formats, predict_frames(job.src), encoders, batch_size, stride, overwrite, max_pixels,
                            on_frame=lambda status: on_done(job.src, status))
 
 
