@@ -11,10 +11,15 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from .fields import AT_LEAST_ONE, check_fields
+
 #: KITTI evaluation caps depth at 80 m; the networks' output range is (min_depth_m, max_depth_m]
 #: (a completion of returns beyond it may reach their fill, see DenseGenerator).
 DEFAULT_MAX_DEPTH_M = 80.0
 DEFAULT_MIN_DEPTH_M = 1e-3
+#: layer counts and widths; the other fields' ranges are checked in ``ModelConfig.__post_init__``
+MODEL_RANGES = {"base_width": AT_LEAST_ONE, "max_width": AT_LEAST_ONE, "disc_width": AT_LEAST_ONE,
+                "disc_layers": AT_LEAST_ONE}
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,7 @@ class ModelConfig:
     rgb_lowpass_px: float = 0.0
 
     def __post_init__(self) -> None:
+        check_fields(self, MODEL_RANGES)  # a JSON file's 16.5 or "16" is refused here, not in a layer
         if self.base_width < 1 or self.max_width < self.base_width:
             raise ValueError(f"base_width={self.base_width} / max_width={self.max_width} are invalid")
         if not 1 <= self.num_levels <= 8:

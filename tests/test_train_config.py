@@ -50,7 +50,7 @@ def cli_config(monkeypatch, args):
     """The TrainConfig that `depthmt train ARGS` would train with (the loop itself is not run)."""
     seen = {}
 
-    def fake_train(cfg, model_config, roots, resume, on_event, model_overrides=None):
+    def fake_train(cfg, model_config, roots, resume, on_event, model_overrides=None, overwrite=False):
         seen["cfg"] = cfg
         return {"status": "done", "step": cfg.steps, "final": None, "val": {}}
 

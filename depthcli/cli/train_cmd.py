@@ -20,6 +20,8 @@ def _crop(value: str) -> tuple[int, int]:
         height, width = (int(v) for v in value.lower().split("x"))
     except ValueError:
         raise click.BadParameter(f"'{value}' is not HxW, e.g. 256x512") from None
+    if height < 1 or width < 1:
+        raise click.BadParameter(f"'{value}': height and width must be >= 1, e.g. 256x512")
     return height, width
 
 
@@ -60,7 +62,7 @@ def _model_config(preset: str, model_config_file: Path | None, arch: str):
     try:
         return ModelConfig.from_dict(fields)
     except (TypeError, ValueError) as exc:
-        fail(f"model config: {exc}", EXIT_USAGE)
+        fail(f"{model_config_file or 'model config'}: {exc}", EXIT_USAGE)
 
 
 _DEFAULTS = defaults()
@@ -132,10 +134,13 @@ _TO_FIELD = {
                                   "Fourier amplitude (colour, light; style_prob, default 0.5) and their fine detail "
                                   "(detail_prob in --config, default 0), for transfer to real cameras.")
 @click.option("--resume", default=None, metavar="PATH|auto", help="Continue from a checkpoint (auto: RUN_DIR/ckpt.pt if any).")
+@click.option("--overwrite", is_flag=True,
+              help="Start afresh in a RUN_DIR that holds a run, deleting its checkpoints, final.pt, log and config "
+                   "first (without it, and without --resume, such a folder is refused).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar; the JSONL log is still written.")
 @handle_errors
 def train_cmd(out, config_file, roots_file, kitti_root, kitti_raw_root, vkitti_root, config_preset, model_config,
-              arch, resume, quiet, **flags) -> None:
+              arch, resume, overwrite, quiet, **flags) -> None:
     """Train SG + DG (paper section 3) on KITTI depth completion and/or Virtual KITTI.
 
     \b
@@ -153,6 +158,7 @@ def train_cmd(out, config_file, roots_file, kitti_root, kitti_raw_root, vkitti_r
     from ..train import train
 
     cfg = _train_config(click.get_current_context(), config_file, out, flags)
+    model_cfg = _model_config(config_preset, model_config, arch)  # refused here, before any work
     out = Path(cfg.out)
     roots = resolve_roots(kitti_root, kitti_raw_root, vkitti_root, roots_file)
     progress = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
@@ -185,7 +191,7 @@ def train_cmd(out, config_file, roots_file, kitti_root, kitti_raw_root, vkitti_r
 
     # skipped dataset files (--on-bad-file skip) are reported as one line each, also from loader workers
     with progress, warnings_as_lines(lambda message: print(f"warning: {message}", file=sys.stderr)):
-        result = train(cfg, _model_config(config_preset, model_config, arch), roots, resume, on_event,
-                       model_overrides=_model_fields(model_config) if cfg.weights else None)
+        result = train(cfg, model_cfg, roots, resume, on_event,
+                       model_overrides=_model_fields(model_config) if cfg.weights else None, overwrite=overwrite)
     if result["status"] == "interrupted":
         sys.exit(130)

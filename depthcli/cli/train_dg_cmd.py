@@ -63,10 +63,11 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("--val-every", type=click.IntRange(min=1), default=500, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True)
+@click.option("--overwrite", is_flag=True, help="Replace the run in RUN_DIR (without it, a folder holding one is refused).")
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
 def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop, ring_steps, dg_input, loss, dense_target,
-                 annotated_target, choice_weight, val_dirs, val_every, seed, device, quiet) -> None:
+                 annotated_target, choice_weight, val_dirs, val_every, seed, device, overwrite, quiet) -> None:
     """Fit DG to a LiDAR's own scans, no ground truth needed.
 
     Each step splits a scan into input rings / points and the held-out rest, and trains DG to
@@ -76,12 +77,14 @@ def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop
       depthmt train-dg --scans my_raw/ --out runs/dg --ring-steps 2,4 --steps 3000
       depthmt complete my_scans/ -o dense/ --weights runs/dg/final.pt
     """
+    from ..train.run_folder import claim
     from ..train.scans import ScanConfig, train_dg_on_scans
 
     cfg = ScanConfig(out=str(out), steps=steps, batch_size=batch_size, lr=lr, crop_hw=_crop(crop),
                      ring_steps=_ints(ring_steps), seed=seed, val_every=val_every, dg_input=dg_input,
                      loss=loss, dense_target=dense_target, annotated_target=annotated_target,
                      choice_weight=choice_weight)
+    claim(out, resuming=False, overwrite=overwrite)  # a finished run is never replaced unasked
     progress = Progress(TextColumn("[bold]train-dg"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeRemainingColumn(), console=console, disable=quiet)
     task = progress.add_task("train-dg", total=steps, info="")

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DataError
+from ..fields import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, Range, check_fields
 
 LOSS_SETS = ("l1", "l1+adv", "all")
 SG_LOSSES = ("returns", "all")
@@ -26,6 +27,15 @@ FREEZE_CHOICES = ("none", "dg")
 #: checkpoint selection by real-frame validation: name -> (metric of the ``real`` domain, higher is better)
 SELECT_BY = {"real_abs_rel": ("estimate_abs_rel", False), "real_delta1": ("estimate_delta1", True)}
 CONFIG_NAME = "train_config.json"  #: written into the run folder
+ADAM_BETA = Range(0, 0.999999)  #: Adam refuses a beta of 1
+#: allowed values of the numeric fields (each element of crop_hw), checked with the types on every read
+RANGES = {
+    "steps": AT_LEAST_ONE, "batch_size": AT_LEAST_ONE, "crop_hw": AT_LEAST_ONE, "synthetic_ratio": FRACTION,
+    "w_sg": NON_NEGATIVE, "w_dg": NON_NEGATIVE, "w_adv": NON_NEGATIVE, "w_smooth": NON_NEGATIVE,
+    "dg_sparse_weight": NON_NEGATIVE, "lr": POSITIVE, "beta1": ADAM_BETA,
+    "beta2": ADAM_BETA, "log_every": AT_LEAST_ONE, "val_every": AT_LEAST_ONE, "val_frames": NON_NEGATIVE,
+    "ckpt_every": AT_LEAST_ONE, "workers": NON_NEGATIVE, "style_prob": FRACTION, "detail_prob": FRACTION,
+}
 
 
 @dataclass(frozen=True)
@@ -95,6 +105,7 @@ class TrainConfig:
     detail_prob: float = 0.0
 
     def __post_init__(self) -> None:
+        check_fields(self, RANGES, DataError)  # types first: "steps": "two" or "flip": "no" end here
         choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("lr_schedule", LR_SCHEDULES),
                    ("on_bad_file", ON_BAD_FILE), ("freeze", FREEZE_CHOICES))
         for name, allowed in choices:
@@ -159,11 +170,7 @@ class TrainConfig:
             raise DataError(f"unknown training config keys: {', '.join(unknown)} (known: {', '.join(known)})")
         if not data.get("out"):
             raise DataError("training config has no 'out' (the run folder); pass --out RUN_DIR")
-        fields = dict(data)
-        for name in ("data", "crop_hw"):
-            if name in fields:
-                fields[name] = tuple(fields[name])
-        return cls(**fields)
+        return cls(**data)  # lists become tuples in check_fields
 
     @classmethod
     def read(cls, path: str | Path, **overrides: Any) -> "TrainConfig":

@@ -287,8 +287,8 @@ def load_initial(model: DepthModel, initial: dict | None, cfg: TrainConfig) -> N
 
 
 def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume: str | None = None,
-          on_event: Callable[[str, dict], None] | None = None, model_overrides: dict[str, Any] | None = None
-          ) -> dict[str, Any]:
+          on_event: Callable[[str, dict], None] | None = None, model_overrides: dict[str, Any] | None = None,
+          overwrite: bool = False) -> dict[str, Any]:
     """Train, writing the run folder ``cfg.out`` (see :mod:`depthcli.train.run_folder`).
 
     Args:
@@ -297,12 +297,15 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
             ``checkpoint``, ``done``); rank 0 only.
         model_overrides: with ``cfg.weights``, ModelConfig fields that replace the weights' own
             (e.g. ``rgb_lowpass_px``); fields that change a tensor's shape fail to load.
+        overwrite: start afresh in a folder holding a run (its files are deleted first);
+            without it, and without a checkpoint to resume, such a folder is refused.
 
     Returns:
         ``{"status": "done" | "interrupted", "step": int, "final": path or None, "val": metrics}``.
 
     Raises:
-        DataError: bad data roots or options. TrainingStopped: a non-finite loss.
+        DataError: bad data roots or options, or ``cfg.out`` holds a run (see ``overwrite``).
+        TrainingStopped: a non-finite loss.
     """
     # -- setup: this process's rank and device, the run folder (rank 0 writes it)
     out = Path(cfg.out)
@@ -310,11 +313,10 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     main = world.is_main
     emit = on_event if on_event is not None and main else (lambda kind, payload: None)
     device = training_device(cfg, world)
-    if main:
-        out.mkdir(parents=True, exist_ok=True)
 
     # -- resume (the checkpoint decides the model shape and the seed) or fine-tune (the weights decide the shape)
     checkpoint = run.read_resume_checkpoint(out, resume)
+    run.claim(out, checkpoint is not None, overwrite)  # a run in the folder is never replaced unasked
     cfg, model_config, initial = starting_point(cfg, model_config, checkpoint, model_overrides)
     check_crop(cfg, model_config)
 
@@ -337,7 +339,10 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
         run.save(out / run.CHECKPOINT_NAME, step, cfg, model_config, splits, state, device)
         emit("checkpoint", {"step": step, "path": str(out / run.CHECKPOINT_NAME)})
 
-    if main:
+    if main:  # the first file written: every check above has passed
+        out.mkdir(parents=True, exist_ok=True)
+        if checkpoint is None:
+            run.clear_run(out)
         run.write_config(out, cfg)
     log = run.Log(out, start_step, enabled=main)
 

@@ -10,12 +10,17 @@
 * ``log.jsonl``: one JSON object per logged step and per validation;
 * ``final.pt`` (+ ``.sha256``): the finished weights, without training state;
 * ``manifest_entry.json``: a ``{name: entry}`` object ready for ``weights_manifest.json``.
+
+A folder holding a run is never started over by accident: without ``--resume``,
+:func:`claim` refuses it unless ``--overwrite`` says so, and then the old run's files go
+first (:func:`clear_run`), so no old ``final.pt`` or log lines stay beside the new run.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import IO, Any
 
@@ -29,6 +34,9 @@ from .config import CONFIG_NAME, TrainConfig
 from .data import Splits
 
 CHECKPOINT_NAME, FINAL_NAME, LOG_NAME, ENTRY_NAME = "ckpt.pt", "final.pt", "log.jsonl", "manifest_entry.json"
+BEST_NAME = "best.pt"
+#: what a run writes (checkpoints also have a ``.sha256`` side file); any of them marks a run folder
+RUN_FILES = (FINAL_NAME, CHECKPOINT_NAME, BEST_NAME, LOG_NAME, ENTRY_NAME, CONFIG_NAME)
 WEIGHTS_LICENSE = "MIT (weights); the training data's own terms apply (KITTI, Virtual KITTI: CC BY-NC-SA 3.0)"
 
 
@@ -44,6 +52,50 @@ def read_resume_checkpoint(out: Path, resume: str | None) -> dict[str, Any] | No
     if path is not None and resume != "auto":
         raise DataError(f"{path}: checkpoint to resume from not found; use --resume auto to start fresh")
     return None
+
+
+def check_writable(out: Path) -> None:
+    """Refuse a run folder that is a file, lies under a file, or cannot be created or written.
+
+    Raises:
+        DataError: naming the path and what to do.
+    """
+    if out.exists() and not out.is_dir():
+        raise DataError(f"{out}: exists and is not a folder; give --out a folder for the run")
+    existing = next((p for p in (out, *out.parents) if p.exists()), Path("."))
+    if not existing.is_dir():
+        raise DataError(f"{out}: {existing} is a file, so the run folder cannot be created; choose another --out")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise DataError(f"{out}: {existing} is not writable; choose another --out")
+
+
+def run_files(out: Path) -> list[str]:
+    """Names of :data:`RUN_FILES` present in ``out`` (an earlier run's)."""
+    return [name for name in RUN_FILES if (out / name).exists()]
+
+
+def claim(out: Path, resuming: bool, overwrite: bool) -> None:
+    """Refuse to start a fresh run in a folder holding one, unless ``overwrite``.
+
+    ``resuming`` (a checkpoint was found for ``--resume``) continues the run and is always allowed.
+
+    Raises:
+        DataError: ``out`` is unusable (:func:`check_writable`), or holds a run and neither
+            ``resuming`` nor ``overwrite``.
+    """
+    check_writable(out)
+    found = run_files(out) if out.is_dir() else []
+    if found and not resuming and not overwrite:
+        kind = "finished" if FINAL_NAME in found else "previous"
+        raise DataError(f"{out}: holds a {kind} run ({', '.join(found)}); continue it with --resume auto, "
+                        "start it over with --overwrite, or choose another --out")
+
+
+def clear_run(out: Path) -> None:
+    """Delete an earlier run's :data:`RUN_FILES` and side files from ``out`` (other files stay)."""
+    for name in RUN_FILES:
+        for path in (out / name, out / f"{name}.sha256"):
+            path.unlink(missing_ok=True)
 
 
 def write_config(out: Path, cfg: TrainConfig) -> Path:

@@ -44,6 +44,7 @@ from ..data import DepthSample, index_val_selection
 from ..eigen import project_points, projection_matrix
 from ..errors import DataError, InputError
 from ..evaluate import evaluate_completion
+from ..fields import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
 from ..inference import DepthPredictor, build_model, pick_device
 from ..io import read_calib_file, read_kitti_depth, read_rgb, read_velodyne_points
 from ..models import DepthModel
@@ -55,6 +56,12 @@ SG_CACHE_FRAMES = 512
 #: a new ring starts where the azimuth jumps back by more than this (radians; a point step is ~0.003)
 RING_BACKSTEP_RAD = 0.5
 FINAL_NAME = "final.pt"
+#: allowed values of ScanConfig's numeric fields (each element of a tuple)
+SCAN_RANGES = {"steps": AT_LEAST_ONE, "batch_size": AT_LEAST_ONE, "lr": POSITIVE, "crop_hw": AT_LEAST_ONE,
+               "crop_band": AT_LEAST_ONE, "ring_steps": AT_LEAST_ONE, "keep_range": FRACTION, "full_rings": FRACTION,
+               "val_every": AT_LEAST_ONE, "log_every": AT_LEAST_ONE, "dense_fraction": FRACTION,
+               "accumulated_fraction": FRACTION, "accumulated_keep": FRACTION, "input_weight": NON_NEGATIVE,
+               "annotated_target": FRACTION, "choice_weight": NON_NEGATIVE}
 
 
 @dataclass(frozen=True)
@@ -106,6 +113,9 @@ class ScanConfig:
     dense_target: str = "returns"
     annotated_target: float = 0.0
     choice_weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_fields(self, SCAN_RANGES, DataError)
 
 
 @dataclass
