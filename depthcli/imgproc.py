@@ -54,3 +54,19 @@ def resize_rgb(rgb: np.ndarray, scale: float) -> np.ndarray:
 def resize_depth(depth_m: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """A dense ``float32`` depth map resized bilinearly to ``shape`` (H, W)."""
     return cv2.resize(np.ascontiguousarray(depth_m, np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+#: EXIF orientation (tag 0x0112) -> the numpy steps that show the image upright, as
+#: ``PIL.ImageOps.exif_transpose`` does: 2 mirror, 3 rotate 180, 4 flip, 5 transpose,
+#: 6 rotate 90 clockwise, 7 transverse, 8 rotate 90 counter-clockwise
+_UPRIGHT = {
+    2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
+    5: lambda a: a.swapaxes(0, 1), 6: lambda a: np.rot90(a, -1), 7: lambda a: a.swapaxes(0, 1)[::-1, ::-1],
+    8: lambda a: np.rot90(a, 1),
+}
+
+
+def upright(image: np.ndarray, orientation: int) -> np.ndarray:
+    """``image`` (``H x W [x C]``) turned as its EXIF ``orientation`` says (1 or unknown: unchanged)."""
+    turn = _UPRIGHT.get(orientation)
+    return image if turn is None else np.ascontiguousarray(turn(image))

@@ -25,6 +25,7 @@ import numpy as np
 
 from .atomic import atomic_write
 from .errors import InputError
+from .imgproc import upright
 
 KITTI_DEPTH_SCALE = 256.0  #: KITTI depth PNG value per metre
 VKITTI_DEPTH_SCALE = 100.0  #: Virtual KITTI depth PNG value per metre (centimetres)
@@ -128,6 +129,24 @@ def _decode(path: Path | str, data: bytes, flags: int) -> np.ndarray:
     return image
 
 
+EXIF_ORIENTATION_TAG = 0x0112
+
+
+def exif_orientation(data: bytes) -> int:
+    """The EXIF orientation (1-8, 1 = as stored) of JPEG or TIFF bytes; 1 for other formats or no tag."""
+    if data[:3] != b"\xff\xd8\xff" and data[:4] not in (b"II*\x00", b"MM\x00*"):
+        return 1
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # PIL's decompression-bomb warning: size is judged elsewhere
+            value = Image.open(_io.BytesIO(data)).getexif().get(EXIF_ORIENTATION_TAG, 1)  # the header only
+    except Exception:  # a damaged header: the decoder reports the real problem, or the pixels stand
+        return 1
+    return value if isinstance(value, int) and 1 <= value <= 8 else 1
+
+
 def read_image_file(path: str | os.PathLike) -> np.ndarray:
     """Decode any image file without conversion (OpenCV channel order, original bit depth)."""
     path = Path(path)
@@ -138,7 +157,7 @@ def decode_rgb(data: bytes, name: str = "<bytes>") -> np.ndarray:
     """Encoded image bytes -> ``H x W x 3 uint8`` RGB. Raises :class:`InputError` only."""
     if not data:
         raise InputError(f"{name}: empty file (0 bytes); re-export or re-download it")
-    return rgb_from_decoded(_decode(name, data, cv2.IMREAD_UNCHANGED), name)
+    return rgb_from_decoded(upright(_decode(name, data, cv2.IMREAD_UNCHANGED), exif_orientation(data)), name)
 
 
 def _to_uint8(image: np.ndarray) -> np.ndarray:
@@ -175,7 +194,8 @@ def rgb_from_decoded(image: np.ndarray, name: str = "<array>") -> np.ndarray:
 def read_rgb(path: str | os.PathLike, max_pixels: int | None = None) -> np.ndarray:
     """Read a PNG/JPEG/BMP/TIFF colour image as ``H x W x 3 uint8`` RGB.
 
-    Grayscale is repeated to three channels, alpha is dropped, 16-bit colour is scaled to 8 bits.
+    Grayscale is repeated to three channels, alpha is dropped, 16-bit colour is scaled to 8 bits,
+    and a JPEG / TIFF is turned upright as its EXIF orientation says (a phone's portrait photo).
 
     Args:
         max_pixels: refuse images with more pixels than this (checked from the header,
@@ -186,11 +206,15 @@ def read_rgb(path: str | os.PathLike, max_pixels: int | None = None) -> np.ndarr
     """
     path = Path(path)
     _check_pixels(path, max_pixels)
-    return rgb_from_decoded(read_image_file(path), str(path))
+    data = _read_bytes(path)
+    return rgb_from_decoded(upright(_decode(path, data, cv2.IMREAD_UNCHANGED), exif_orientation(data)), str(path))
 
 
 def rgb_from_pil(image) -> np.ndarray:
-    """A ``PIL.Image`` -> ``H x W x 3 uint8`` RGB (any mode; alpha dropped)."""
+    """A ``PIL.Image`` -> ``H x W x 3 uint8`` RGB (any mode; alpha dropped; EXIF orientation applied)."""
+    from PIL import ImageOps
+
+    image = ImageOps.exif_transpose(image)
     if image.mode in ("I;16", "I;16B", "I;16L", "I"):
         array = np.asarray(image).astype(np.uint16 if image.mode.startswith("I;16") else np.int64)
         array = np.clip(array, 0, UINT16_MAX).astype(np.uint16)
@@ -392,37 +416,59 @@ def read_velodyne_points(path: str | os.PathLike) -> np.ndarray:
         ``N x 4 float32``: x forward, y left, z up (metres), reflectance.
 
     Raises:
-        InputError: missing file, or a size that is not a whole number of float32 x 4 points.
+        InputError: missing or empty file, a size that is not a whole number of float32 x 4
+            points, or points that are not finite (NaN / inf: a corrupt or mis-exported scan).
     """
     path = Path(path)
     data = _read_bytes(path)
     if len(data) % (4 * VELODYNE_FIELDS):
         raise InputError(f"{path}: {len(data)} bytes is not a whole number of float32 x 4 velodyne points")
-    return np.frombuffer(data, dtype=np.float32).reshape(-1, VELODYNE_FIELDS).copy()
+    points = np.frombuffer(data, dtype=np.float32).reshape(-1, VELODYNE_FIELDS).copy()
+    if not np.isfinite(points).all():
+        bad = int(np.count_nonzero(~np.isfinite(points).all(axis=1)))
+        raise InputError(f"{path}: {bad} of {len(points)} points are not finite (NaN or inf); re-export or remove it")
+    return points
 
 
-def read_calib_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
+def _number(token: str) -> float | None:
+    try:
+        return float(token)
+    except ValueError:
+        return None
+
+
+def read_calib_file(path: str | os.PathLike, required: dict[str, int] | None = None) -> dict[str, np.ndarray]:
     """Read a KITTI ``key: v1 v2 ...`` calibration text file (e.g. ``calib_cam_to_cam.txt``).
 
+    Args:
+        required: key -> how many numbers it must hold (e.g. ``{"P_rect_02": 12}``).
+
     Returns:
-        key -> 1-D float64 array; lines whose values are not numbers (``calib_time``) are skipped.
+        key -> 1-D float64 array; entries without any number (``calib_time``) are skipped.
 
     Raises:
-        InputError: missing or unreadable file, or no numeric entries at all.
+        InputError: unreadable file, no numeric entries, a line mixing numbers with text or
+            holding NaN / inf, or a ``required`` key missing or of the wrong length.
     """
     path = Path(path)
     text = _read_bytes(path).decode("utf-8", errors="replace")
     out: dict[str, np.ndarray] = {}
-    for line in text.splitlines():
+    for number, line in enumerate(text.splitlines(), 1):
         key, sep, values = line.partition(":")
-        if not sep:
-            continue
-        try:
-            out[key.strip()] = np.array([float(v) for v in values.split()], dtype=np.float64)
-        except ValueError:
-            continue
+        parsed = [_number(v) for v in values.split()]
+        if not sep or all(v is None for v in parsed):
+            continue  # not an entry, or a text one such as calib_time
+        if None in parsed or not np.isfinite(parsed).all():
+            raise InputError(f"{path}: line {number} ('{key.strip()}') is malformed: expected 'key: numbers', "
+                             f"got '{line.strip()[:80]}'; restore the file from the dataset")
+        out[key.strip()] = np.array(parsed, dtype=np.float64)
     if not out:
         raise InputError(f"{path}: no 'key: numbers' lines found; expected a KITTI calibration file")
+    for key, count in (required or {}).items():
+        if key not in out or out[key].size != count:
+            found = f"{out[key].size} numbers" if key in out else "no such line"
+            raise InputError(f"{path}: needs '{key}: ' with {count} numbers, found {found}; "
+                             "restore the file from the dataset")
     return out
 
 

@@ -147,17 +147,22 @@ def load_scan(velodyne: Path, date_dir: Path, camera: int = 2, shape: tuple[int,
     """Read a KITTI raw scan and project its returns to ``image_0{camera}`` (nearest per pixel).
 
     Raises:
-        DataError: unreadable scan or calibration.
+        DataError: unreadable, non-finite or empty scan (no return in the image), or
+            calibration without the entries the projection needs.
     """
     try:
         points = read_velodyne_points(velodyne)
-        cam_to_cam = read_calib_file(date_dir / "calib_cam_to_cam.txt")
-        velo_to_cam = read_calib_file(date_dir / "calib_velo_to_cam.txt")
+        cam_to_cam = read_calib_file(date_dir / "calib_cam_to_cam.txt",
+                                     {"R_rect_00": 9, f"P_rect_0{camera}": 12, **({} if shape else {f"S_rect_0{camera}": 2})})
+        velo_to_cam = read_calib_file(date_dir / "calib_velo_to_cam.txt", {"R": 9, "T": 3})
     except InputError as exc:
         raise DataError(str(exc)) from None
     projection, default_shape = projection_matrix(cam_to_cam, velo_to_cam, camera)
     height, width = shape or default_shape
     pixel, depth, rows = project_points(points, projection, (height, width))
+    if not len(pixel):
+        raise DataError(f"{velodyne}: none of its {len(points)} points falls in image_0{camera}; "
+                        "an empty scan, or the calibration beside it is wrong")
     rgb = velodyne.parents[2] / f"image_0{camera}" / "data" / f"{velodyne.stem}.png"
     return Scan((int(height), int(width)), pixel, depth, scan_rings(points)[rows], rgb if rgb.is_file() else None)
 
