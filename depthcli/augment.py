@@ -20,12 +20,13 @@ training sample stays a pure function of ``(seed, index)`` (exact resume, DDP sh
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
 
 from . import io
-from .errors import DataError
+from .errors import DataError, InputError
 
 #: probability that each family of camera effects is applied to a sample
 P_PHOTOMETRIC = 0.9
@@ -44,6 +45,7 @@ DETAIL_SIGMA_PX = (0.7, 2.0)  #: photo detail = photo minus its Gaussian blur of
 DETAIL_STRENGTH = (0.05, 0.25)  #: relative luminance modulation per standard deviation of detail
 STYLE_PHOTO_MAX_WIDTH = 640  #: style photos are kept in memory at most this wide
 PHOTO_SUFFIXES = (".png", ".jpg", ".jpeg")
+STYLE_PHOTO_MIN_SIDE = 32  #: a smaller style photo (e.g. a 1 x 1 placeholder) has no appearance to take
 
 
 def _box_blur_rows(image: np.ndarray, radius: int, axis: int) -> np.ndarray:
@@ -132,34 +134,72 @@ def fourier_style(rgb: np.ndarray, style: np.ndarray, beta: float) -> np.ndarray
 class StylePhotos:
     """Real photographs (a folder of PNG / JPEG files) to take appearance statistics from.
 
-    Photos are decoded lazily, once per process, at most :data:`STYLE_PHOTO_MAX_WIDTH` wide;
-    :meth:`crop` gives a random crop with the requested aspect ratio, resized to that shape.
+    Every photo's header is checked when the folder is listed (cheap: no pixels decoded), so an
+    unreadable or tiny photo is found before training; photos are decoded lazily, once per
+    process, at most :data:`STYLE_PHOTO_MAX_WIDTH` wide; :meth:`crop` gives a random crop with
+    the requested aspect ratio, resized to that shape.
+
+    Args:
+        on_bad: called with a :class:`DataError` naming each bad photo; it raises to stop (the
+            default) or returns to skip the photo (e.g. a warning under ``on_bad_file: skip``).
+
+    Raises:
+        DataError: no folder, no photos, none usable, or (from ``on_bad``) a bad photo.
     """
 
-    def __init__(self, folder: str | Path):
+    def __init__(self, folder: str | Path, on_bad: Callable[[DataError], None] | None = None):
         folder = Path(folder)
         if not folder.is_dir():
             raise DataError(f"{folder}: style photo folder not found; give a folder of real PNG / JPEG photos")
-        self.paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES)
-        if not self.paths:
+        self.on_bad = on_bad or _stop
+        paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES)
+        if not paths:
             raise DataError(f"{folder}: no PNG or JPEG photos in the style photo folder")
-        self._cache: dict[int, np.ndarray] = {}
+        self.paths = [path for path in paths if self._usable(path)]
+        if not self.paths:
+            raise DataError(f"{folder}: none of its {len(paths)} style photos can be used")
+        self._cache: dict[int, np.ndarray | None] = {}
+
+    def _usable(self, path: Path) -> bool:
+        size = io.image_size(path)
+        if size is None:
+            problem = "not a readable image (corrupt, or not PNG / JPEG)"
+        elif min(size) < STYLE_PHOTO_MIN_SIDE:
+            problem = f"{size[0]} x {size[1]} px; a style photo needs at least {STYLE_PHOTO_MIN_SIDE} px a side"
+        else:
+            return True
+        self.on_bad(DataError(f"{path}: style photo is {problem}; remove it"))
+        return False
 
     def __len__(self) -> int:
         return len(self.paths)
 
-    def photo(self, index: int) -> np.ndarray:
+    def photo(self, index: int) -> np.ndarray | None:
+        """Photo ``index`` (``H x W x 3 uint8``), or None when it proved unreadable and is skipped."""
         if index not in self._cache:
-            image = io.read_rgb(self.paths[index])
-            scale = STYLE_PHOTO_MAX_WIDTH / image.shape[1]
-            if scale < 1:
+            try:
+                image = io.read_rgb(self.paths[index])
+            except InputError as exc:  # e.g. a body cut short behind a good header
+                self.on_bad(DataError(f"{exc} (a style photo)"))
+                image = None
+            if image is not None and STYLE_PHOTO_MAX_WIDTH < image.shape[1]:
+                scale = STYLE_PHOTO_MAX_WIDTH / image.shape[1]
                 image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
             self._cache[index] = image
         return self._cache[index]
 
     def crop(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-        """A random crop of a random photo with ``shape``'s aspect ratio, resized to ``shape``."""
-        image = self.photo(int(rng.integers(len(self.paths))))
+        """A random crop of a random photo with ``shape``'s aspect ratio, resized to ``shape``.
+
+        Raises:
+            DataError: no photo could be decoded.
+        """
+        for _ in range(4 * len(self.paths)):
+            image = self.photo(int(rng.integers(len(self.paths))))
+            if image is not None:
+                break
+        else:
+            raise DataError(f"{self.paths[0].parent}: no style photo there could be decoded")
         height, width = shape
         ph, pw = image.shape[:2]
         cw = min(pw, ph * width / height) * rng.uniform(0.6, 1.0)
@@ -167,7 +207,13 @@ class StylePhotos:
         top = rng.uniform(0, ph - ch)
         left = rng.uniform(0, pw - cw)
         window = image[int(top):int(top + ch), int(left):int(left + cw)]
+        if not window.size:  # a photo a few pixels high after the resize: take it whole
+            window = image
         return cv2.resize(window, (width, height), interpolation=cv2.INTER_AREA)
+
+
+def _stop(error: DataError) -> None:
+    raise error
 
 
 def real_style(rgb: np.ndarray, photos: StylePhotos, rng: np.random.Generator) -> np.ndarray:

@@ -13,6 +13,7 @@ HDL-64E scan would (:func:`simulated_scan_mask`, the same beam geometry as the s
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -284,8 +285,10 @@ class SampleDataset(torch.utils.data.Dataset):
     def __init__(self, sources: TrainSources, cfg: TrainConfig, max_depth_m: float, stride: int = 1):
         self.sources, self.cfg, self.max_depth_m = sources, cfg, max_depth_m
         self.pad_limit = stride - 1  # what inference pads at most
-        # the folder is listed here (a bad folder fails before training); photos decode lazily per worker
-        self.style = augmentations.StylePhotos(cfg.style_photos) if cfg.style_photos else None
+        # the folder is listed and its photos' headers checked here (a bad one fails or is skipped before
+        # training); photos decode lazily per worker
+        on_bad = functools.partial(_bad_file, on_bad_file=cfg.on_bad_file)  # picklable for loader workers
+        self.style = augmentations.StylePhotos(cfg.style_photos, on_bad) if cfg.style_photos else None
 
     def __len__(self) -> int:  # indices are unbounded; the batch sampler chooses them
         return 2**62

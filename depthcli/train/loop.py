@@ -232,6 +232,19 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
     return loss, loss_d, terms
 
 
+def stopped_on_bad_file(exc: DataError, step: int, out: Path) -> DataError:
+    """The one line that ends a run stopped by an unreadable file, its checkpoint saved at ``step``.
+
+    A loader worker's error reaches here with the worker's traceback in its text; the last
+    line of that is ``module.Class: message``.
+    """
+    text = str(exc).strip()
+    if "Original Traceback" in text:
+        text = text.splitlines()[-1].split(": ", 1)[-1]
+    return DataError(f"{text}; stopped at step {step} with {out / run.CHECKPOINT_NAME} saved: fix or remove the "
+                     "file (or set on_bad_file to skip) and continue with --resume auto")
+
+
 def training_device(cfg: TrainConfig, world: Distributed) -> torch.device:
     """The device of this process: ``cuda:LOCAL_RANK`` under torchrun on CUDA, else ``cfg.device``."""
     device = pick_device(f"cuda:{world.local_rank}" if world.enabled and cfg.device in ("auto", "cuda")
@@ -297,15 +310,13 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
             ``checkpoint``, ``done``); rank 0 only.
         model_overrides: with ``cfg.weights``, ModelConfig fields that replace the weights' own
             (e.g. ``rgb_lowpass_px``); fields that change a tensor's shape fail to load.
-        overwrite: start afresh in a folder holding a run (its files are deleted first);
-            without it, and without a checkpoint to resume, such a folder is refused.
+        overwrite: start afresh in a folder holding a run (else refused unless resuming).
 
     Returns:
         ``{"status": "done" | "interrupted", "step": int, "final": path or None, "val": metrics}``.
 
     Raises:
-        DataError: bad data roots or options, or ``cfg.out`` holds a run (see ``overwrite``).
-        TrainingStopped: a non-finite loss.
+        DataError: bad data roots, options, run folder or files. TrainingStopped: a non-finite loss.
     """
     # -- setup: this process's rank and device, the run folder (rank 0 writes it)
     out = Path(cfg.out)
@@ -332,18 +343,14 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     loader = torch.utils.data.DataLoader(
         SampleDataset(splits.sources, cfg, model_config.max_depth_m, model_config.stride),
         batch_sampler=StepBatches(start_step, cfg.steps, cfg.batch_size, world.rank, world.world),
-        num_workers=cfg.workers, persistent_workers=False,
-    )
+        num_workers=cfg.workers, persistent_workers=False)
 
     def save(step: int) -> None:
         run.save(out / run.CHECKPOINT_NAME, step, cfg, model_config, splits, state, device)
         emit("checkpoint", {"step": step, "path": str(out / run.CHECKPOINT_NAME)})
 
     if main:  # the first file written: every check above has passed
-        out.mkdir(parents=True, exist_ok=True)
-        if checkpoint is None:
-            run.clear_run(out)
-        run.write_config(out, cfg)
+        run.start(out, cfg, fresh=checkpoint is None)
     log = run.Log(out, start_step, enabled=main)
 
     # -- the loop
@@ -375,17 +382,18 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
                 if main and (done % cfg.ckpt_every == 0 or done == cfg.steps):
                     save(done)
                 step = done
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, DataError) as exc:  # Ctrl-C, or a file unreadable under on_bad_file "stop"
         status = "interrupted"
         if main:
             save(step)
+        if isinstance(exc, DataError):
+            raise stopped_on_bad_file(exc, step, out) from None
     finally:
         log.close()
 
     # -- final weights and the manifest entry
-    final = None
-    if status == "done" and main:
-        final = run.write_final(out, step, cfg, model_config, splits, state, device, last_val)
+    final = (run.write_final(out, step, cfg, model_config, splits, state, device, last_val)
+             if status == "done" and main else None)
     if world.enabled:
         dist.barrier()
         dist.destroy_process_group()

@@ -98,6 +98,14 @@ def clear_run(out: Path) -> None:
             path.unlink(missing_ok=True)
 
 
+def start(out: Path, cfg: TrainConfig, fresh: bool) -> None:
+    """Create the run folder, delete an earlier run's files when ``fresh`` (see :func:`claim`), write the config."""
+    out.mkdir(parents=True, exist_ok=True)
+    if fresh:
+        clear_run(out)
+    write_config(out, cfg)
+
+
 def write_config(out: Path, cfg: TrainConfig) -> Path:
     """Write ``train_config.json`` (replacing the previous start's)."""
     path = out / CONFIG_NAME
