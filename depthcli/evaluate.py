@@ -11,6 +11,7 @@ estimation, ``mean``: a constant depth everywhere (the train-set mean, ``--mean-
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -134,10 +135,10 @@ def score_estimation_folders(pred_dir: Path, gt_dir: Path, crop: str | None = No
                              protocol: str = "eigen", progress: ProgressFn | None = None) -> EvalResult:
     """Eigen metrics of a folder of KITTI 16-bit PNG predictions against ground-truth PNGs.
 
-    Pairs by sorted file name (as the devkit does); metrics per image, then averaged.
+    Pairs by file name (:func:`pair_folders`); metrics per image, then averaged.
 
     Raises:
-        DataError: missing folders, a count mismatch, unreadable files, or a size mismatch.
+        DataError: missing folders, unpaired files, unreadable files, or a size mismatch.
     """
     rules = ESTIMATION_PROTOCOLS[protocol]
     crop = rules.crop if crop is None else crop
@@ -188,20 +189,69 @@ def _completion_protocol(split: str, frames: int) -> dict[str, object]:
     }
 
 
+#: the tag of a val_selection_cropped name: ``<drive>_<tag>_<frame>_image_0X`` with tag image,
+#: velodyne_raw or groundtruth_depth; a prediction named after a frame's image or velodyne_raw
+#: file pairs with that frame's groundtruth_depth file
+_SELECTION_TAG = re.compile(r"_(groundtruth_depth|velodyne_raw|image)_(?=\d{10}_image_0\d$)")
+#: unpaired names shown in an error before "..."
+SHOWN_NAMES = 3
+
+
+def _pair_key(path: Path) -> str:
+    return _SELECTION_TAG.sub("_", path.stem)
+
+
+def _by_key(folder: Path, what: str) -> dict[str, Path]:
+    files = sorted(Path(folder).glob("*.png"))
+    if not files:
+        raise DataError(f"{folder}: no PNG files in the {what} folder")
+    keyed = {_pair_key(path): path for path in files}
+    if len(keyed) < len(files):
+        clash = next(p for p in files if keyed[_pair_key(p)] != p)
+        raise DataError(f"{clash} and {keyed[_pair_key(clash)]} are the same frame; keep one of them in {folder}")
+    return keyed
+
+
+def _names(keys: list[str], files: dict[str, Path]) -> str:
+    shown = ", ".join(files[key].name for key in keys[:SHOWN_NAMES])
+    return shown + (f" and {len(keys) - SHOWN_NAMES} more" if len(keys) > SHOWN_NAMES else "")
+
+
 def pair_folders(pred_dir: Path, gt_dir: Path) -> list[tuple[Path, Path]]:
-    """Pair ``*.png`` predictions with ``*.png`` ground truth by sorted file name.
+    """Pair ``*.png`` predictions with ``*.png`` ground truth by file name, in sorted order.
+
+    Names pair when equal, or equal but for a val_selection_cropped tag (``..._velodyne_raw_...``
+    or ``..._image_...`` with ``..._groundtruth_depth_...``). Every file must have its partner:
+    pairing by position would score one frame's prediction against another frame.
 
     Raises:
-        DataError: a folder is missing or the counts differ.
+        DataError: a folder is missing or holds no PNG, or files without a partner (named).
     """
     for folder, what in ((pred_dir, "--pred"), (gt_dir, "--gt")):
         if not Path(folder).is_dir():
             raise DataError(f"{folder}: {what} folder not found")
-    preds, gts = sorted(Path(pred_dir).glob("*.png")), sorted(Path(gt_dir).glob("*.png"))
-    if len(preds) != len(gts) or not preds:
-        raise DataError(f"{pred_dir} holds {len(preds)} PNG predictions but {gt_dir} holds {len(gts)} ground-truth "
-                        "PNGs; they are paired by sorted file name, so the counts must match (and be > 0)")
-    return list(zip(preds, gts))
+    preds, gts = _by_key(pred_dir, "--pred"), _by_key(gt_dir, "--gt")
+    lonely_preds, lonely_gts = sorted(set(preds) - set(gts)), sorted(set(gts) - set(preds))
+    if lonely_preds or lonely_gts:
+        parts = ([f"{len(lonely_preds)} predictions in {pred_dir} have no ground truth of the same name "
+                  f"({_names(lonely_preds, preds)})"] if lonely_preds else []) + (
+                 [f"{len(lonely_gts)} ground-truth files in {gt_dir} have no prediction ({_names(lonely_gts, gts)})"]
+                 if lonely_gts else [])
+        raise DataError("; ".join(parts) + "; predictions and ground truth are paired by file name")
+    return [(preds[key], gts[key]) for key in sorted(preds)]
+
+
+def require_scored(result: EvalResult, what: str) -> EvalResult:
+    """``result`` if it scored at least one frame.
+
+    Raises:
+        DataError: no frame had valid ground truth (e.g. all-zero PNGs), or there was none.
+    """
+    if result.frames == 0:
+        reason = (f"none of its {result.skipped} frames has a valid ground-truth pixel" if result.skipped
+                  else "it holds no frame to score")
+        raise DataError(f"{what}: nothing scored: {reason}; check the ground truth")
+    return result
 
 
 def score_folders(pred_dir: Path, gt_dir: Path, progress: ProgressFn | None = None) -> EvalResult:

@@ -52,8 +52,13 @@ def read_focal_length(path: str | os.PathLike) -> float:
 
 
 def _check_fx(fx: float, where) -> float:
+    """``fx`` if it is a usable focal length (positive, and a canonical scale within [0.05, 8])."""
     if not np.isfinite(fx) or fx <= 0:
         raise InputError(f"{where}: focal length {fx} is not a positive number of pixels")
+    scale = KITTI_FX / fx
+    if not MIN_SCALE <= scale <= MAX_SCALE:
+        raise InputError(f"{where}: focal length {fx:g} px would resize the image by {scale:.3g}; expected a "
+                         f"focal length between {KITTI_FX / MAX_SCALE:.0f} and {KITTI_FX / MIN_SCALE:.0f} px")
     return fx
 
 
@@ -65,9 +70,21 @@ def canonical_scale(fx: float | None) -> float:
     """
     if fx is None:
         return 1.0
-    fx = _check_fx(float(fx), "--fx")
-    scale = KITTI_FX / fx
-    if not MIN_SCALE <= scale <= MAX_SCALE:
-        raise InputError(f"focal length {fx:g} px would resize the image by {scale:.3g}; "
-                         f"expected a focal length between {KITTI_FX / MAX_SCALE:.0f} and {KITTI_FX / MIN_SCALE:.0f} px")
-    return scale
+    return KITTI_FX / _check_fx(float(fx), "--fx")
+
+
+def check_canonical_size(shape: tuple[int, ...], fx: float | None, max_pixels: int | None, name) -> None:
+    """Refuse an image whose resize to KITTI's focal length (:func:`canonical_scale`) exceeds ``max_pixels``.
+
+    The network runs on the resized image, so that size is what the pixel limit is about: a
+    short focal length enlarges the image (fx 180 px: 4 x 4 as many pixels).
+
+    Raises:
+        InputError: naming ``name``, the sizes and the fix.
+    """
+    scale = canonical_scale(fx)
+    height, width = shape[:2]
+    resized = max(1, round(height * scale)) * max(1, round(width * scale))  # as imgproc.resize_rgb rounds
+    if max_pixels is not None and resized > max_pixels:
+        raise InputError(f"{name}: {width} x {height} resized by {scale:.3g} for fx {fx:g} px is {resized / 1e6:.1f} MP, "
+                         f"more than the {max_pixels / 1e6:.1f} MP limit; downscale it or raise --max-pixels")

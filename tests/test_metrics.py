@@ -182,16 +182,18 @@ def test_ipbasic_fills_scan_lines_of_a_plane_densely_and_keeps_near_objects():
     assert (ipbasic_fill(np.zeros((8, 8), np.float32)) == 0).all()
 
 
-def test_score_folders_pairs_by_sorted_name_and_refuses_count_mismatch(tmp_path):
+def test_score_folders_pairs_by_name_and_refuses_files_without_a_partner(tmp_path):
     (tmp_path / "pred").mkdir()
     (tmp_path / "gt").mkdir()
+    tag = "2011_09_26_drive_0002_sync_{}_{:010d}_image_02.png"
     for i, (gt_value, pred_value) in enumerate(((10.0, 11.0), (20.0, 20.0))):
-        write_kitti_depth(tmp_path / "gt" / f"b_{i}.png", np.full((4, 4), gt_value))
-        write_kitti_depth(tmp_path / "pred" / f"a_{i}.png", np.full((4, 4), pred_value))
+        # devkit names: a prediction named after its velodyne_raw file pairs with the groundtruth_depth file
+        write_kitti_depth(tmp_path / "gt" / tag.format("groundtruth_depth", i), np.full((4, 4), gt_value))
+        write_kitti_depth(tmp_path / "pred" / tag.format("velodyne_raw", i), np.full((4, 4), pred_value))
     result = score_folders(tmp_path / "pred", tmp_path / "gt")
     assert result.frames == 2 and result.metrics["mae_mm"] == pytest.approx(500.0)
     write_kitti_depth(tmp_path / "gt" / "c.png", np.ones((4, 4)))
-    with pytest.raises(DataError, match="counts must match"):
+    with pytest.raises(DataError, match=r"1 ground-truth files in .* have no prediction \(c.png\)"):
         pair_folders(tmp_path / "pred", tmp_path / "gt")
 
 

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import sys
 import warnings
+from pathlib import Path
 from typing import Callable, NoReturn
 
 from rich.console import Console
@@ -26,6 +28,17 @@ def error_line(message: str) -> None:
 def fail(message: str, code: int) -> NoReturn:
     error_line(message)
     sys.exit(code)
+
+
+def check_output_file(path: Path, option: str) -> None:
+    """Refuse, before any work, an output file that cannot be written: a folder, under a file, unwritable."""
+    if path.is_dir():
+        fail(f"{path}: is a folder; give {option} a file name", EXIT_USAGE)
+    folder = next((p for p in path.parents if p.exists()), Path("."))
+    if not folder.is_dir():
+        fail(f"{path}: {folder} is not a folder; choose another {option}", EXIT_USAGE)
+    if not os.access(folder, os.W_OK | os.X_OK):
+        fail(f"{path}: {folder} is not writable; choose another {option}", EXIT_USAGE)
 
 
 def handle_errors(fn):

@@ -13,7 +13,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.markup import escape
 from rich.table import Table
 
-from .common import EXIT_USAGE, console, fail, handle_errors
+from ..atomic import atomic_write
+from .common import EXIT_USAGE, check_output_file, console, fail, handle_errors
 
 #: wide enough for the 10-column completion table when stdout is a file or a pipe (rich would use 80)
 TABLE_WIDTH = 160
@@ -49,9 +50,13 @@ def _print_result(title: str, method: str, result, columns, digits: int, json_pa
     table.add_row(escape(method), *(_fmt(result.metrics[key], digits) for key, _ in columns))
     stdout.print(table)
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
         payload = {"method": method, **result.to_dict()}
-        json_path.write_text(json.dumps(payload, indent=2, allow_nan=False, default=str) + "\n", encoding="utf-8")
+        try:
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(json_path, (json.dumps(payload, indent=2, allow_nan=False, default=str) + "\n").encode(),
+                         overwrite=True)
+        except OSError as exc:
+            fail(f"{json_path}: cannot write the JSON result ({exc.strerror or exc}); choose another --json", EXIT_USAGE)
         console.print(f"wrote {json_path}")
 
 
@@ -89,7 +94,7 @@ def eval_group() -> None:
 @click.option("--pred", "pred_dir", type=click.Path(path_type=Path), default=None,
               help="Score a folder of KITTI 16-bit PNG depth predictions (any tool's) instead, with --gt.")
 @click.option("--gt", "gt_dir", type=click.Path(path_type=Path), default=None,
-              help="Folder of ground-truth KITTI 16-bit PNGs for --pred, paired by sorted file name.")
+              help="Folder of ground-truth KITTI 16-bit PNGs for --pred, paired by file name.")
 @click.option("--crop", type=click.Choice(["garg", "eigen", "none"]), default=None,
               help="Evaluation crop [default: the protocol's: garg for eigen, none for eigen_benchmark].")
 @click.option("--median-scaling", is_flag=True, help="Per-image median scaling (for relative-depth models; off for metric ones).")
@@ -102,10 +107,13 @@ def eval_group() -> None:
 def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source, kitti_raw_root, kitti_root,
                  data_config, pred_dir, gt_dir, crop, median_scaling, limit, device, precision, json_path, quiet) -> None:
     """Monocular depth: the 7 metrics of the paper's Table 1, on the Eigen split or on folders of PNGs."""
-    from ..evaluate import evaluate_estimation, ground_plane_estimator, mean_depth_estimator, score_estimation_folders
+    from ..evaluate import (evaluate_estimation, ground_plane_estimator, mean_depth_estimator, require_scored,
+                            score_estimation_folders)
     from ..metrics import ESTIMATION_PROTOCOLS
 
     title = "Monocular depth estimation"
+    if json_path is not None:
+        check_output_file(json_path, "--json")
     if gt_dir is not None and str(gt_dir) in ("velodyne", "annotated") and not gt_dir.exists():
         fail(f"--gt takes a ground-truth folder now; for the ground-truth source use --gt-source {gt_dir}", EXIT_USAGE)
     if pred_dir is not None or gt_dir is not None:
@@ -115,6 +123,7 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
             task = progress.add_task("eval", total=None)
             result = score_estimation_folders(pred_dir, gt_dir, crop, median_scaling, protocol,
                                               lambda done, total: progress.update(task, completed=done, total=total))
+        result = require_scored(result, f"{pred_dir} vs {gt_dir}")
         result.metrics = _clean(result.metrics)
         _print_result(title, str(pred_dir), result, ESTIMATION_COLUMNS, 3, json_path)
         return
@@ -145,6 +154,7 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
         task = progress.add_task("eval", total=len(items))
         result = evaluate_estimation(estimate, items, roots.kitti_raw_root, crop, median_scaling, protocol,
                                      lambda done, total: progress.update(task, completed=done))
+    result = require_scored(result, str(split_file))
     result.metrics = _clean(result.metrics)
     _print_result(title, method, result, ESTIMATION_COLUMNS, 3, json_path)
 
@@ -174,7 +184,10 @@ def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, 
     """Depth completion with the KITTI devkit protocol (the paper's Table 2, plus the devkit's other metrics)."""
     from ..baselines import BASELINES
     from ..data import index_val_selection, resolve_roots
-    from ..evaluate import evaluate_completion, score_folders
+    from ..evaluate import evaluate_completion, require_scored, score_folders
+
+    if json_path is not None:
+        check_output_file(json_path, "--json")
 
     with _progress(quiet) as progress:
         task = progress.add_task("eval", total=None)
@@ -186,13 +199,16 @@ def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, 
             if pred_dir is None or gt_dir is None:
                 fail("--pred and --gt go together: a folder of predictions and one of ground truth", EXIT_USAGE)
             method, result = str(pred_dir), score_folders(pred_dir, gt_dir, step)
+            where = f"{pred_dir} vs {gt_dir}"
         else:
             if val_dir is not None:
                 samples, report = index_val_selection(val_dir, layout="folder")
             else:
                 samples, report = index_val_selection(resolve_roots(kitti_root, None, None, data_config).kitti_root)
             console.print(f"data: {report.summary()}")
-            samples = samples[:limit] if limit else samples
+            if not samples:
+                fail(f"nothing to score: {report.summary()}", EXIT_USAGE)
+            samples, where = (samples[:limit] if limit else samples), str(report.root)
             if baseline is not None:
                 fill = BASELINES[baseline]
                 method, complete = f"{baseline} interpolation of the LiDAR input", lambda sparses: [fill(s) for s in sparses]
@@ -205,5 +221,6 @@ def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, 
                          EXIT_USAGE)
                 method, complete = str(weights or "default weights"), predictor.complete
             result = evaluate_completion(complete, samples, step)
+    result = require_scored(result, where)
     result.metrics = _clean(result.metrics)
     _print_result("Depth completion (KITTI devkit protocol)", method, result, COMPLETION_COLUMNS, 3, json_path)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from .common import console, handle_errors
+from .common import EXIT_USAGE, check_output_file, console, fail, handle_errors
 
 
 @click.command("export")
@@ -34,7 +34,11 @@ def export_cmd(weights, fmt, task, output: Path, overwrite: bool) -> None:
         raise UsageError(f"{output} exists; pass --overwrite to replace it")
     if not output.parent.is_dir():
         raise UsageError(f"{output.parent}: no such folder for the output file")
+    check_output_file(output, "-o")
     config, state, resolved = load_resolved(weights)
     model = build_model(config, state, str(resolved.path))
-    export.export(model, task, fmt, output, overwrite=True)
+    try:
+        export.export(model, task, fmt, output, overwrite=True)
+    except OSError as exc:  # e.g. the disk is full or the folder turned read-only: nothing partial is left
+        fail(f"{output}: cannot write the export ({exc.strerror or exc}); choose another -o", EXIT_USAGE)
     console.print(f"export: {task} ({fmt}, any H x W) from {resolved.path} -> {output}", markup=False)

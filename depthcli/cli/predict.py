@@ -81,12 +81,16 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
             raise batch.UsageError("these weights are a single-network model; they cannot complete depth")
 
     if task == "estimate":
+        from ..intrinsics import check_canonical_size
+
         focal_of = _focal_lengths(fx, intrinsics)
         focals: dict[Path, float | None] = {}
 
         def read(path):
             focals[path] = focal_of(path)  # a missing / bad intrinsics file fails this image only
-            return as_rgb(path, max_pixels=max_pixels)
+            rgb = as_rgb(path, max_pixels=max_pixels)
+            check_canonical_size(rgb.shape, focals[path], max_pixels, path)  # the size the network sees
+            return rgb
         predict = (lambda arrays, sources: predictor.estimate(arrays, batch_size, [focals[s] for s in sources])
                    ) if predictor else None
     else:
