@@ -44,7 +44,7 @@ NON_NEGATIVE = Range(0)  #: >= 0
 AT_LEAST_ONE = Range(1)  #: >= 1
 FRACTION = Range(0, 1)  #: in [0, 1]
 
-_TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+_TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a finite number", str: "a string"}
 
 
 def check_fields(config: Any, ranges: Mapping[str, Range] | None = None,
@@ -119,7 +119,6 @@ def _scalar(value: Any, kind: Any) -> Any:
     elif kind is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
             return value if isinstance(value, float) else float(value)
-        raise TypeError("a finite number")
     elif kind is str:
         if isinstance(value, str):
             return value
