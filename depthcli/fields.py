@@ -11,6 +11,7 @@ field becomes a float), so the instance holds the annotated types.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -58,7 +59,7 @@ def check_fields(config: Any, ranges: Mapping[str, Range] | None = None,
     Raises:
         ``error``: ``"<field> must be <what>, got <value>"`` for the first field that fails.
     """
-    hints = typing.get_type_hints(type(config))
+    hints = _hints(type(config))
     for field in dataclasses.fields(config):
         value = getattr(config, field.name)
         try:
@@ -72,6 +73,11 @@ def check_fields(config: Any, ranges: Mapping[str, Range] | None = None,
                 raise error(f"{field.name} must be {limits}, got {_show(checked)}")
         if checked is not value:
             object.__setattr__(config, field.name, checked)
+
+
+@functools.lru_cache(maxsize=None)
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)  # string annotations evaluated once per class
 
 
 def _show(value: Any) -> str:

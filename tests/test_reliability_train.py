@@ -81,7 +81,7 @@ def test_an_unfinished_run_is_refused_too_and_resume_continues_it(tmp_path, kitt
     (out / "log.jsonl").write_text(json.dumps({"step": 1, "loss": 1.0}) + "\n")  # killed before its checkpoint
     with pytest.raises(DataError, match="holds a previous run \\(log.jsonl\\)"):
         train(config(out), PRESETS["tiny"], kitti)
-    with pytest.raises(DataError, match="holds a previous run"):
+    with pytest.raises(DataError, match="holds a previous run .* no ckpt.pt to resume from; start it over"):
         train(config(out), PRESETS["tiny"], kitti, resume="auto")  # auto finds no checkpoint: a fresh start
     assert train(config(out), PRESETS["tiny"], kitti, overwrite=True)["status"] == "done"
     assert train(config(out, steps=2), PRESETS["tiny"], kitti, resume="auto")["step"] == 2

@@ -327,7 +327,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
 
     # -- resume (the checkpoint decides the model shape and the seed) or fine-tune (the weights decide the shape)
     checkpoint = run.read_resume_checkpoint(out, resume)
-    run.claim(out, checkpoint is not None, overwrite)  # a run in the folder is never replaced unasked
+    run.claim(out, checkpoint is not None, overwrite, resume is not None)  # a run is never replaced unasked
     cfg, model_config, initial = starting_point(cfg, model_config, checkpoint, model_overrides)
     check_crop(cfg, model_config)
 

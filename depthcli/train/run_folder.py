@@ -74,10 +74,11 @@ def run_files(out: Path) -> list[str]:
     return [name for name in RUN_FILES if (out / name).exists()]
 
 
-def claim(out: Path, resuming: bool, overwrite: bool) -> None:
+def claim(out: Path, resuming: bool, overwrite: bool, resume_asked: bool = False) -> None:
     """Refuse to start a fresh run in a folder holding one, unless ``overwrite``.
 
-    ``resuming`` (a checkpoint was found for ``--resume``) continues the run and is always allowed.
+    ``resuming`` (a checkpoint was found for ``--resume``) continues the run and is always allowed;
+    ``resume_asked`` (``--resume auto`` found none) only changes the advice.
 
     Raises:
         DataError: ``out`` is unusable (:func:`check_writable`), or holds a run and neither
@@ -87,8 +88,9 @@ def claim(out: Path, resuming: bool, overwrite: bool) -> None:
     found = run_files(out) if out.is_dir() else []
     if found and not resuming and not overwrite:
         kind = "finished" if FINAL_NAME in found else "previous"
-        raise DataError(f"{out}: holds a {kind} run ({', '.join(found)}); continue it with --resume auto, "
-                        "start it over with --overwrite, or choose another --out")
+        advice = f"it has no {CHECKPOINT_NAME} to resume from; " if resume_asked else "continue it with --resume auto, "
+        raise DataError(f"{out}: holds a {kind} run ({', '.join(found)}); {advice}start it over with --overwrite, "
+                        "or choose another --out")
 
 
 def clear_run(out: Path) -> None:
