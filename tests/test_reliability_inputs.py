@@ -206,3 +206,11 @@ def test_eval_json_into_an_unwritable_place_is_refused_before_scoring(tmp_path):
     (line,) = error_lines(result)
     assert "file.txt is not a folder" in line and "--json" in line
     assert "RMSE" not in result.output  # refused before any work
+
+
+def test_synth_into_a_path_under_a_file_is_one_line(tmp_path):
+    (tmp_path / "file.txt").write_text("x")
+    result = run("synth", tmp_path / "file.txt" / "out", "--scenes", "1", "--frames", "1")
+    assert result.exit_code == 2
+    (line,) = error_lines(result)
+    assert "file.txt" in line and "cannot create the output folder" in line

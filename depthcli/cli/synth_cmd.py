@@ -60,8 +60,10 @@ def synth_cmd(out, scenes, frames, seed, layout, size, variations, workers, prev
     OUT/vkitti/SceneNN/<variation>/frames/{rgb,depth}/Camera_0/ + intrinsic.txt, extrinsic.txt
     OUT/stats.json, OUT/preview.png
     """
+    from ..batch import check_output_dir
     from ..synth import generate
 
+    check_output_dir(Path(out))  # a file, a path under a file or an unwritable place: one line, before any work
     names = tuple(v.strip() for v in variations.split(",") if v.strip())
     progress = Progress(TextColumn("[bold]synth[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                         console=console, disable=quiet)
