@@ -63,7 +63,8 @@ def _ints(value: str) -> tuple[int, ...]:
 @click.option("--val-every", type=click.IntRange(min=1), default=500, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True)
-@click.option("--overwrite", is_flag=True, help="Replace the final.pt of a run in RUN_DIR (without it, a folder holding a run is refused).")
+@click.option("--overwrite", is_flag=True,
+              help="Replace the final.pt of a run in RUN_DIR (without it, a folder holding a run is refused).")
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
 def train_dg_cmd(raw_roots, annotated, out, weights, steps, batch_size, lr, crop, ring_steps, dg_input, loss, dense_target,

@@ -3,7 +3,7 @@
 ``RUN_DIR/``:
 
 * ``train_config.json``: the :class:`~depthcli.train.config.TrainConfig` of the latest start
-  (``depthmt train --config RUN_DIR/train_config.json`` repeats the run);
+  (``depthmt train --config RUN_DIR/train_config.json --out NEW_DIR`` repeats the run);
 * ``ckpt.pt`` (+ ``.sha256``): the latest checkpoint, the same plain dict that
   :mod:`depthcli.weights` reads for inference (``config`` + ``model``) plus the training state
   (optimisers, discriminators, step, RNG, the training config);
