@@ -92,25 +92,14 @@ def read_scan_depth(velodyne: Path, date_dir: Path, camera: int, rgb: Path | Non
 
     Raises:
         DataError: an unreadable scan or calibration, a calibration without the entries the
-            projection needs, or scan coordinates that are not finite.
+            projection needs, or scan points that are not finite.
     """
     try:
-        cam_to_cam = read_calib_file(date_dir / CAM_TO_CAM)
-        velo_to_cam = read_calib_file(date_dir / VELO_TO_CAM)
-        points = read_velodyne_points(velodyne)
+        cam_to_cam = read_calib_file(date_dir / CAM_TO_CAM, required={"R_rect_00": 9, f"P_rect_0{camera}": 12})
+        velo_to_cam = read_calib_file(date_dir / VELO_TO_CAM, required={"R": 9, "T": 3})
+        points = read_velodyne_points(velodyne)  # refuses NaN / inf points
     except InputError as exc:
         raise DataError(str(exc)) from None
-    needed = ((CAM_TO_CAM, cam_to_cam, {"R_rect_00": 9, f"P_rect_0{camera}": 12}),
-              (VELO_TO_CAM, velo_to_cam, {"R": 9, "T": 3}))
-    for name, calib, keys in needed:
-        for key, count in keys.items():
-            if key not in calib or calib[key].size != count:
-                raise DataError(f"{date_dir / name}: no '{key}:' line with {count} numbers; "
-                                "use the calibration file of the KITTI raw drive's date")
-    finite = np.isfinite(points[:, :3]).all(axis=1)
-    if not finite.all():
-        raise DataError(f"{velodyne}: {int((~finite).sum())} of {len(points)} points are NaN or infinite; "
-                        "the scan is damaged, re-copy it")
     if shape is None and f"S_rect_0{camera}" not in cam_to_cam:
         if rgb is None:
             raise DataError(f"{date_dir / CAM_TO_CAM}: no 'S_rect_0{camera}' image size and no image given")

@@ -30,6 +30,7 @@ from . import io
 from .atomic import atomic_write, remove_stale_temps
 from .batch import Encoder, Job, output_paths, video_outputs
 from .errors import DepthmtError, InputError
+from .intrinsics import check_canonical_size
 from .videoio import VideoReader, write_video
 
 #: digits of the frame numbers in output names (more when a video has a million frames or more)
@@ -82,12 +83,14 @@ def probe(job: Job, out_dir: Path, formats: Sequence[str], stride: int, overwrit
 def run_video(job: Job, out_dir: Path, formats: Sequence[str], predict: Callable[[list[np.ndarray]], list[np.ndarray]],
               encoders: dict[str, Encoder], batch_size: int, stride: int = 1, overwrite: bool = False,
               max_pixels: int | None = None, on_frame: Callable[[str], None] | None = None,
-              workers: int | None = None) -> VideoReport:
+              workers: int | None = None, fx: float | None = None) -> VideoReport:
     """Predict the selected frames of one video and write their outputs (see the module docstring).
 
     Args:
         predict: list of ``H x W x 3 uint8`` RGB frames -> list of ``H x W`` metre maps.
         on_frame: called once per selected frame with ``written`` or ``skipped``.
+        fx: the camera's focal length when ``predict`` resizes frames to KITTI's (estimate
+            ``--fx``): ``max_pixels`` then applies to the resized size, as for images.
 
     Returns:
         The counts, and in ``error`` one line (naming the file) when the video cannot be used:
@@ -102,6 +105,7 @@ def run_video(job: Job, out_dir: Path, formats: Sequence[str], predict: Callable
             if max_pixels is not None and reader.width * reader.height > max_pixels:
                 raise InputError(f"{job.src}: {reader.width} x {reader.height} frames are more than the "
                                  f"{max_pixels / 1e6:.1f} MP limit; downscale the video or raise --max-pixels")
+            check_canonical_size((reader.height, reader.width), fx, max_pixels, job.src)
             folder.mkdir(parents=True, exist_ok=True)
             remove_stale_temps(folder)
             remove_stale_temps(folder.parent)

@@ -76,5 +76,5 @@ def test_eval_gives_the_model_each_frames_calibrated_focal_length(other_camera, 
 
 def test_synth_refuses_a_focal_length_that_is_not_one(tmp_path):
     result = CliRunner().invoke(main, ["synth", str(tmp_path / "s"), "--size", "64x32", "--fx", "-3"])
-    assert result.exit_code == 2 and "fx must be a focal length" in result.output
+    assert result.exit_code == 2 and "--fx must be a focal length" in result.output
     assert not (tmp_path / "s").exists()

@@ -61,13 +61,13 @@ def test_a_garbled_calibration_or_damaged_scan_is_one_line_naming_the_file(tmp_p
     calib = raw / DATE / "calib_cam_to_cam.txt"
     good = calib.read_text()
     calib.write_text(good.replace("P_rect_02: ", "P_rect_02: 1 2 "))  # 14 numbers, not 12
-    with pytest.raises(DataError, match=r"calib_cam_to_cam.txt: no 'P_rect_02:' line with 12 numbers"):
+    with pytest.raises(DataError, match=r"calib_cam_to_cam.txt: needs 'P_rect_02: ' with 12 numbers, found 14"):
         data.read_frame(sample, 80.0)
     calib.write_text(good)
     points = np.fromfile(sample.dense, np.float32).reshape(-1, 4)
     points[0, 0] = np.nan
     points.tofile(sample.dense)
-    with pytest.raises(DataError, match=r"0000000005.bin: 1 of 7 points are NaN"):
+    with pytest.raises(DataError, match=r"0000000005.bin: 1 of 7 points are not finite"):
         data.read_frame(sample, 80.0)
 
 
@@ -111,4 +111,4 @@ def test_cli_trains_on_raw_drives_and_virtual_kitti(tmp_path):
         "--config-preset", "tiny", "--crop", f"{HEIGHT}x{WIDTH}", "--steps", "1", "-b", "1", "--workers", "0",
         "--device", "cpu", "-q"])
     assert result.exit_code != 0 and "Traceback" not in result.output
-    assert "calib_velo_to_cam.txt: no 'R:' line with 9 numbers" in result.output
+    assert "calib_velo_to_cam.txt: needs 'R: ' with 9 numbers, found 3" in result.output

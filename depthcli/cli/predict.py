@@ -155,9 +155,13 @@ def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, 
     from ..api import as_rgb, as_sparse
 
     if task == "estimate":
+        from ..intrinsics import check_canonical_size
+
         def read(path):
-            camera_of(path)
-            return as_rgb(path, max_pixels=max_pixels)
+            camera = camera_of(path)  # a missing / bad intrinsics file fails this image only
+            rgb = as_rgb(path, max_pixels=max_pixels)
+            check_canonical_size(rgb.shape, camera.fx if camera else None, max_pixels, path)  # the size the network sees
+            return rgb
 
         def focal(path):
             camera = camera_of(path)
@@ -184,11 +188,12 @@ def _run_video(video, job, output, formats, predict_frames, camera_of, encoders,
                max_pixels, on_done):
     """One video through :func:`depthcli.video.run_video`; its intrinsics file is looked up first."""
     try:
-        camera_of(job.src)
+        camera = camera_of(job.src)
     except InputError as exc:
         return video.VideoReport(error=str(exc))
+    resized_fx = camera.fx if camera is not None and predict_frames is not None else None
     return video.run_video(job, output, formats, predict_frames(job.src), encoders, batch_size, stride, overwrite, max_pixels,
-                           on_frame=lambda status: on_done(job.src, status))
+                           on_frame=lambda status: on_done(job.src, status), fx=resized_fx)
 
 
 def _summary(task: str, report, videos, output: Path, quiet: bool, elapsed: float) -> int:

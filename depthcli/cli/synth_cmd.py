@@ -64,8 +64,16 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, variations, workers, 
     OUT/vkitti/SceneNN/<variation>/frames/{rgb,depth}/Camera_0/ + intrinsic.txt, extrinsic.txt
     OUT/stats.json, OUT/preview.png
     """
+    from ..batch import check_output_dir
     from ..synth import generate
 
+    from ..synth.pipeline import check_fx
+
+    try:
+        check_fx(fx, size[0])
+    except ValueError as exc:
+        fail(str(exc), EXIT_USAGE)
+    check_output_dir(Path(out))  # a file, a path under a file or an unwritable place: one line, before any work
     names = tuple(v.strip() for v in variations.split(",") if v.strip())
     progress = Progress(TextColumn("[bold]synth[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                         console=console, disable=quiet)

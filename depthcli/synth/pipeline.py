@@ -317,6 +317,16 @@ def _write_scene_files(settings: Settings) -> None:
         writer.write(vc, velo_to_cam.encode())
 
 
+def check_fx(fx: float | None, width: int) -> None:
+    """Refuse a camera focal length (pixels) that is not one for an image ``width`` wide.
+
+    Raises:
+        ValueError: not finite, or outside 0.1 .. 10 x the width.
+    """
+    if fx is not None and not (np.isfinite(fx) and 0.1 * width <= fx <= 10 * width):
+        raise ValueError(f"--fx must be a focal length in pixels between 0.1 and 10 x the width ({width}), got {fx:g}")
+
+
 def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
              size: tuple = (KITTI_WIDTH, KITTI_HEIGHT),
              workers: int = 2, variations: tuple = render.VARIATIONS, progress: Optional[Callable] = None,
@@ -353,8 +363,7 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     width, height = size
     if width < 16 or height < 16:
         raise ValueError(f"size must be at least 16x16 pixels, got {width}x{height}")
-    if fx is not None and not (np.isfinite(fx) and 0.1 * width <= fx <= 10 * width):
-        raise ValueError(f"fx must be a focal length in pixels between 0.1 and 10 x the width, got {fx}")
+    check_fx(fx, width)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx)

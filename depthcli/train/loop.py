@@ -288,6 +288,19 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
     return loss, loss_d, terms
 
 
+def stopped_on_bad_file(exc: DataError, step: int, out: Path) -> DataError:
+    """The one line that ends a run stopped by an unreadable file, its checkpoint saved at ``step``.
+
+    A loader worker's error reaches here with the worker's traceback in its text; the last
+    line of that is ``module.Class: message``.
+    """
+    text = str(exc).strip()
+    if "Original Traceback" in text:
+        text = text.splitlines()[-1].split(": ", 1)[-1]
+    return DataError(f"{text}; stopped at step {step} with {out / run.CHECKPOINT_NAME} saved: fix or remove the "
+                     "file (or set on_bad_file to skip) and continue with --resume auto")
+
+
 def training_device(cfg: TrainConfig, world: Distributed) -> torch.device:
     """The device of this process: ``cuda:LOCAL_RANK`` under torchrun on CUDA, else ``cfg.device``."""
     device = pick_device(f"cuda:{world.local_rank}" if world.enabled and cfg.device in ("auto", "cuda")
@@ -343,8 +356,8 @@ def load_initial(model: DepthModel, initial: dict | None, cfg: TrainConfig) -> N
 
 
 def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume: str | None = None,
-          on_event: Callable[[str, dict], None] | None = None, model_overrides: dict[str, Any] | None = None
-          ) -> dict[str, Any]:
+          on_event: Callable[[str, dict], None] | None = None, model_overrides: dict[str, Any] | None = None,
+          overwrite: bool = False) -> dict[str, Any]:
     """Train, writing the run folder ``cfg.out`` (see :mod:`depthcli.train.run_folder`).
 
     Args:
@@ -353,12 +366,13 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
             ``checkpoint``, ``done``); rank 0 only.
         model_overrides: with ``cfg.weights``, ModelConfig fields that replace the weights' own
             (e.g. ``rgb_lowpass_px``); fields that change a tensor's shape fail to load.
+        overwrite: start afresh in a folder holding a run (else refused unless resuming).
 
     Returns:
         ``{"status": "done" | "interrupted", "step": int, "final": path or None, "val": metrics}``.
 
     Raises:
-        DataError: bad data roots or options. TrainingStopped: a non-finite loss.
+        DataError: bad data roots, options, run folder or files. TrainingStopped: a non-finite loss.
     """
     # -- setup: this process's rank and device, the run folder (rank 0 writes it)
     out = Path(cfg.out)
@@ -366,11 +380,10 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     main = world.is_main
     emit = on_event if on_event is not None and main else (lambda kind, payload: None)
     device = training_device(cfg, world)
-    if main:
-        out.mkdir(parents=True, exist_ok=True)
 
     # -- resume (the checkpoint decides the model shape and the seed) or fine-tune (the weights decide the shape)
     checkpoint = run.read_resume_checkpoint(out, resume)
+    run.claim(out, checkpoint is not None, overwrite, resume is not None)  # a run is never replaced unasked
     cfg, model_config, initial = starting_point(cfg, model_config, checkpoint, model_overrides)
     check_crop(cfg, model_config)
 
@@ -386,15 +399,14 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     loader = torch.utils.data.DataLoader(
         SampleDataset(splits.sources, cfg, model_config.max_depth_m, model_config.stride),
         batch_sampler=StepBatches(start_step, cfg.steps, cfg.batch_size, world.rank, world.world),
-        num_workers=cfg.workers, persistent_workers=False,
-    )
+        num_workers=cfg.workers, persistent_workers=False)
 
     def save(step: int) -> None:
         run.save(out / run.CHECKPOINT_NAME, step, cfg, model_config, splits, state, device)
         emit("checkpoint", {"step": step, "path": str(out / run.CHECKPOINT_NAME)})
 
-    if main:
-        run.write_config(out, cfg)
+    if main:  # the first file written: every check above has passed
+        run.start(out, cfg, fresh=checkpoint is None)
     log = run.Log(out, start_step, enabled=main)
 
     # -- the loop
@@ -426,17 +438,18 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
                 if main and (done % cfg.ckpt_every == 0 or done == cfg.steps):
                     save(done)
                 step = done
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, DataError) as exc:  # Ctrl-C, or a file unreadable under on_bad_file "stop"
         status = "interrupted"
         if main:
             save(step)
+        if isinstance(exc, DataError):
+            raise stopped_on_bad_file(exc, step, out) from None
     finally:
         log.close()
 
     # -- final weights and the manifest entry
-    final = None
-    if status == "done" and main:
-        final = run.write_final(out, step, cfg, model_config, splits, state, device, last_val)
+    final = (run.write_final(out, step, cfg, model_config, splits, state, device, last_val)
+             if status == "done" and main else None)
     if world.enabled:
         dist.barrier()
         dist.destroy_process_group()

@@ -44,6 +44,7 @@ from ..data import DepthSample, index_val_selection
 from ..eigen import project_points, projection_matrix
 from ..errors import DataError, InputError
 from ..evaluate import evaluate_completion
+from ..fields import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
 from ..inference import DepthPredictor, build_model, pick_device
 from ..io import read_calib_file, read_kitti_depth, read_rgb, read_velodyne_points
 from ..models import DepthModel
@@ -55,6 +56,12 @@ SG_CACHE_FRAMES = 512
 #: a new ring starts where the azimuth jumps back by more than this (radians; a point step is ~0.003)
 RING_BACKSTEP_RAD = 0.5
 FINAL_NAME = "final.pt"
+#: allowed values of ScanConfig's numeric fields (each element of a tuple)
+SCAN_RANGES = {"steps": AT_LEAST_ONE, "batch_size": AT_LEAST_ONE, "lr": POSITIVE, "crop_hw": AT_LEAST_ONE,
+               "crop_band": AT_LEAST_ONE, "ring_steps": AT_LEAST_ONE, "keep_range": FRACTION, "full_rings": FRACTION,
+               "val_every": AT_LEAST_ONE, "log_every": AT_LEAST_ONE, "dense_fraction": FRACTION,
+               "accumulated_fraction": FRACTION, "accumulated_keep": FRACTION, "input_weight": NON_NEGATIVE,
+               "annotated_target": FRACTION, "choice_weight": NON_NEGATIVE}
 
 
 @dataclass(frozen=True)
@@ -107,6 +114,9 @@ class ScanConfig:
     annotated_target: float = 0.0
     choice_weight: float = 0.0
 
+    def __post_init__(self) -> None:
+        check_fields(self, SCAN_RANGES, DataError)
+
 
 @dataclass
 class Scan:
@@ -137,17 +147,22 @@ def load_scan(velodyne: Path, date_dir: Path, camera: int = 2, shape: tuple[int,
     """Read a KITTI raw scan and project its returns to ``image_0{camera}`` (nearest per pixel).
 
     Raises:
-        DataError: unreadable scan or calibration.
+        DataError: unreadable, non-finite or empty scan (no return in the image), or
+            calibration without the entries the projection needs.
     """
     try:
         points = read_velodyne_points(velodyne)
-        cam_to_cam = read_calib_file(date_dir / "calib_cam_to_cam.txt")
-        velo_to_cam = read_calib_file(date_dir / "calib_velo_to_cam.txt")
+        cam_to_cam = read_calib_file(date_dir / "calib_cam_to_cam.txt",
+                                     {"R_rect_00": 9, f"P_rect_0{camera}": 12, **({} if shape else {f"S_rect_0{camera}": 2})})
+        velo_to_cam = read_calib_file(date_dir / "calib_velo_to_cam.txt", {"R": 9, "T": 3})
     except InputError as exc:
         raise DataError(str(exc)) from None
     projection, default_shape = projection_matrix(cam_to_cam, velo_to_cam, camera)
     height, width = shape or default_shape
     pixel, depth, rows = project_points(points, projection, (height, width))
+    if not len(pixel):
+        raise DataError(f"{velodyne}: none of its {len(points)} points falls in image_0{camera}; "
+                        "an empty scan, or the calibration beside it is wrong")
     rgb = velodyne.parents[2] / f"image_0{camera}" / "data" / f"{velodyne.stem}.png"
     return Scan((int(height), int(width)), pixel, depth, scan_rings(points)[rows], rgb if rgb.is_file() else None)
 
