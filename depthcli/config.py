@@ -15,6 +15,10 @@ from typing import Any
 #: (a completion of returns beyond it may reach their fill, see DenseGenerator).
 DEFAULT_MAX_DEPTH_M = 80.0
 DEFAULT_MIN_DEPTH_M = 1e-3
+#: the DG designs (``ModelConfig.dg_input``; each one's parts: ``depthcli.models.DG_DESIGNS``)
+DG_INPUTS = ("sparse", "fill", "snap")
+#: the architectures: SG -> DG (the paper's model) or one SG-shaped network (its SN ablation)
+ARCHS = ("full", "single")
 
 
 @dataclass(frozen=True)
@@ -29,21 +33,16 @@ class ModelConfig:
         disc_width: channels of the discriminators' first layer.
         disc_layers: number of stride-2 layers in each discriminator.
         max_depth_m: upper bound of SG's output and of DG's answer, in metres, except that a
-            fill / gate DG never cuts a fill of returns beyond it (a scan reaching 120 m).
+            fill / snap DG never cuts a fill of returns beyond it (a scan reaching 120 m).
         min_depth_m: lower bound of the dense outputs, in metres (outputs are > 0).
         arch: ``"full"`` (SG -> DG, the paper's model) or ``"single"`` (the paper's SN
             ablation: one SG-shaped network that regresses dense depth from RGB).
-        dg_input: ``"sparse"`` (the paper's DG: one sparse-depth channel in, depth out) or
-            ``"fill"`` (DG sees a pyramid fill of its input, the validity mask and the fill
-            level, and predicts a residual on the fill; see ``fills.pyramid_fill``), ``"lines"``
-            (as ``"fill"``, plus the row and column fills of ``fills.line_channels``), ``"snap"``
-            (as ``"lines"``, and DG may take one of those fills per pixel) or ``"gate"``
-            (DG weighs the classical fills of ``fills.gate_candidates`` per pixel and corrects
-            their blend).
-        rgb_lowpass_px: sigma, in pixels of the network's input, of a fixed Gaussian blur that SG
-            applies to the RGB image before its first layer (0 = none). It removes the finest
-            image detail, where procedural renders and real photographs differ most, in training
-            and inference alike.
+        dg_input: one of :data:`DG_INPUTS`: ``"sparse"`` (the paper's DG: one sparse-depth channel
+            in, depth out), ``"fill"`` (DG sees a pyramid fill of its input, a row/column fill,
+            the validity mask and the fill level, and predicts a residual on the fill; see
+            ``fills.pyramid_fill``) or ``"snap"`` (as ``"fill"``, plus the row and column line
+            fills of ``fills.line_channels``, and DG may take one of those fills per pixel).
+            Older checkpoints' designs and removed fields are read by :mod:`depthcli.legacy`.
     """
 
     base_width: int = 16
@@ -55,7 +54,6 @@ class ModelConfig:
     min_depth_m: float = DEFAULT_MIN_DEPTH_M
     arch: str = "full"
     dg_input: str = "sparse"
-    rgb_lowpass_px: float = 0.0
 
     def __post_init__(self) -> None:
         if self.base_width < 1 or self.max_width < self.base_width:
@@ -64,12 +62,10 @@ class ModelConfig:
             raise ValueError(f"num_levels must be in 1..8, got {self.num_levels}")
         if not 0 < self.min_depth_m < self.max_depth_m:
             raise ValueError("need 0 < min_depth_m < max_depth_m")
-        if self.arch not in ("full", "single"):
-            raise ValueError(f"arch must be 'full' or 'single', got {self.arch!r}")
-        if self.dg_input not in ("sparse", "fill", "lines", "snap", "gate"):
-            raise ValueError(f"dg_input must be 'sparse', 'fill', 'lines', 'snap' or 'gate', got {self.dg_input!r}")
-        if not 0.0 <= self.rgb_lowpass_px <= 8.0:
-            raise ValueError(f"rgb_lowpass_px must be in [0, 8], got {self.rgb_lowpass_px}")
+        if self.arch not in ARCHS:
+            raise ValueError(f"arch must be {' or '.join(map(repr, ARCHS))}, got {self.arch!r}")
+        if self.dg_input not in DG_INPUTS:
+            raise ValueError(f"dg_input must be {', '.join(map(repr, DG_INPUTS))}, got {self.dg_input!r}")
 
     @property
     def stride(self) -> int:

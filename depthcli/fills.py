@@ -1,4 +1,4 @@
-"""Classical completions of a sparse depth map, in torch: the inputs of the fill-input and gated DGs.
+"""Classical completions of a sparse depth map, in torch: the inputs of the fill and snap DGs.
 
 All take ``B x 1 x H x W`` metres with 0 = no measurement, are element-wise or pooling
 operations (no learned parameters) and export to TorchScript and ONNX: every size comes from
@@ -208,44 +208,3 @@ def _span(lines: LineNeighbours) -> torch.Tensor:
     """``log1p(span) / log1p(SPAN_SCALE_PX)`` between two measurements, 0 at one and outside them."""
     span = torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX)
     return torch.where(lines.inside & ~lines.valid, span, torch.zeros_like(span))
-
-
-#: the classical fills a gated DG chooses among, per pixel (see :func:`gate_candidates`)
-GATE_CANDIDATES = ("pyramid", "rowcol", "row", "column", "row_nearest", "column_nearest", "column_foreground")
-
-
-def gate_candidates(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The classical completions of ``sparse`` that a gated DG weighs, and the geometry it weighs them by.
-
-    Candidates, in :data:`GATE_CANDIDATES` order, each ``B x 1 x H x W`` metres:
-
-    * ``pyramid``: :func:`pyramid_fill`, defined everywhere (the fallback of the others).
-    * ``rowcol``: :func:`rowcol_fill`; ``row`` / ``column``: linear along one axis only.
-    * ``row_nearest`` / ``column_nearest``: the nearer of the two measurements along the axis
-      (a depth edge between them stays sharp).
-    * ``column_foreground``: the nearer in depth of the two above and below (thin foreground
-      objects between scan lines; far points seen through them).
-
-    Each candidate answers the measured depth at a measurement and falls back to the pyramid fill
-    where its lines do not reach. Geometry, ``B x 4 x H x W``: the pyramid fill's level, and the
-    row and column spans (``log1p(span) / log1p(SPAN_SCALE_PX)``, 0 at measurements and where
-    the line does not reach), and the validity mask.
-
-    Returns:
-        ``(candidates B x K x H x W metres, geometry B x 4 x H x W)``.
-    """
-    pyramid, level = pyramid_fill(sparse, levels)
-    rows, columns = line_neighbours(sparse, -1), line_neighbours(sparse, -2)
-    row, column = _linear(rows, sparse), _linear(columns, sparse)
-    found = {
-        "pyramid": pyramid,
-        "rowcol": line_interpolation(row, -2),
-        "row": row,
-        "column": column,
-        "row_nearest": _nearest(rows, sparse),
-        "column_nearest": _nearest(columns, sparse),
-        "column_foreground": _on_line(columns, sparse, torch.minimum(columns.low, columns.high)),
-    }
-    candidates = torch.cat([torch.where(found[name] > 0, found[name], pyramid) for name in GATE_CANDIDATES], dim=1)
-    geometry = torch.cat([level, _span(rows), _span(columns), (sparse > 0).to(sparse.dtype)], dim=1)
-    return candidates, geometry

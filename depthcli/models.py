@@ -7,13 +7,13 @@ Names follow the paper (Atapour-Abarghouei & Breckon, 3DV 2019, section 3):
   LeakyReLU(0.2); a skip connection joins every pair of corresponding encoder/decoder layers.
 * **DG**, the *dense generator*: sparse depth -> dense depth ``y_d``. Same shape as SG, but each
   encoder layer is a residual block. Its only input is depth (0 = no measurement), so it
-  completes LiDAR scans on its own, with no RGB. The paper's DG reads the sparse channel as it
-  is (``dg_input="sparse"``); ``dg_input="fill"`` first fills it with
-  :func:`~depthcli.fills.pyramid_fill` and predicts a residual on that fill, which makes it
-  indifferent to the input's density; ``dg_input="lines"`` adds what lies along the pixel's
-  row and column (:func:`~depthcli.fills.line_channels`), ``"snap"`` also lets DG take one of
-  those line fills as it is; ``dg_input="gate"`` weighs several classical fills per
-  pixel (:func:`~depthcli.fills.gate_candidates`) and corrects their blend.
+  completes LiDAR scans on its own, with no RGB. DG is one trunk (the U-Net) between an input
+  encoder and a head, the pair picked by ``ModelConfig.dg_input`` from :data:`DG_DESIGNS`:
+  ``"sparse"`` (the paper's DG: the sparse channel in, a bounded depth out), ``"fill"``
+  (:func:`~depthcli.fills.pyramid_fill` and a row/column fill in, a residual on the pyramid
+  fill out, which makes DG indifferent to the input's density) and ``"snap"`` (``"fill"``'s
+  inputs plus the line fills of :func:`~depthcli.fills.line_channels`; a second head may take
+  one of those line fills as it is).
 * **D_S / D_R**, conditional DCGAN-style discriminators that see (RGB, depth) pairs; used only
   by training.
 
@@ -24,21 +24,23 @@ must be multiples of ``config.stride`` (the inference wrapper pads and crops).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import nn
 
 from .config import ModelConfig
-from .fills import GATE_CANDIDATES, carry_up, gate_candidates, line_channels, pyramid_fill, rowcol_fill
+from .fills import carry_up, line_channels, pyramid_fill, rowcol_fill
 
 LEAKY_SLOPE = 0.2
 #: initial output of SG and DG as a fraction of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
 INIT_DEPTH_FRACTION = 0.1875
 #: a fill-input DG sees [pyramid fill, row/column fill, validity mask, fill level]
 FILL_INPUT_CHANNELS = 4
-#: a lines-input DG sees those and, per axis, the linear and nearer-return fill and the span (:func:`line_channels`)
-LINES_INPUT_CHANNELS = FILL_INPUT_CHANNELS + 6
-#: the line fills a lines DG may snap to (row, row nearest, column, column nearest)
+#: a snap DG sees those and, per axis, the linear and nearer-return fill and the span (:func:`line_channels`)
+SNAP_INPUT_CHANNELS = FILL_INPUT_CHANNELS + 6
+#: the line fills a snap DG may take (row, row nearest, column, column nearest)
 LINE_FILLS = 4
 #: their initial logit against the residual answer's 0: a new snap DG answers ~99 % fill + residual
 SNAP_INIT_LOGIT = -6.0
@@ -46,14 +48,8 @@ SNAP_INIT_LOGIT = -6.0
 SNAP_LOGIT_SCALE = 10.0
 #: a fill-input DG's residual is ``conv * max_depth_m * RESIDUAL_SCALE`` (a unit conv output = 8 m at 80 m)
 RESIDUAL_SCALE = 0.1
-#: a gated DG sees [log pyramid fill, log ratio of every other candidate to it, fill level, row / column span, mask]
-GATE_INPUT_CHANNELS = len(GATE_CANDIDATES) + 4
-#: a gated DG's correction is a factor ``exp(GATE_LOG_RESIDUAL * conv)`` on the blend (a unit conv output = x1.105)
-GATE_LOG_RESIDUAL = 0.1
 #: a column without a return of its own takes its top from the returns this many columns aside (fills.scan_top)
 SCAN_TOP_COLUMNS = 16
-#: initial logit of the pyramid fill (the others start at 0): a new gated DG answers ~0.94 pyramid + 0.06 the rest
-GATE_INIT_LOGIT = 4.5
 
 
 class ConvBNAct(nn.Sequential):
@@ -102,25 +98,27 @@ class DepthHead(nn.Module):
         nn.init.constant_(self.conv.bias, math.log(unit / (1.0 - unit)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``B x in_ch x H x W`` features -> ``B x 1 x H x W`` fp32 metres."""
         unit = torch.sigmoid(self.conv(x).float())
         return self.min_depth_m + (self.max_depth_m - self.min_depth_m) * unit
 
 
-class UNet(nn.Module):
+class Trunk(nn.Module):
     """Encoder/decoder with a skip connection between every pair of corresponding layers.
 
     Encoder layer i works at 1/2**(i+1) of the input resolution (each one halves it, as in
     pix2pix). The decoder upsamples bilinearly (no checkerboard artefacts), concatenates the
     encoder features of the same resolution and fuses them with conv + BatchNorm +
-    LeakyReLU. The full-resolution head sees the upsampled features and the network input
-    itself, so fine input detail (e.g. individual LiDAR returns) reaches the output.
+    LeakyReLU. The head's input (:meth:`features`) is the upsampled full-resolution features
+    and the network input itself, so fine input detail (e.g. individual LiDAR returns) reaches
+    the output.
 
     Args:
         in_ch: input channels.
         residual: encoder layers are residual blocks (DG) instead of single conv layers (SG).
     """
 
-    def __init__(self, in_ch: int, config: ModelConfig, residual: bool, init_depth_m: float):
+    def __init__(self, in_ch: int, config: ModelConfig, residual: bool):
         super().__init__()
         widths = config.widths()
         block = ResidualBlock if residual else ConvBNAct
@@ -130,10 +128,11 @@ class UNet(nn.Module):
             ConvBNAct(widths[i + 1] + widths[i], widths[i]) for i in reversed(range(config.num_levels - 1))
         )
         self.upsample = nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False)
-        self.head = DepthHead(widths[0] + in_ch, config.min_depth_m, config.max_depth_m, init_depth_m)
+        #: channels of :meth:`features`
+        self.feature_channels = widths[0] + in_ch
 
-    def _features(self, x: torch.Tensor) -> torch.Tensor:
-        """The head's input: decoder features at full resolution, concatenated with ``x``."""
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """``B x in_ch x H x W`` -> ``B x feature_channels x H x W``: decoder features, then ``x``."""
         skips = []
         y = x
         for layer in self.down:
@@ -144,11 +143,8 @@ class UNet(nn.Module):
             y = layer(torch.cat([self.upsample(y), skips.pop()], dim=1))
         return torch.cat([self.upsample(y), x], dim=1)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self._features(x))
 
-
-class SparseGenerator(UNet):
+class SparseGenerator(Trunk):
     """SG: ``B x 3 x H x W`` RGB in [0, 1] -> ``B x 1 x H x W`` depth in metres, DG's input.
 
     Trained against the sparse target ``y_s`` (paper eq. 1); with ``--sg-loss returns`` (the
@@ -156,150 +152,195 @@ class SparseGenerator(UNet):
     """
 
     def __init__(self, config: ModelConfig):
-        super().__init__(3, config, residual=False, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
-        self.lowpass = GaussianBlur(config.rgb_lowpass_px, channels=3) if config.rgb_lowpass_px > 0 else None
+        super().__init__(3, config, residual=False)
+        self.head = DepthHead(self.feature_channels, config.min_depth_m, config.max_depth_m,
+                              INIT_DEPTH_FRACTION * config.max_depth_m)
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
-        if self.lowpass is not None:
-            rgb = self.lowpass(rgb)
-        return super().forward(rgb * 2.0 - 1.0)
+        return self.head(self.features(rgb * 2.0 - 1.0))
 
 
-class GaussianBlur(nn.Module):
-    """A fixed separable Gaussian blur (``sigma`` pixels, radius ``ceil(3 sigma)``, reflected borders).
+class Encoded(NamedTuple):
+    """What a DG input encoder gives the trunk and the head.
 
-    The kernel is a buffer computed from ``sigma``, so it is not in the state dict: checkpoints
-    stay loadable whatever ``rgb_lowpass_px`` their config has.
+    ``x``: ``B x C x H x W`` the trunk's input, in the DG's dtype; ``sparse``: ``B x 1 x H x W``
+    the DG's input (metres, 0 = none); ``fill``: ``B x 1 x H x W`` fp32 metres, the pyramid fill
+    (None for the ``"sparse"`` design); ``lines``: ``B x 4 x H x W`` fp32 metres, the line fills
+    a snap head may take (None for the other designs).
     """
 
-    def __init__(self, sigma: float, channels: int):
-        super().__init__()
-        radius = max(1, math.ceil(3.0 * sigma))
-        x = torch.arange(-radius, radius + 1, dtype=torch.float32)
-        kernel = torch.exp(-0.5 * (x / sigma) ** 2)
-        kernel = (kernel / kernel.sum()).repeat(channels, 1, 1, 1)  # C x 1 x 1 x K
-        self.register_buffer("row", kernel, persistent=False)
-        self.register_buffer("column", kernel.transpose(2, 3).contiguous(), persistent=False)
-        self.radius, self.channels = radius, channels
-
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        r = self.radius
-        image = nn.functional.pad(image, (r, r, r, r), mode="reflect")
-        image = nn.functional.conv2d(image, self.row.to(image.dtype), groups=self.channels)
-        return nn.functional.conv2d(image, self.column.to(image.dtype), groups=self.channels)
+    x: torch.Tensor
+    sparse: torch.Tensor
+    fill: torch.Tensor | None
+    lines: torch.Tensor | None
 
 
-class DenseGenerator(UNet):
-    """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres.
+class SparseInput(nn.Module):
+    """The paper's DG input: the sparse channel as it is, divided by ``max_depth_m``."""
 
-    ``config.dg_input == "sparse"``: the paper's DG, the sparse channel in, depth out.
-    ``"fill"``: the input is ``[pyramid fill, row/column fill, validity mask, fill level]`` and
-    the output is the pyramid fill plus a learned residual (zero at initialisation, so a new DG
-    already answers the pyramid fill). The row/column fill (:func:`rowcol_fill`, pixels it does
-    not reach taking the pyramid fill) is the strongest classical completion where scan lines
-    are dense along the row; the network learns where to trust which.
-    ``"lines"``: as ``"fill"``, with six more input channels from :func:`line_channels`: along
-    the row and along the column, the linear and the nearer-return fill and how far apart the
-    two returns are. Their weights start at 0, so a fill DG warm-starts a lines DG exactly.
-    ``"snap"``: as ``"lines"``, and a second head answers per pixel a softmax weight for the
-    residual answer and for each of those four line fills, so that DG can take a fill between
-    two returns of one laser ring as it is, where it is nearly exact. The snaps start at
-    weight ~0.25 % each.
-    ``"gate"``: the network sees the classical fills of :func:`gate_candidates` (log depths,
-    each relative to the pyramid fill, so nothing depends on the scene's scale or the input's
-    density) with their geometry, and answers per pixel a softmax weight for each fill and a
-    multiplicative correction of the blend. Where every candidate agrees (a measurement, or a
-    dense input such as SG's output) only the correction acts.
-    """
+    channels = 1
 
     def __init__(self, config: ModelConfig):
-        in_ch = {"sparse": 1, "fill": FILL_INPUT_CHANNELS, "lines": LINES_INPUT_CHANNELS, "snap": LINES_INPUT_CHANNELS,
-                 "gate": GATE_INPUT_CHANNELS}[config.dg_input]
-        super().__init__(in_ch, config, residual=True, init_depth_m=INIT_DEPTH_FRACTION * config.max_depth_m)
-        self.dg_input = config.dg_input
+        super().__init__()
         self.max_depth_m = config.max_depth_m
-        self.min_depth_m = config.min_depth_m
+
+    def forward(self, sparse: torch.Tensor) -> Encoded:
+        return Encoded(sparse / self.max_depth_m, sparse, None, None)
+
+
+class FillInput(nn.Module):
+    """``[pyramid fill, row/column fill, validity mask, fill level]``, the depths over ``max_depth_m``.
+
+    The row/column fill (:func:`rowcol_fill`, pixels it does not reach taking the pyramid fill)
+    is the strongest classical completion where scan lines are dense along the row; the network
+    learns where to trust which.
+    """
+
+    channels = FILL_INPUT_CHANNELS
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.max_depth_m = config.max_depth_m
         self.levels = config.num_levels
-        if self.dg_input == "gate":  # one logit per candidate + the correction; the sigmoid head is not used
-            self.head.conv = nn.Conv2d(self.head.conv.in_channels, len(GATE_CANDIDATES) + 1, 3, padding=1)
-            nn.init.zeros_(self.head.conv.bias)
-            nn.init.constant_(self.head.conv.bias[:1], GATE_INIT_LOGIT)
-        if self.dg_input != "sparse":  # the head's conv gives the residual (its bounded sigmoid output is not used)
-            nn.init.zeros_(self.head.conv.weight)
-        if self.dg_input in ("fill", "lines", "snap"):
-            nn.init.zeros_(self.head.conv.bias)
-        if self.dg_input == "snap":  # one logit per line fill against the residual answer's 0
-            self.snap = nn.Conv2d(self.head.conv.in_channels, LINE_FILLS, 3, padding=1)
-            nn.init.zeros_(self.snap.weight)
-            nn.init.constant_(self.snap.bias, SNAP_INIT_LOGIT / SNAP_LOGIT_SCALE)
 
-    def forward(self, sparse: torch.Tensor) -> torch.Tensor:
-        # the depth heads answer in fp32; under reduced precision DG computes in its own dtype
-        sparse = sparse.to(self.head.conv.weight.dtype)
-        if self.dg_input == "sparse":
-            return super().forward(sparse / self.max_depth_m)
-        if self.dg_input == "gate":
-            return self._gated(sparse)
-        if self.dg_input == "snap":
-            return self.snap_parts(sparse)[0]
-        fill, _, features = self._filled(sparse)
-        return self._bounded(fill + self._residual(features), fill, sparse)
-
-    def snap_parts(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """A snap DG's answer and the choice behind it (training reads the choice).
-
-        Returns:
-            ``(depth B x 1 x H x W, candidates B x 5 x H x W metres, logits B x 5 x H x W)``: the
-            candidates are the residual answer, then the four line fills; ``depth`` is their
-            blend by ``softmax(logits)``, bounded.
-        """
-        sparse = sparse.to(self.head.conv.weight.dtype)
-        fill, depths, features = self._filled(sparse)
-        logits = self.snap(features).float() * SNAP_LOGIT_SCALE
-        logits = torch.cat([torch.zeros_like(logits[:, :1]), logits], dim=1)
-        candidates = torch.cat([fill + self._residual(features), depths], dim=1)
-        blend = (torch.softmax(logits, dim=1) * candidates).sum(dim=1, keepdim=True)
-        return self._bounded(blend, fill, sparse), candidates, logits
-
-    def _filled(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Fills -> U-Net: ``(pyramid fill, line fills B x 4 (lines / snap DG; else the fill), head features)``."""
+    def _inputs(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(trunk input B x 4 x H x W fp32, pyramid fill B x 1 x H x W fp32 metres)``."""
         fill, level = pyramid_fill(sparse.float(), self.levels)
         lines = rowcol_fill(sparse.float())
         lines = torch.where(lines > 0, lines, fill)
         x = torch.cat([fill / self.max_depth_m, lines / self.max_depth_m, (sparse > 0).float(), level], dim=1)
-        depths = fill
-        if self.dg_input in ("lines", "snap"):
-            depths, spans = line_channels(sparse.float(), fill)
-            x = torch.cat([x, depths / self.max_depth_m, spans], dim=1)
-        return fill, depths, self._features(x.to(sparse.dtype))
+        return x, fill
 
-    def _residual(self, features: torch.Tensor) -> torch.Tensor:
-        """The fill DGs' correction of the pyramid fill, metres."""
-        return self.head.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
+    def forward(self, sparse: torch.Tensor) -> Encoded:
+        x, fill = self._inputs(sparse)
+        return Encoded(x.to(sparse.dtype), sparse, fill, None)
 
-    def _bounded(self, depth: torch.Tensor, fill: torch.Tensor, sparse: torch.Tensor) -> torch.Tensor:
-        """``depth`` clamped to ``[min_depth_m, max(max_depth_m, fill)]``, and carried upwards above the scan.
 
-        A completion of a scan with returns past 80 m (the HDL-64E reaches ~120 m) may answer
-        up to the pyramid fill of those returns; everywhere else the bound is max_depth_m.
-        Above the scan's top ring (:func:`~depthcli.fills.scan_top`) DG has neither evidence
-        nor training: each column there repeats DG's answer at its top row (IP-Basic's upward
-        extension, :func:`~depthcli.fills.carry_up`), and takes the pyramid fill where no
-        return lies within reach.
-        """
-        bounded = torch.minimum(depth.clamp(min=self.min_depth_m), fill.clamp(min=self.max_depth_m))
-        return carry_up(bounded, sparse, fill.clamp(min=self.min_depth_m), SCAN_TOP_COLUMNS)
+class SnapInput(FillInput):
+    """:class:`FillInput`'s channels and six more from :func:`line_channels`.
 
-    def _gated(self, sparse: torch.Tensor) -> torch.Tensor:
-        """Fills -> log-relative features -> U-Net -> per-pixel weights and correction -> depth."""
-        candidates, geometry = gate_candidates(sparse.float(), self.levels)
-        log_depth = torch.log(candidates.clamp(min=self.min_depth_m, max=self.max_depth_m))
-        x = torch.cat([log_depth[:, :1] / math.log(self.max_depth_m), log_depth[:, 1:] - log_depth[:, :1], geometry], dim=1)
-        out = self.head.conv(self._features(x.to(sparse.dtype))).float()
-        weights = torch.softmax(out[:, :-1], dim=1)
-        blend = (weights * candidates).sum(dim=1, keepdim=True)
-        corrected = blend * torch.exp(GATE_LOG_RESIDUAL * out[:, -1:])
-        return self._bounded(corrected, candidates[:, :1], sparse)
+    Along the row and along the column: the linear and the nearer-return fill, and how far apart
+    the two returns are. The four line fills also go to the head (``Encoded.lines``).
+    """
+
+    channels = SNAP_INPUT_CHANNELS
+
+    def forward(self, sparse: torch.Tensor) -> Encoded:
+        x, fill = self._inputs(sparse)
+        depths, spans = line_channels(sparse.float(), fill)
+        x = torch.cat([x, depths / self.max_depth_m, spans], dim=1)
+        return Encoded(x.to(sparse.dtype), sparse, fill, depths)
+
+
+class SparseHead(DepthHead):
+    """The paper's DG head: :class:`DepthHead` on the trunk's features."""
+
+    def __init__(self, in_ch: int, config: ModelConfig):
+        super().__init__(in_ch, config.min_depth_m, config.max_depth_m, INIT_DEPTH_FRACTION * config.max_depth_m)
+
+    def forward(self, features: torch.Tensor, encoded: Encoded) -> torch.Tensor:  # type: ignore[override]
+        return super().forward(features)
+
+
+class ResidualHead(nn.Module):
+    """The pyramid fill plus a learned residual, bounded (:func:`bounded`).
+
+    The residual's convolution starts at zero, so a new DG answers the pyramid fill.
+    """
+
+    def __init__(self, in_ch: int, config: ModelConfig):
+        super().__init__()
+        self.conv = nn.Conv2d(in_ch, 1, 3, padding=1)
+        nn.init.zeros_(self.conv.weight)
+        nn.init.zeros_(self.conv.bias)
+        self.min_depth_m, self.max_depth_m = config.min_depth_m, config.max_depth_m
+
+    def residual(self, features: torch.Tensor) -> torch.Tensor:
+        """The correction of the pyramid fill, ``B x 1 x H x W`` fp32 metres."""
+        return self.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
+
+    def forward(self, features: torch.Tensor, encoded: Encoded) -> torch.Tensor:
+        return bounded(encoded.fill + self.residual(features), encoded, self.min_depth_m, self.max_depth_m)
+
+
+class SnapHead(ResidualHead):
+    """The residual answer, or one of the four line fills as it is, by a per-pixel softmax.
+
+    DG can so take a fill between two returns of one laser ring as it is, where it is nearly
+    exact. The snap logits start at ``SNAP_INIT_LOGIT`` against the residual answer's 0 (weight
+    ~0.25 % each).
+    """
+
+    def __init__(self, in_ch: int, config: ModelConfig):
+        super().__init__(in_ch, config)
+        self.snap = nn.Conv2d(in_ch, LINE_FILLS, 3, padding=1)
+        nn.init.zeros_(self.snap.weight)
+        nn.init.constant_(self.snap.bias, SNAP_INIT_LOGIT / SNAP_LOGIT_SCALE)
+
+    def forward(self, features: torch.Tensor, encoded: Encoded) -> torch.Tensor:
+        logits = self.snap(features).float() * SNAP_LOGIT_SCALE
+        logits = torch.cat([torch.zeros_like(logits[:, :1]), logits], dim=1)
+        candidates = torch.cat([encoded.fill + self.residual(features), encoded.lines], dim=1)
+        blend = (torch.softmax(logits, dim=1) * candidates).sum(dim=1, keepdim=True)
+        return bounded(blend, encoded, self.min_depth_m, self.max_depth_m)
+
+
+def bounded(depth: torch.Tensor, encoded: Encoded, min_depth_m: float, max_depth_m: float) -> torch.Tensor:
+    """``depth`` clamped to ``[min_depth_m, max(max_depth_m, fill)]``, and carried upwards above the scan.
+
+    A completion of a scan with returns past 80 m (the HDL-64E reaches ~120 m) may answer
+    up to the pyramid fill of those returns; everywhere else the bound is max_depth_m.
+    Above the scan's top ring (:func:`~depthcli.fills.scan_top`) DG has neither evidence
+    nor training: each column there repeats DG's answer at its top row (IP-Basic's upward
+    extension, :func:`~depthcli.fills.carry_up`), and takes the pyramid fill where no
+    return lies within reach.
+    """
+    fill = encoded.fill
+    limited = torch.minimum(depth.clamp(min=min_depth_m), fill.clamp(min=max_depth_m))
+    return carry_up(limited, encoded.sparse, fill.clamp(min=min_depth_m), SCAN_TOP_COLUMNS)
+
+
+@dataclass(frozen=True)
+class DGDesign:
+    """One DG design: the input encoder (no parameters) and the head on the trunk's features."""
+
+    encoder: type[nn.Module]
+    head: type[nn.Module]
+
+
+#: ``ModelConfig.dg_input`` -> its DG design (the names: :data:`depthcli.config.DG_INPUTS`)
+DG_DESIGNS: dict[str, DGDesign] = {
+    "sparse": DGDesign(SparseInput, SparseHead),
+    "fill": DGDesign(FillInput, ResidualHead),
+    "snap": DGDesign(SnapInput, SnapHead),
+}
+
+
+class DenseGenerator(Trunk):
+    """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres.
+
+    One trunk (residual encoder blocks) between an input encoder and a head, both taken from
+    :data:`DG_DESIGNS` by ``config.dg_input``:
+
+    * ``"sparse"``: the paper's DG, the sparse channel in, a bounded depth out.
+    * ``"fill"``: :class:`FillInput` in; out the pyramid fill plus a learned residual (zero at
+      initialisation, so a new DG already answers the pyramid fill), bounded by :func:`bounded`.
+    * ``"snap"``: :class:`SnapInput` in; :class:`SnapHead` answers per pixel a softmax weight for
+      the residual answer and for each of the four line fills. A fill DG grows into a snap DG
+      that answers about the same (:func:`depthcli.legacy.convert_dg`).
+    """
+
+    def __init__(self, config: ModelConfig):
+        design = DG_DESIGNS[config.dg_input]
+        super().__init__(design.encoder.channels, config, residual=True)
+        self.dg_input = config.dg_input
+        self.encoder = design.encoder(config)
+        self.head = design.head(self.feature_channels, config)
+
+    def forward(self, sparse: torch.Tensor) -> torch.Tensor:
+        # the depth heads answer in fp32; under reduced precision DG computes in its own dtype
+        encoded = self.encoder(sparse.to(self.head.conv.weight.dtype))
+        return self.head(self.features(encoded.x), encoded)
 
 
 class DepthModel(nn.Module):

@@ -40,6 +40,7 @@ from typing import Any, Callable
 from .config import ModelConfig
 from .errors import ManifestError, WeightsError
 from .atomic import atomic_write, new_file_mode
+from .legacy import LegacyError, filter_checkpoint, filter_model_config
 
 CHECKPOINT_FORMAT = "depthmt-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -177,7 +178,7 @@ def _parse_entry(name: str, raw: Any, where: str) -> WeightsEntry:
     if not isinstance(raw["config"], dict):
         raise bad("field 'config' must be an object of model config fields")
     try:
-        config = ModelConfig.from_dict(raw["config"])
+        config = ModelConfig.from_dict(filter_model_config(raw["config"]))
     except (TypeError, ValueError) as exc:
         raise bad(f"field 'config': {exc}") from None
     if not isinstance(raw["metrics"], dict):
@@ -435,12 +436,15 @@ def save_checkpoint(path: str | os.PathLike, config: ModelConfig, model_state: d
 def read_checkpoint(path: str | os.PathLike, sha256: str | None) -> dict[str, Any]:
     """Read a checkpoint with ``torch.load(weights_only=True)``, after checking its sha256.
 
+    An older depthmt's checkpoint comes back as this one builds it (:func:`depthcli.legacy.filter_checkpoint`).
+
     Args:
         sha256: expected hash; None only for files this process wrote itself (e.g. resuming
             from its own run folder, whose side file is checked by the caller).
 
     Raises:
-        WeightsError: hash mismatch, pickled Python objects, or not a depthmt checkpoint.
+        WeightsError: hash mismatch, pickled Python objects, not a depthmt checkpoint, or one
+            that uses a design or option this depthmt no longer has.
     """
     import torch
 
@@ -469,7 +473,10 @@ def read_checkpoint(path: str | os.PathLike, sha256: str | None) -> dict[str, An
         raise WeightsError(f"{path}: checkpoint format_version {payload.get('format_version')!r} is not supported")
     if not isinstance(payload.get("config"), dict) or not isinstance(payload.get("model"), dict):
         raise WeightsError(f"{path}: checkpoint lacks its 'config' or 'model' section")
-    return payload
+    try:
+        return filter_checkpoint(payload)  # an older depthmt's checkpoint, as this one builds it
+    except LegacyError as exc:
+        raise WeightsError(f"{path}: {exc}") from None
 
 
 def load_resolved(weights: str | os.PathLike | None = None, progress: ProgressFn | None = None

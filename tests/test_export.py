@@ -110,9 +110,9 @@ def test_onnx_without_package_is_one_readable_error(monkeypatch, tiny_model):
 
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
-@pytest.mark.parametrize("dg_input", ["fill", "lines", "snap", "gate"])
-def test_fill_lines_snap_and_gated_dgs_with_a_blurred_sg_export_at_any_size(tmp_path, fmt, dg_input):
-    """The shipped kinds of model: DG's classical fills and SG's input blur follow each input's size."""
+@pytest.mark.parametrize("dg_input", ["fill", "snap"])
+def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input):
+    """The shipped kinds of model: DG's classical fills follow each input's size."""
     import dataclasses
 
     from depthcli.config import PRESETS
@@ -121,10 +121,10 @@ def test_fill_lines_snap_and_gated_dgs_with_a_blurred_sg_export_at_any_size(tmp_
     if fmt == "onnx":
         pytest.importorskip("onnx", reason="ONNX export needs the optional 'onnx' package")
         ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime'")
-    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, rgb_lowpass_px=1.0)
+    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input)
     torch.manual_seed(1)
     model = DepthModel(config).eval()
-    for module in model.dg.modules():  # a trained DG: the gate and the correction vary with the input
+    for module in model.dg.modules():  # a trained DG: the residual and the snaps vary with the input
         if isinstance(module, torch.nn.Conv2d) and not module.weight.abs().sum():
             torch.nn.init.normal_(module.weight, std=0.05)
     weights = tmp_path / "fill.pt"

@@ -124,25 +124,6 @@ def test_fp16_is_refused_on_cpu(tiny_model):
         DepthPredictor(tiny_model, "cpu", "fp16")
 
 
-def test_pyramid_fill_keeps_measurements_fills_everything_and_ignores_density():
-    from depthcli.models import pyramid_fill
-
-    sparse = torch.zeros(1, 1, 16, 16)
-    sparse[0, 0, 2, 3], sparse[0, 0, 12, 10] = 10.0, 30.0
-    fill, level = pyramid_fill(sparse, 4)
-    assert fill[0, 0, 2, 3] == 10.0 and fill[0, 0, 12, 10] == 30.0 and level[0, 0, 2, 3] == 0
-    assert (fill > 0).all() and ((fill >= 10.0 - 1e-5) & (fill <= 30.0 + 1e-5)).all()  # an average of the returns
-    assert level[0, 0, 7, 7] > level[0, 0, 2, 2] > 0  # farther from a return -> coarser level
-    # a constant scene gives the same fill at any density
-    for density in (0.02, 0.3, 1.0):
-        mask = torch.rand(1, 1, 32, 32, generator=torch.Generator().manual_seed(1)) < density
-        mask[0, 0, 0, 0] = True
-        const = torch.where(mask, torch.tensor(7.0), torch.tensor(0.0))
-        torch.testing.assert_close(pyramid_fill(const, 5)[0], torch.full((1, 1, 32, 32), 7.0))
-    empty_fill, empty_level = pyramid_fill(torch.zeros(1, 1, 8, 8), 3)
-    assert (empty_fill == 0).all() and (empty_level == 1).all()
-
-
 def _halves_its_error_on_a_constant_scene(dg, sparse: torch.Tensor) -> bool:
     """30 Adam steps towards a 12 m plane: does DG's L1 fall below half of where it started?"""
     target = torch.full_like(sparse, 12.0)
@@ -157,11 +138,12 @@ def _halves_its_error_on_a_constant_scene(dg, sparse: torch.Tensor) -> bool:
     return loss.item() < 0.5 * first
 
 
-@pytest.mark.parametrize("dg_input", ["fill", "lines", "snap"])
+@pytest.mark.parametrize("dg_input", ["fill", "snap"])
 def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual(dg_input):
     import dataclasses
 
-    from depthcli.models import DenseGenerator, pyramid_fill
+    from depthcli.fills import pyramid_fill
+    from depthcli.models import DenseGenerator
 
     config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input)
     dg = DenseGenerator(config)
@@ -172,11 +154,12 @@ def test_fill_input_dg_starts_as_its_fill_and_learns_a_residual(dg_input):
     assert _halves_its_error_on_a_constant_scene(dg, sparse)
 
 
-@pytest.mark.parametrize("dg_input", ["fill", "snap", "gate"])
+@pytest.mark.parametrize("dg_input", ["fill", "snap"])
 def test_dg_answers_far_returns_beyond_max_depth_and_no_further_than_their_fill(dg_input):
     import dataclasses
 
-    from depthcli.models import DenseGenerator, pyramid_fill
+    from depthcli.fills import pyramid_fill
+    from depthcli.models import DenseGenerator
 
     config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input)
     dg = DenseGenerator(config)
@@ -193,21 +176,7 @@ def test_dg_answers_far_returns_beyond_max_depth_and_no_further_than_their_fill(
     assert torch.isclose(out[0, 0, 0, 0], torch.tensor(config.max_depth_m))
 
 
-def test_scan_top_is_the_top_return_of_each_column_or_its_neighbours():
-    from depthcli.fills import scan_top
-
-    sparse = torch.zeros(1, 1, 8, 40)
-    sparse[0, 0, 5, 2], sparse[0, 0, 6, 4], sparse[0, 0, 3, 30] = 10.0, 12.0, 20.0
-    top = scan_top(sparse, 4)[0, 0, 0]
-    assert (top[:7] == 5).all() and (top[7:9] == 6).all()  # columns 0..6 reach row 5 (column 2), 7..8 only row 6
-    assert (top[26:35] == 3).all() and (top[10:26] == 8).all()  # no return within 4 columns: H
-    assert (scan_top(torch.rand(1, 1, 8, 40) + 1, 4) == 0).all()  # a dense input (SG's output): from row 0
-    deep = torch.zeros(1, 1, 384, 16)
-    deep[0, 0, 301, 3] = 5.0
-    assert (scan_top(deep.bfloat16(), 4)[0, 0, 0, :8] == 301).all()  # exact rows under bf16 too (301 is no bf16 number)
-
-
-@pytest.mark.parametrize("dg_input", ["fill", "snap", "gate"])
+@pytest.mark.parametrize("dg_input", ["fill", "snap"])
 def test_dg_carries_its_answer_up_above_the_scan(dg_input):
     import dataclasses
 
@@ -226,56 +195,12 @@ def test_dg_carries_its_answer_up_above_the_scan(dg_input):
     torch.testing.assert_close(out[0, 0, :20], out[0, 0, 20:21].expand(20, -1))
 
 
-def test_gate_candidates_are_the_classical_fills():
-    from depthcli.fills import GATE_CANDIDATES, gate_candidates, pyramid_fill
-
-    sparse = torch.zeros(1, 1, 16, 16)
-    sparse[0, 0, 4, 2], sparse[0, 0, 4, 10] = 10.0, 26.0  # two returns on row 4
-    sparse[0, 0, 12, 10] = 6.0  # one below the second: column 10 holds 26 m (row 4) and 6 m (row 12)
-    candidates, geometry = gate_candidates(sparse, 4)
-    c = {name: candidates[0, i] for i, name in enumerate(GATE_CANDIDATES)}
-    pyramid = pyramid_fill(sparse, 4)[0][0, 0]
-    assert candidates.shape == (1, len(GATE_CANDIDATES), 16, 16) and geometry.shape == (1, 4, 16, 16)
-    for name, value in c.items():  # every fill keeps the measurements
-        assert value[4, 2] == 10.0 and value[4, 10] == 26.0 and value[12, 10] == 6.0, name
-    assert torch.isclose(c["row"][4, 4], torch.tensor(14.0))  # 10 + (26 - 10) * 2 / 8
-    assert c["row_nearest"][4, 5] == 10.0 and c["row_nearest"][4, 7] == 26.0
-    assert torch.isclose(c["column"][8, 10], torch.tensor(16.0))  # halfway between 26 and 6
-    assert c["column_nearest"][6, 10] == 26.0 and c["column_nearest"][10, 10] == 6.0
-    assert c["column_foreground"][6, 10] == 6.0  # the nearer of the two, whichever is closer in the image
-    assert torch.isclose(c["rowcol"][4, 6], torch.tensor(18.0))
-    assert torch.equal(c["row"][0, 0], pyramid[0, 0]) and torch.equal(c["column"][8, 3], pyramid[8, 3])  # out of reach
-    level, row_span, column_span, mask = geometry[0]
-    assert mask[4, 2] == 1 and mask.sum() == 3
-    assert row_span[4, 5] > 0 and row_span[4, 2] == 0 and row_span[5, 5] == 0  # between returns only
-    assert column_span[8, 10] > 0 and column_span[8, 3] == 0 and torch.equal(level, pyramid_fill(sparse, 4)[1][0, 0])
-
-
-def test_line_channels_are_the_fills_along_each_axis_and_their_spans():
-    from depthcli.fills import SPAN_SCALE_PX, line_channels
-
-    sparse = torch.zeros(1, 1, 16, 16)
-    sparse[0, 0, 4, 2], sparse[0, 0, 4, 10] = 10.0, 26.0  # two returns on row 4, 8 pixels apart
-    sparse[0, 0, 12, 10] = 6.0  # column 10 holds 26 m (row 4) and 6 m (row 12)
-    fallback = torch.full_like(sparse, 50.0)
-    depths, spans = line_channels(sparse, fallback)
-    row, row_nearest, column, column_nearest = depths[0]
-    row_span, column_span = spans[0]
-    assert depths.shape == (1, 4, 16, 16) and spans.shape == (1, 2, 16, 16)
-    assert torch.isclose(row[4, 4], torch.tensor(14.0)) and row_nearest[4, 5] == 10.0 and row_nearest[4, 7] == 26.0
-    assert torch.isclose(column[8, 10], torch.tensor(16.0)) and column_nearest[10, 10] == 6.0
-    assert row[4, 10] == 26.0 and column[12, 10] == 6.0  # a return keeps its depth
-    assert row[0, 0] == 50.0 and column[8, 3] == 50.0  # out of reach: the fallback
-    assert torch.isclose(row_span[4, 5], torch.log1p(torch.tensor(8.0)) / torch.log1p(torch.tensor(SPAN_SCALE_PX)))
-    assert row_span[4, 2] == 0 and row_span[5, 5] == 0 and column_span[8, 3] == 0
-    assert torch.isclose(column_span[8, 10], row_span[4, 5])  # 26 m and 6 m are 8 rows apart
-
-
 def test_snap_dg_takes_a_line_fill_where_its_logit_says_so():
     import dataclasses
 
     from depthcli.fills import line_channels
-    from depthcli.models import DenseGenerator, pyramid_fill
+    from depthcli.fills import pyramid_fill
+    from depthcli.models import DenseGenerator
 
     config = dataclasses.replace(PRESETS["tiny"], dg_input="snap")
     dg = DenseGenerator(config)
@@ -285,54 +210,6 @@ def test_snap_dg_takes_a_line_fill_where_its_logit_says_so():
     row = line_channels(sparse, fill)[0][:, :1]
     assert ((dg(sparse) - fill).abs() / fill).max() < 0.02  # at the start: about the fill
     with torch.no_grad():
-        dg.snap.bias.copy_(torch.tensor([2.0, -2.0, -2.0, -2.0]))  # logits x10: all weight on the row's linear fill
+        dg.head.snap.bias.copy_(torch.tensor([2.0, -2.0, -2.0, -2.0]))  # logits x10: all weight on the row's linear fill
     torch.testing.assert_close(dg(sparse), row)
     assert not torch.allclose(row, fill)
-
-
-def test_gated_dg_keeps_its_input_at_the_start_and_learns():
-    import dataclasses
-
-    from depthcli.models import DenseGenerator, pyramid_fill
-
-    config = dataclasses.replace(PRESETS["tiny"], dg_input="gate")
-    dg = DenseGenerator(config)
-    sparse = torch.zeros(2, 1, 16, 24)
-    sparse[:, :, ::4, ::3] = torch.rand(2, 1, 4, 8) * 20 + 5
-    given = sparse > 0
-    out = dg(sparse)
-    torch.testing.assert_close(out[given], sparse[given])  # every fill agrees at a measurement
-    fill = pyramid_fill(sparse, config.num_levels)[0]
-    assert ((out - fill).abs() / fill).median() < 0.05  # a new gated DG answers about the pyramid fill
-    dense = torch.rand(1, 1, 16, 24) * 30 + 2
-    torch.testing.assert_close(dg(dense), dense)  # a dense input (SG's output) passes unchanged at the start
-    assert _halves_its_error_on_a_constant_scene(dg, sparse)
-
-
-def test_rgb_lowpass_blurs_sg_input_and_keeps_checkpoints_compatible():
-    import dataclasses
-
-    from depthcli.config import PRESETS
-    from depthcli.models import DepthModel, GaussianBlur
-
-    blur = GaussianBlur(2.0, channels=3)
-    image = torch.zeros(1, 3, 40, 60)
-    image[..., 20, 30] = 1.0
-    out = blur(image)
-    assert out.shape == image.shape
-    assert torch.allclose(out.sum(), image.sum(), atol=1e-4)  # energy kept (the point is far from the border)
-    assert out[0, 0, 20, 30] < 0.05
-    for k in (1, 3, 5):  # symmetric and isotropic around the impulse
-        assert torch.allclose(out[0, 0, 20 + k, 30], out[0, 0, 20 - k, 30], atol=1e-7)
-        assert torch.allclose(out[0, 0, 20 + k, 30], out[0, 0, 20, 30 + k], atol=1e-7)
-    flat = torch.full((1, 3, 16, 16), 0.3)
-    assert torch.allclose(blur(flat), flat, atol=1e-6)  # reflected borders: no darkening at the edges
-    plain = DepthModel(PRESETS["tiny"])
-    blurred = DepthModel(dataclasses.replace(PRESETS["tiny"], rgb_lowpass_px=2.0))
-    assert plain.state_dict().keys() == blurred.state_dict().keys()  # the kernel is not saved
-    blurred.load_state_dict(plain.state_dict())
-    rgb = torch.rand(1, 3, 64, 128)
-    plain.eval(), blurred.eval()
-    with torch.no_grad():
-        assert not torch.allclose(plain.sg(rgb), blurred.sg(rgb))
-        assert torch.allclose(blurred.sg(rgb), plain.sg(GaussianBlur(2.0, 3)(rgb)), atol=1e-5)

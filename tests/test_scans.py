@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
 
 from depthcli.cli import main
+from depthcli.errors import DataError
 from depthcli.inference import load_model
 from depthcli.train.scans import ScanConfig, Scan, load_scan, scan_rings, split_scan
 from depthcli.weights import read_checkpoint, read_sidecar
@@ -58,7 +61,7 @@ def test_load_scan_projects_like_the_eigen_ground_truth(tmp_path):
     np.testing.assert_array_equal(image.reshape(scan.shape), gt)
 
 
-def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights, monkeypatch):
+def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights):
     raw = tmp_path / "raw"
     make_eigen(raw, frames=((1, 5), (1, 6), (2, 7)))
     make_val_selection(tmp_path / "val", count=1)
@@ -85,41 +88,30 @@ def test_train_dg_on_scans_writes_a_model_that_completes(tmp_path, tiny_weights,
     start = read_checkpoint(tiny_weights, read_sidecar(tiny_weights))["model"]
     sg = [k for k in start if k.startswith("sg.")]
     assert sg and all(torch.equal(trained[k], start[k]) for k in sg)  # SG is copied unchanged
-    # the gated design, from the fill DG just trained: its inner layers carry over, input and head start new
-    result = CliRunner().invoke(main, ["train-dg", "--scans", str(raw), "--out", str(tmp_path / "gate"), "--weights",
-                                       str(tmp_path / "run" / "final.pt"), "--steps", "2", "-b", "2", "--crop", "16x32",
-                                       "--dg-input", "gate", "--loss", "l1", "--device", "cpu", "-q"])
-    assert result.exit_code == 0, result.output
-    gated = read_checkpoint(tmp_path / "gate" / "final.pt", read_sidecar(tmp_path / "gate" / "final.pt"))
-    assert gated["config"]["dg_input"] == "gate"
-    inner = [k for k in trained if k.startswith("dg.up.")]
-    assert inner and all(gated["model"][k].shape == trained[k].shape for k in inner)
-    # a snap DG with its choice taught directly: the loop runs snap_parts and the choice loss
-    from depthcli.train import scans as scans_module
-
-    choices = []
-    scored = scans_module.choice_loss
-    monkeypatch.setattr(scans_module, "choice_loss", lambda *args: choices.append(args) or scored(*args))
+    assert {p.name for p in (tmp_path / "run").iterdir()} >= {"scan_config.json", "log.jsonl", "ckpt.pt", "final.pt"}
+    logged = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in logged if "val" in r] == [3, 6] and logged[-1]["step"] == 6
+    # the snap design, from the fill DG just trained: its tensors carry over, the new input channels silent
     result = CliRunner().invoke(main, ["train-dg", "--scans", str(raw), "--out", str(tmp_path / "snap"), "--weights",
                                        str(tmp_path / "run" / "final.pt"), "--steps", "2", "-b", "2", "--crop", "16x32",
-                                       "--dg-input", "snap", "--choice-weight", "0.5", "--device", "cpu", "-q"])
+                                       "--dg-input", "snap", "--loss", "l1", "--device", "cpu", "-q"])
     assert result.exit_code == 0, result.output
     snap = read_checkpoint(tmp_path / "snap" / "final.pt", read_sidecar(tmp_path / "snap" / "final.pt"))
-    assert snap["config"]["dg_input"] == "snap" and snap["meta"]["scan_training"]["choice_weight"] == 0.5
-    assert len(choices) == 2 and choices[0][0].shape[1] == 5  # every step scored the choice among 5 candidates
+    assert snap["config"]["dg_input"] == "snap"
+    inner = [k for k in trained if k.startswith("dg.up.")]
+    assert inner and all(snap["model"][k].shape == trained[k].shape for k in inner)
     result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path), "--out", str(tmp_path / "r2"),
                                        "--weights", str(tiny_weights)])
     assert result.exit_code == 2 and "no scans found" in result.output
 
 
 
-@pytest.mark.parametrize("dg_input", ["lines", "snap"])
-def test_a_fill_dg_becomes_a_lines_or_snap_dg_that_answers_the_same(tmp_path, tiny_config, dg_input):
+def test_a_fill_dg_becomes_a_snap_dg_that_answers_about_the_same(tmp_path, tiny_config):
     import dataclasses
 
     from depthcli.fills import pyramid_fill
     from depthcli.models import DepthModel
-    from depthcli.train.scans import fill_model
+    from depthcli.train.scans import starting_model
     from depthcli.weights import save_checkpoint
 
     config = dataclasses.replace(tiny_config, dg_input="fill")
@@ -128,20 +120,17 @@ def test_a_fill_dg_becomes_a_lines_or_snap_dg_that_answers_the_same(tmp_path, ti
     with torch.no_grad():  # a trained-looking residual, so that "the same answer" means something
         fill.dg.head.conv.weight.normal_(0.0, 0.05)
     save_checkpoint(tmp_path / "fill.pt", config, fill.state_dict(), meta={})
-    assert fill_model(str(tmp_path / "fill.pt"))[0].config.dg_input == "fill"  # by default the design stays
-    lines, _ = fill_model(str(tmp_path / "fill.pt"), dg_input)
-    lines.eval()
-    assert lines.config.dg_input == dg_input
+    assert starting_model(str(tmp_path / "fill.pt"))[0].config.dg_input == "fill"  # by default the design stays
+    snap, _ = starting_model(str(tmp_path / "fill.pt"), "snap")
+    snap.eval()
+    assert snap.config.dg_input == "snap"
     sparse = torch.zeros(1, 1, 32, 64)
     sparse[:, :, ::3, ::2] = torch.rand(1, 1, 11, 32) * 30 + 3
     with torch.no_grad():
-        before, after = fill.dg(sparse), lines.dg(sparse)
+        before, after = fill.dg(sparse), snap.dg(sparse)
     assert (before - pyramid_fill(sparse, config.num_levels)[0]).abs().max() > 0.1
-    assert lines.dg.down[0].body[0][0].weight[:, 4:].abs().sum() == 0  # the new channels start silent
-    if dg_input == "lines":
-        torch.testing.assert_close(after, before)
-    else:
-        assert ((after - before).abs() / before).mean() < 0.005  # the snaps start at ~0.25 % each
+    assert snap.dg.down[0].body[0][0].weight[:, 4:].abs().sum() == 0  # the new channels start silent
+    assert ((after - before).abs() / before).mean() < 0.005  # the snaps start at ~0.25 % each
 
 
 def test_sg_answers_are_computed_once_per_frame_and_the_cache_is_bounded(tmp_path, tiny_model, monkeypatch):
@@ -170,7 +159,7 @@ def test_sg_answers_are_computed_once_per_frame_and_the_cache_is_bounded(tmp_pat
 
 
 def test_scan_loss_scores_held_out_returns_and_the_input_kept():
-    from depthcli.train.scans import scan_loss
+    from depthcli.train.losses import scan_loss
 
     source = torch.zeros(1, 1, 2, 4)
     source[0, 0, 0, 0] = 10.0
@@ -235,32 +224,107 @@ def test_annotated_frames_score_scan_splits_between_the_rings_too(tmp_path):
     assert set(np.unique(target)) <= {0.0, 10.0}  # held-out returns only: nothing between the rings
 
 
-def test_choice_loss_teaches_a_snap_dg_to_take_the_exact_line_fill(tiny_config):
-    import dataclasses
+WALL_M = 40.0
 
-    from depthcli.models import DenseGenerator
-    from depthcli.train.scans import choice_loss
 
-    candidates = torch.tensor([10.0, 10.5, 12.0, 9.0, 20.0]).view(1, 5, 1, 1)
-    target, sparse_input = torch.full((1, 1, 1, 1), 10.5), torch.zeros(1, 1, 1, 1)
-    towards = torch.tensor([0.0, 5.0, 0.0, 0.0, 0.0]).view(1, 5, 1, 1)  # logits on the exact candidate
-    away = torch.tensor([0.0, 0.0, 0.0, 0.0, 5.0]).view(1, 5, 1, 1)
-    assert choice_loss(candidates, towards, sparse_input, target) < choice_loss(candidates, away, sparse_input, target)
-    assert choice_loss(candidates, away, torch.ones(1, 1, 1, 1), target) is None  # a dense input has no choice
-    # a slanted plane, every 2nd column measured: the row's linear fill is exact, the other candidates are not
-    torch.manual_seed(0)
-    dg = DenseGenerator(dataclasses.replace(tiny_config, dg_input="snap"))
-    depth = (5.0 + 4.0 * torch.arange(16.0).view(16, 1) + 1.0 * torch.arange(24.0)).expand(2, 1, 16, 24)
-    source = torch.where(torch.arange(24) % 2 == 0, depth, torch.zeros_like(depth))
-    target = torch.where(source > 0, torch.zeros_like(depth), depth)
-    optimiser = torch.optim.Adam(dg.snap.parameters(), lr=1e-2)
-    for _ in range(60):
-        _, candidates, logits = dg.snap_parts(source)
-        loss = choice_loss(candidates, logits, source, target)
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-    weights = torch.softmax(dg.snap_parts(source)[2], dim=1).permute(1, 0, 2, 3)
-    inside = (target[:, 0] > 0) & (torch.arange(24) < 23)  # the last column has no return after it
-    mean = weights[:, inside].mean(dim=1)  # residual answer, row, row nearest, column, column nearest
-    assert mean.argmax() == 1 and mean[1] > 0.25  # the row's linear fill, from ~0.25 % at the start
+def _wall_scan(root) -> "Path":
+    """A KITTI raw tree with one dense scan: a laser ring on every image row, all returns on a wall at 40 m."""
+    from tests.helpers import CX, CY, DATE, FX, drive_name
+
+    make_eigen(root, frames=((1, 5),))
+    columns, rows = np.arange(-20.0, WIDTH + 20.0, 0.5), np.arange(HEIGHT) + 0.5  # each ring sweeps past the image
+    points = np.stack([np.full((rows.size, columns.size), WALL_M),
+                       np.broadcast_to(-WALL_M * (columns[None] - CX) / FX, (rows.size, columns.size)),
+                       np.broadcast_to(-WALL_M * (rows[:, None] - CY) / FX, (rows.size, columns.size)),
+                       np.ones((rows.size, columns.size))], axis=-1).reshape(-1, 4)
+    (root / DATE / drive_name(1) / "velodyne_points" / "data" / "0000000005.bin").write_bytes(
+        points.astype(np.float32).tobytes())
+    return root / DATE / drive_name(1) / "image_02" / "data" / "0000000005.png"
+
+
+def test_train_dg_learns_the_scanned_depth_from_a_dense_scan(tmp_path, tiny_weights):
+    """DG corrects SG's estimate towards the scan's returns: this fails if DG's optimiser does not step."""
+    from depthcli.io import read_rgb
+
+    image = read_rgb(_wall_scan(tmp_path / "raw"))
+    (tmp_path / "options.json").write_text(json.dumps({"dense_fraction": 0.5, "log_every": 1}))
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path / "raw"), "--out", str(tmp_path / "run"),
+                                       "--weights", str(tiny_weights), "--config", str(tmp_path / "options.json"),
+                                       "--steps", "20", "-b", "2", "--crop", "16x32", "--ring-steps", "2",
+                                       "--lr", "1e-2", "--device", "cpu", "-q"])
+    assert result.exit_code == 0, result.output
+    saved = json.loads((tmp_path / "run" / "scan_config.json").read_text())
+    assert saved["dense_fraction"] == 0.5 and saved["steps"] == 20 and saved["lr"] == 1e-2  # file, then flags
+    errors = [np.median(np.abs(load_model(str(w), "cpu", "fp32").estimate([image])[0] - WALL_M))
+              for w in (tiny_weights, tmp_path / "run" / "final.pt")]
+    assert errors[0] > 10.0 and errors[1] < 0.3 * errors[0], errors  # SG alone is far off the wall; DG learned it
+    sparse = np.zeros((HEIGHT, WIDTH), np.float32)
+    sparse[20::2] = WALL_M  # a ring split of the wall's lower half: the fill DG still completes it
+    completed = load_model(str(tmp_path / "run" / "final.pt"), "cpu", "fp32").complete([sparse], keep_input=False)[0]
+    assert np.median(np.abs(completed[21::2] - WALL_M)) < 0.3 * errors[0]
+
+
+def test_train_dg_resumes_exactly_where_it_was_interrupted(tmp_path, tiny_weights, monkeypatch):
+    from depthcli.train import scans as scans_module
+    from depthcli.train.scans import train_dg_on_scans
+
+    _wall_scan(tmp_path / "raw")
+    roots, options = (tmp_path / "raw",), dict(steps=4, batch_size=2, crop_hw=(16, 32), ring_steps=(1, 2), lr=1e-2,
+                                               dense_fraction=0.5, log_every=1, ckpt_every=1000)
+    train_dg_on_scans(ScanConfig(out=str(tmp_path / "four"), **options), roots, str(tiny_weights), device="cpu")
+    real_step = scans_module.scan_step
+
+    def two_then_interrupt(state, cfg, step, pairs, device):
+        if step == 2:
+            raise KeyboardInterrupt
+        return real_step(state, cfg, step, pairs, device)
+
+    monkeypatch.setattr(scans_module, "scan_step", two_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train_dg_on_scans(ScanConfig(out=str(tmp_path / "split"), **options), roots, str(tiny_weights), device="cpu")
+    assert read_checkpoint(tmp_path / "split" / "ckpt.pt", None)["step"] == 2
+    monkeypatch.setattr(scans_module, "scan_step", real_step)
+    train_dg_on_scans(ScanConfig(out=str(tmp_path / "split"), **options), roots, None, device="cpu", resume="auto")
+    four = read_checkpoint(tmp_path / "four" / "final.pt", None)["model"]
+    split = read_checkpoint(tmp_path / "split" / "final.pt", None)["model"]
+    assert four.keys() == split.keys() and all(torch.equal(four[k], split[k]) for k in four)
+    logged = [json.loads(line)["step"] for line in (tmp_path / "split" / "log.jsonl").read_text().splitlines()]
+    assert logged == [1, 2, 3, 4]  # each step once
+    with pytest.raises(DataError, match="not one of depthmt train-dg"):
+        train_dg_on_scans(ScanConfig(out=str(tmp_path / "x"), **options), roots, None, device="cpu",
+                          resume=str(tiny_weights))
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"steps": "two"}, "steps must be an integer"),
+    ({"steps": 0}, "steps must be >= 1"),
+    ({"lr": -1e-3}, r"lr must be in \(0.0, inf\)"),
+    ({"dense_fraction": 1.5}, r"dense_fraction must be in \[0.0, 1.0\]"),
+    ({"crop_hw": [0, 64]}, "crop_hw must be a list of 2 integers"),
+    ({"ring_steps": []}, "ring_steps must be a list of integers"),
+    ({"keep_range": [0.9, 0.2]}, "keep_range must be"),
+    ({"loss": "l2"}, "--loss must be one of"),
+    ({"dg_input": "gate"}, "--dg-input must be one of fill, snap"),
+    ({"choice_weight": 0.5}, "choice_weight 0.5 is no longer supported"),
+    ({"step": 3}, "unknown train-dg config keys: step"),
+])
+def test_scan_config_refuses_wrong_types_and_ranges_in_one_line(tmp_path, fields, message):
+    with pytest.raises(DataError, match=message):
+        ScanConfig.from_dict({"out": "run", **fields})
+    (tmp_path / "bad.json").write_text(json.dumps(fields))
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path), "--out", str(tmp_path / "run"),
+                                       "--config", str(tmp_path / "bad.json")])
+    assert result.exit_code == 2 and "bad.json" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "run").exists()  # refused before anything is written
+
+
+def test_train_dg_flag_defaults_are_the_scan_config_defaults():
+    from depthcli.cli.train_dg_cmd import train_dg_cmd
+    from depthcli.train.scan_config import defaults
+
+    values = {p.name: p.default for p in train_dg_cmd.params}
+    dataclass = defaults()
+    for name in ("steps", "batch_size", "lr", "loss", "dense_target", "annotated_target", "val_every", "seed", "dg_input"):
+        assert values[name] == dataclass[name], name
+    assert values["crop"] == "x".join(map(str, dataclass["crop_hw"]))
+    assert values["ring_steps"] == ",".join(map(str, dataclass["ring_steps"]))

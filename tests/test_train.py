@@ -428,8 +428,8 @@ def test_freeze_and_style_options_are_checked(tmp_path, trees):
 def test_model_overrides_apply_over_the_fine_tuned_weights(tmp_path, trees):
     first = train(config(tmp_path / "a", steps=1), PRESETS["tiny"], trees)
     cfg = config(tmp_path / "b", steps=1, weights=first["final"])
-    train(cfg, PRESETS["small"], trees, model_overrides={"rgb_lowpass_px": 1.5})
-    assert load_model(tmp_path / "b" / "final.pt", device="cpu").model.config.rgb_lowpass_px == 1.5
+    train(cfg, PRESETS["small"], trees, model_overrides={"max_depth_m": 60.0})
+    assert load_model(tmp_path / "b" / "final.pt", device="cpu").model.config.max_depth_m == 60.0
     with pytest.raises(DataError, match="do not fit the model config"):
         train(config(tmp_path / "c", steps=1, weights=first["final"]), PRESETS["tiny"], trees,
               model_overrides={"base_width": PRESETS["tiny"].base_width * 2})

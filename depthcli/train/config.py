@@ -28,6 +28,11 @@ SELECT_BY = {"real_abs_rel": ("estimate_abs_rel", False), "real_delta1": ("estim
 CONFIG_NAME = "train_config.json"  #: written into the run folder
 
 
+def cosine_lr(lr: float, step: int, steps: int) -> float:
+    """Cosine decay from ``lr`` at step 0 towards 0 at ``steps`` (0-based ``step``)."""
+    return lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything about a run except the model's shape (:class:`ModelConfig`) and the data roots.
@@ -139,7 +144,7 @@ class TrainConfig:
         A pure function of the step, so a resumed run follows the same schedule exactly.
         """
         if self.lr_schedule == "cosine":
-            return self.lr * 0.5 * (1.0 + math.cos(math.pi * step / self.steps))
+            return cosine_lr(self.lr, step, self.steps)
         return self.lr
 
     def to_dict(self) -> dict[str, Any]:

@@ -296,7 +296,7 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
         on_event: ``(kind, payload)`` callback for progress (``start``, ``step``, ``val``,
             ``checkpoint``, ``done``); rank 0 only.
         model_overrides: with ``cfg.weights``, ModelConfig fields that replace the weights' own
-            (e.g. ``rgb_lowpass_px``); fields that change a tensor's shape fail to load.
+            (e.g. ``max_depth_m``); fields that change a tensor's shape fail to load.
 
     Returns:
         ``{"status": "done" | "interrupted", "step": int, "final": path or None, "val": metrics}``.

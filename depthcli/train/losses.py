@@ -7,6 +7,9 @@ means a mean error of 0.8 m. The SG term (eq. 1) is a mean over the scan's retur
 as printed); the DG term is a mean over the valid pixels ``M`` only (eq. 4). The adversarial
 terms are the usual binary cross-entropy means.
 
+``depthmt train-dg`` (DG from raw scans alone) scores in metres instead, on the held-out returns
+of each scan split (:func:`scan_loss`).
+
 Shapes: depth ``B x 1 x H x W`` metres, RGB ``B x 3 x H x W`` in [0, 1], masks ``B x 1 x H x W``
 bool, per-sample weights ``B`` float.
 """
@@ -88,3 +91,28 @@ def adversarial_loss(logits_s: torch.Tensor, logits_r: torch.Tensor, synthetic: 
 def weighted_sum(terms: dict[str, torch.Tensor], weights: dict[str, float]) -> torch.Tensor:
     """``sum(weights[name] * term)`` over the terms present (eq. 7 of the paper, with its weights)."""
     return sum(weights[name] * value for name, value in terms.items())
+
+
+def scan_loss(dense: torch.Tensor, source: torch.Tensor, target: torch.Tensor, input_weight: float,
+              kind: str = "l1+rmse") -> torch.Tensor | None:
+    """``depthmt train-dg``'s loss, metres: the error on the held-out returns and at the input's own returns.
+
+    ``kind`` ``"l1"``: the mean absolute error at the held-out returns (``target > 0``);
+    ``"l1+rmse"``: that plus their root mean squared error over the batch. Plus ``input_weight``
+    times the L1 at the input's returns (``source > 0``), except in samples whose input is
+    dense (SG's output: no measurement). All ``B x 1 x H x W`` metres, 0 = none.
+
+    Returns:
+        The loss, or None when the batch holds no held-out return.
+    """
+    held_out, given = target > 0, source > 0
+    if not held_out.any():
+        return None
+    error = (dense - target)[held_out]
+    loss = error.abs().mean()
+    if kind == "l1+rmse":
+        loss = loss + error.square().mean().add(1e-6).sqrt()
+    measured = given & ~given.flatten(1).all(dim=1).view(-1, 1, 1, 1)  # a dense input (SG's output) is no measurement
+    if input_weight > 0 and measured.any():
+        loss = loss + input_weight * (dense - source).abs()[measured].mean()
+    return loss

@@ -46,9 +46,9 @@ def read_resume_checkpoint(out: Path, resume: str | None) -> dict[str, Any] | No
     return None
 
 
-def write_config(out: Path, cfg: TrainConfig) -> Path:
-    """Write ``train_config.json`` (replacing the previous start's)."""
-    path = out / CONFIG_NAME
+def write_config(out: Path, cfg: TrainConfig, name: str = CONFIG_NAME) -> Path:
+    """Write ``cfg`` as ``name`` (``train_config.json``; train-dg's ``scan_config.json``), replacing the previous start's."""
+    path = out / name
     atomic_write(path, cfg.to_json().encode("utf-8"), overwrite=True)
     return path
 

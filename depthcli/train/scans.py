@@ -30,9 +30,8 @@ result estimates as before and completes as trained.
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections import OrderedDict
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -40,72 +39,25 @@ from typing import Callable
 import numpy as np
 import torch
 
+from ..config import ModelConfig
 from ..data import DepthSample, index_val_selection
 from ..eigen import project_points, projection_matrix
 from ..errors import DataError, InputError
 from ..evaluate import evaluate_completion
 from ..inference import DepthPredictor, build_model, pick_device
 from ..io import read_calib_file, read_kitti_depth, read_rgb, read_velodyne_points
+from ..legacy import convert_dg
 from ..models import DepthModel
 from ..transforms import crop_to, pad_to_stride, rgb_to_tensor
 from ..weights import load_resolved, save_checkpoint
+from . import losses
+from . import run_folder as run
+from .scan_config import SCAN_CONFIG_NAME, ScanConfig
 
 #: SG answers kept for SG-output samples (a frame's answer is reused; beyond this many, the oldest go)
 SG_CACHE_FRAMES = 512
 #: a new ring starts where the azimuth jumps back by more than this (radians; a point step is ~0.003)
 RING_BACKSTEP_RAD = 0.5
-FINAL_NAME = "final.pt"
-
-
-@dataclass(frozen=True)
-class ScanConfig:
-    """Options of :func:`train_dg_on_scans`.
-
-    Attributes:
-        out: run folder. steps, batch_size, lr (Adam, cosine to 0), crop_hw (random crop from
-        the bottom ``crop_band`` rows, where a scan has returns), seed. ring_steps: input = every
-        k-th ring, k drawn from these. keep_range: then a fraction drawn from this range of the
-        input points is kept (1.0 with probability ``full_rings``). val_every: steps between
-        scores on ``val_dirs`` (val_selection-layout folders, e.g. realval completion sets).
-        dense_fraction: share of samples whose input is SG's output on the scan's image.
-        accumulated_fraction: share of the samples of frames with annotated ground truth whose
-        input is ``accumulated_keep`` of it (the rest is the target). dg_input: the DG trained
-        (``"fill"``, ``"lines"``, ``"snap"`` or ``"gate"``, see ``models.DenseGenerator``; None:
-        the starting weights' own, ``"fill"`` for the paper's DG). input_weight: weight of an L1
-        term at the input's own returns (DG's answer there should be what it was given). loss:
-        on the held-out returns, ``"l1"`` (their mean absolute error) or ``"l1+rmse"`` (that plus
-        the batch's root mean squared error: the two figures completion is judged by; L1 alone
-        picks one side of a depth edge, which the squared error punishes when it is the wrong one).
-        dense_target: what DG learns on SG's dense output: ``"returns"`` (the scan's returns: DG
-        corrects SG, and ``estimate`` changes) or ``"input"`` (SG's output itself: DG passes a
-        dense input through, so ``estimate`` stays SG's answer whatever the scans teach DG).
-        annotated_target: share of the ring / point splits of frames with annotated ground
-        truth whose target is that ground truth wherever the input has no return (between the
-        rings too) instead of the held-out returns alone.
-        choice_weight: weight of :func:`choice_loss` (a snap DG only; 0 = off).
-    """
-
-    out: str
-    steps: int = 2000
-    batch_size: int = 4
-    lr: float = 1e-3
-    crop_hw: tuple[int, int] = (256, 512)
-    crop_band: int = 352
-    ring_steps: tuple[int, ...] = (1, 2, 2, 4, 4, 8)
-    keep_range: tuple[float, float] = (0.1, 1.0)
-    full_rings: float = 0.4
-    seed: int = 0
-    val_every: int = 500
-    log_every: int = 50
-    dense_fraction: float = 0.15
-    accumulated_fraction: float = 0.25
-    accumulated_keep: tuple[float, float] = (0.05, 0.5)
-    dg_input: str | None = None
-    input_weight: float = 0.2
-    loss: str = "l1+rmse"
-    dense_target: str = "returns"
-    annotated_target: float = 0.0
-    choice_weight: float = 0.0
 
 
 @dataclass
@@ -272,38 +224,6 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
     return (source, source.copy()) if use_sg and cfg.dense_target == "input" else (source, target)
 
 
-def fill_model(init: str | None, dg_input: str | None = None) -> tuple[DepthModel, str]:
-    """The starting model: ``init``'s weights with a ``dg_input`` DG (``"fill"``, ``"lines"``, ``"snap"`` or ``"gate"``).
-
-    ``dg_input`` None keeps ``init``'s design (``"fill"`` for the paper's DG). ``init``'s own DG
-    continues if it already has that input. A fill DG becomes a lines DG whole: its tensors are
-    kept and the weights of the six new input channels start at 0, so the new DG answers what
-    the old one did; a fill or lines DG becomes a snap DG the same way, the snaps starting at
-    ~1 % (see ``models.DenseGenerator``). Otherwise a new DG starts from every tensor of
-    ``init``'s DG whose shape fits (the U-Net's inner layers), the rest new.
-    """
-    config, state, resolved = load_resolved(init)
-    dg_input = dg_input or (config.dg_input if config.dg_input != "sparse" else "fill")
-    if config.dg_input == dg_input:
-        return build_model(config, state, str(resolved.path)), str(resolved.path)
-    model = DepthModel(dataclasses.replace(config, dg_input=dg_input))
-    model.sg.load_state_dict({k[3:]: v for k, v in state.items() if k.startswith("sg.")})
-    dg_state = model.dg.state_dict()
-    extend = config.dg_input in ("fill", "lines") and dg_input in ("lines", "snap")
-    fits = {}
-    for key, value in state.items():
-        name = key[3:]
-        if not key.startswith("dg.") or name not in dg_state or (key.startswith("dg.head.") and not extend):
-            continue
-        new = dg_state[name]
-        if new.shape == value.shape:
-            fits[name] = value
-        elif extend and new.dim() == 4 and new.shape[0] == value.shape[0] and new.shape[1] > value.shape[1]:
-            fits[name] = torch.cat([value, value.new_zeros(new.shape[0], new.shape[1] - value.shape[1], *new.shape[2:])], dim=1)
-    model.dg.load_state_dict({**dg_state, **fits})
-    return model, str(resolved.path)
-
-
 def score_dirs(model: DepthModel, dirs: list[Path], samples_of: Callable[[Path], list[DepthSample]],
                device: torch.device) -> dict[str, dict[str, float]]:
     """Devkit RMSE / MAE (mm) of ``depthmt complete`` with ``model`` on each val_selection-layout folder."""
@@ -315,110 +235,153 @@ def score_dirs(model: DepthModel, dirs: list[Path], samples_of: Callable[[Path],
     return results
 
 
-def scan_loss(dense: torch.Tensor, source: torch.Tensor, target: torch.Tensor, input_weight: float,
-              kind: str = "l1+rmse") -> torch.Tensor | None:
-    """Error (m) on the held-out returns (``kind``: see :class:`ScanConfig`) + ``input_weight`` x L1 on the input's
-    returns; None without held-out returns."""
-    held_out, given = target > 0, source > 0
-    if not held_out.any():
-        return None
-    error = (dense - target)[held_out]
-    loss = error.abs().mean()
-    if kind == "l1+rmse":
-        loss = loss + error.square().mean().add(1e-6).sqrt()
-    measured = given & ~given.flatten(1).all(dim=1).view(-1, 1, 1, 1)  # a dense input (SG's output) is no measurement
-    if input_weight > 0 and measured.any():
-        loss = loss + input_weight * (dense - source).abs()[measured].mean()
-    return loss
 
 
-#: a snap DG's choice is taught to weigh each candidate by exp(-its relative error / this) (:func:`choice_loss`)
-CHOICE_TEMPERATURE = 0.02
+def starting_model(init: str | None, dg_input: str | None = None) -> tuple[DepthModel, str]:
+    """The starting model and where its weights came from: ``init``'s weights with a ``dg_input`` DG.
 
-
-def choice_loss(candidates: torch.Tensor, logits: torch.Tensor, source: torch.Tensor, target: torch.Tensor
-                ) -> torch.Tensor | None:
-    """Cross-entropy of a snap DG's choice (``DenseGenerator.snap_parts``) against its candidates' own errors.
-
-    The blend's loss moves the snap logits only as far as the blend moves, which stays weak
-    where one candidate is nearly exact; this scores the choice itself. At each held-out
-    return of a sparse input the target weighs each candidate by ``exp(-|c - t| / t /
-    CHOICE_TEMPERATURE)``, normalised. None without held-out returns of a sparse input.
+    ``dg_input`` None keeps ``init``'s design (``"fill"`` for the paper's DG). ``init``'s own DG
+    continues if it already has that design; otherwise :func:`depthcli.legacy.convert_dg` grows
+    a new one from it (a fill DG into a snap DG that answers about the same).
     """
-    sparse = ~(source > 0).flatten(1).all(dim=1).view(-1, 1, 1, 1)  # a dense input (SG's output): every candidate is it
-    held = ((target > 0) & sparse)[:, 0]
-    if not held.any():
-        return None
-    error = (candidates.detach() - target).abs() / target.clamp(min=1e-3)
-    wanted = torch.softmax(-error / CHOICE_TEMPERATURE, dim=1)
-    return -(wanted * torch.log_softmax(logits, dim=1)).sum(dim=1)[held].mean()
+    config, state, resolved = load_resolved(init)
+    dg_input = dg_input or (config.dg_input if config.dg_input != "sparse" else "fill")
+    if config.dg_input == dg_input:
+        return build_model(config, state, str(resolved.path)), str(resolved.path)
+    return convert_dg(config, state, dg_input), str(resolved.path)
+
+
+def load_scans(raw_roots: tuple[Path, ...], annotated: tuple[Path, ...]) -> list[Scan]:
+    """Every scan under ``raw_roots``, projected once, with its frame's annotated depth from ``annotated`` if any."""
+    return [dataclasses.replace(load_scan(velodyne, date_dir), annotated=next(
+                (a for a in (annotated_depth(k, velodyne) for k in annotated) if a is not None), None))
+            for root in raw_roots for velodyne, date_dir in index_scans(root)]
+
+
+@dataclass
+class ScanRun:
+    """What a train-dg checkpoint holds besides the step: the model, DG's optimiser, the sampling RNG."""
+
+    model: DepthModel
+    optimiser: torch.optim.Optimizer
+    rng: np.random.Generator
+
+    def save(self, path: Path, step: int, cfg: ScanConfig, meta: dict, device: torch.device,
+             training_state: bool = True) -> str:
+        """Write ``path`` (a checkpoint :mod:`depthcli.weights` reads; with the training state to resume)."""
+        extra = {}
+        if training_state:
+            extra = {"optimizers": {"dg": self.optimiser.state_dict()}, "rng": run.rng_state(device),
+                     "scan_rng": self.rng.bit_generator.state, "scan_config": cfg.to_dict()}
+        return save_checkpoint(path, self.model.config, self.model.state_dict(), step=step, meta=meta, **extra)
+
+    def load(self, checkpoint: dict, device: torch.device) -> int:
+        """Continue from a train-dg checkpoint; returns its step."""
+        self.optimiser.load_state_dict(checkpoint["optimizers"]["dg"])
+        self.rng.bit_generator.state = checkpoint["scan_rng"]
+        run.set_rng_state(checkpoint["rng"], device)
+        return int(checkpoint["step"])
+
+
+def _start(cfg: ScanConfig, init: str | None, checkpoint: dict | None, where: torch.device
+           ) -> tuple[ScanRun, str, int]:
+    """``(run state, where the starting weights came from, first step)``: from ``init``, or resumed."""
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    if checkpoint is not None:
+        if "scan_rng" not in checkpoint:
+            raise DataError("--resume: the checkpoint is not one of depthmt train-dg (no scan sampling state)")
+        model = build_model(ModelConfig.from_dict(checkpoint["config"]), checkpoint["model"], "--resume checkpoint")
+        init_path = str(checkpoint.get("meta", {}).get("scan_training", {}).get("init", "the resumed checkpoint"))
+    else:
+        model, init_path = starting_model(init, cfg.dg_input)
+    model = model.to(where).train()
+    if cfg.crop_hw[0] % model.config.stride or cfg.crop_hw[1] % model.config.stride:
+        raise DataError(f"--crop must be a multiple of the network stride {model.config.stride}")
+    state = ScanRun(model, torch.optim.Adam(model.dg.parameters(), lr=cfg.lr), rng)
+    return state, init_path, state.load(checkpoint, where) if checkpoint is not None else 0
+
+
+def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.ndarray, np.ndarray]],
+              device: torch.device) -> torch.Tensor | None:
+    """One optimiser step of DG on ``pairs`` (input, held-out target; ``H x W`` metres); its loss or None."""
+    for group in state.optimiser.param_groups:
+        group["lr"] = cfg.lr_at(step)
+    source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(device)
+    target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(device)
+    loss = losses.scan_loss(state.model.complete(source), source, target, cfg.input_weight, cfg.loss)
+    if loss is not None:
+        state.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        state.optimiser.step()
+    return loss
 
 
 def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | None = None, val_dirs: tuple[Path, ...] = (),
                       device: str = "auto", on_event: Callable[[str, dict], None] | None = None,
-                      annotated: tuple[Path, ...] = ()) -> Path:
-    """Fit a fill-input DG to the scans under ``raw_roots`` (see the module docstring).
+                      annotated: tuple[Path, ...] = (), resume: str | None = None) -> Path:
+    """Fit DG to the scans under ``raw_roots`` (see the module docstring), writing the run folder ``cfg.out``.
 
-    Writes ``out/final.pt`` (+ ``.sha256``): the full model (SG from ``init``, the new DG).
+    The run folder is :mod:`depthcli.train.run_folder`'s: ``scan_config.json`` (this run's
+    :class:`ScanConfig`), ``log.jsonl``, ``ckpt.pt`` (every ``ckpt_every`` steps, with DG's
+    optimiser and the RNGs; ``resume`` ``"auto"`` or a path continues it exactly) and
+    ``final.pt`` (+ ``.sha256``): the full model, SG from ``init`` unchanged, the new DG.
 
     Raises:
-        DataError: no scans, unreadable files, or a crop larger than the scans' images.
+        DataError: no scans, unreadable files, a crop larger than the scans' images or not a
+            multiple of the network stride, or a checkpoint to resume that is not train-dg's.
     """
     emit = on_event or (lambda kind, payload: None)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(cfg.seed)
-    torch.manual_seed(cfg.seed)
     where = pick_device(device)
-    # -- data: every scan projected once
-    scans = [dataclasses.replace(load_scan(velodyne, date_dir), annotated=next(
-                 (a for a in (annotated_depth(k, velodyne) for k in annotated) if a is not None), None))
-             for root in raw_roots for velodyne, date_dir in index_scans(root)]
-    gt_cache: dict[Path, np.ndarray] = {}
+    scans = load_scans(raw_roots, annotated)
     if any(s.shape[0] < cfg.crop_hw[0] or s.shape[1] < cfg.crop_hw[1] for s in scans):
         raise DataError(f"--crop {cfg.crop_hw[0]}x{cfg.crop_hw[1]} is larger than some scans' images")
-    model, init_path = fill_model(init, cfg.dg_input)
-    model = model.to(where).train()
-    if cfg.crop_hw[0] % model.config.stride or cfg.crop_hw[1] % model.config.stride:
-        raise DataError(f"--crop must be a multiple of the network stride {model.config.stride}")
-    optimiser = torch.optim.Adam(model.dg.parameters(), lr=cfg.lr)
-    dense = sg_input(model, where)
+    state, init_path, start_step = _start(cfg, init, run.read_resume_checkpoint(out, resume), where)
+    gt_cache: dict[Path, np.ndarray] = {}
+    dense = sg_input(state.model, where)
     samples_of = lambda folder: index_val_selection(folder, layout="folder")[0]  # noqa: E731
+    out.mkdir(parents=True, exist_ok=True)
+    run.write_config(out, cfg, SCAN_CONFIG_NAME)
+    log = run.Log(out, start_step)
+    meta = lambda val: {"scan_training": {**dataclasses.asdict(cfg), "raw_roots": [str(r) for r in raw_roots],  # noqa: E731
+                                          "init": init_path, "annotated": [str(a) for a in annotated],
+                                          "scans": len(scans), "val": val}}
     emit("start", {"scans": len(scans), "annotated": sum(s.annotated is not None for s in scans), "init": init_path,
-                   "device": str(where)})
-    val = score_dirs(model, list(val_dirs), samples_of, where) if val_dirs else {}
+                   "device": str(where), "start_step": start_step})
+    val = score_dirs(state.model, list(val_dirs), samples_of, where) if val_dirs and start_step == 0 else {}
     if val:
         emit("val", {"step": 0, "val": val})
-    # -- the loop: split, complete, L1 on the held-out returns
-    started = time.perf_counter()
-    for step in range(cfg.steps):
-        for group in optimiser.param_groups:
-            group["lr"] = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
-        pairs = [draw_pair(scans[rng.integers(len(scans))], cfg, rng, dense, gt_cache) for _ in range(cfg.batch_size)]
-        source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(where)
-        target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(where)
-        choice = cfg.choice_weight > 0 and model.config.dg_input == "snap"
-        dense_m, candidates, logits = model.dg.snap_parts(source) if choice else (model.complete(source), None, None)
-        loss = scan_loss(dense_m, source, target, cfg.input_weight, cfg.loss)
-        chosen = choice_loss(candidates, logits, source, target) if choice else None
-        if loss is not None and chosen is not None:
-            loss = loss + cfg.choice_weight * chosen
-        if loss is not None:
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            optimiser.step()
-        done = step + 1
-        if done % cfg.log_every == 0 or done == cfg.steps:
-            emit("step", {"step": done, "loss": loss.item() if loss is not None else float("nan"),
-                          "seconds": time.perf_counter() - started})
-        if val_dirs and (done % cfg.val_every == 0 or done == cfg.steps):
-            val = score_dirs(model, list(val_dirs), samples_of, where)
-            emit("val", {"step": done, "val": val})
+    # -- the loop: split, complete, loss on the held-out returns
+    started, completed, before = time.perf_counter(), start_step, state.rng.bit_generator.state
+    try:
+        for step in range(start_step, cfg.steps):
+            before = state.rng.bit_generator.state  # an interrupted step is redone from the same samples
+            pairs = [draw_pair(scans[state.rng.integers(len(scans))], cfg, state.rng, dense, gt_cache)
+                     for _ in range(cfg.batch_size)]
+            loss = scan_step(state, cfg, step, pairs, where)
+            done = completed = step + 1
+            if done % cfg.log_every == 0 or done == cfg.steps:
+                record = {"step": done, "loss": loss.item() if loss is not None else float("nan"), "lr": cfg.lr_at(step),
+                          "seconds_per_step": (time.perf_counter() - started) / (done - start_step), "time": time.time()}
+                log(record)
+                emit("step", record)
+            if val_dirs and (done % cfg.val_every == 0 or done == cfg.steps):
+                val = score_dirs(state.model, list(val_dirs), samples_of, where)
+                log({"step": done, "val": val})
+                emit("val", {"step": done, "val": val})
+            if done % cfg.ckpt_every == 0 or done == cfg.steps:
+                state.save(out / run.CHECKPOINT_NAME, done, cfg, meta(val), where)
+    except KeyboardInterrupt:
+        if completed < cfg.steps and completed == step:
+            state.rng.bit_generator.state = before
+        state.save(out / run.CHECKPOINT_NAME, completed, cfg, meta(val), where)
+        emit("interrupted", {"step": completed, "path": str(out / run.CHECKPOINT_NAME)})
+        raise
+    finally:
+        log.close()
     # -- the full model, SG untouched
-    final = out / FINAL_NAME
-    meta = {"scan_training": {**dataclasses.asdict(cfg), "raw_roots": [str(r) for r in raw_roots], "init": init_path,
-                              "annotated": [str(a) for a in annotated],
-                              "scans": len(scans), "val": val}}
-    save_checkpoint(final, model.config, model.state_dict(), step=cfg.steps, meta=meta)
+    final = out / run.FINAL_NAME
+    state.save(final, cfg.steps, cfg, meta(val), where, training_state=False)
     emit("done", {"final": str(final)})
     return final

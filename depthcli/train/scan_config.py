@@ -1,0 +1,192 @@
+"""``depthmt train-dg``'s options: one frozen dataclass, saved as ``scan_config.json`` in every run folder.
+
+:class:`ScanConfig` is the single source of every default: ``depthmt train-dg`` takes its flag
+defaults from it (:func:`defaults`), and ``depthmt train-dg --config FILE`` loads a JSON file of
+its fields (any subset; flags given on the command line override the file). Every value is
+checked for its type and range when the config is made, before any work or any file is written.
+No torch here, so ``depthmt train-dg --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..config import DG_INPUTS
+from ..errors import DataError
+from ..legacy import LegacyError, filter_scan_config
+from .config import cosine_lr
+
+SCAN_CONFIG_NAME = "scan_config.json"  #: written into the run folder
+SCAN_LOSSES = ("l1+rmse", "l1")
+DENSE_TARGETS = ("returns", "input")
+#: the DG designs train-dg trains (the paper's sparse DG it grows into a fill DG)
+TRAINED_DG_INPUTS = tuple(d for d in DG_INPUTS if d != "sparse")
+
+
+@dataclass(frozen=True)
+class ScanConfig:
+    """Options of :func:`depthcli.train.scans.train_dg_on_scans`.
+
+    Attributes:
+        out: run folder. steps, batch_size, lr (Adam, cosine to 0), crop_hw (random crop from
+        the bottom ``crop_band`` rows, where a scan has returns), seed. ring_steps: input = every
+        k-th ring, k drawn from these. keep_range: then a fraction drawn from this range of the
+        input points is kept (1.0 with probability ``full_rings``). val_every: steps between
+        scores on ``val_dirs`` (val_selection-layout folders, e.g. realval completion sets).
+        log_every / ckpt_every: steps between lines of ``log.jsonl`` / writes of ``ckpt.pt``.
+        dense_fraction: share of samples whose input is SG's output on the scan's image.
+        accumulated_fraction: share of the samples of frames with annotated ground truth whose
+        input is ``accumulated_keep`` of it (the rest is the target). dg_input: the DG trained
+        (``"fill"`` or ``"snap"``, see ``models.DG_DESIGNS``; None: the starting weights' own,
+        ``"fill"`` for the paper's DG). input_weight: weight of an L1 term at the input's own
+        returns (DG's answer there should be what it was given). loss: on the held-out returns,
+        ``"l1"`` (their mean absolute error) or ``"l1+rmse"`` (that plus the batch's root mean
+        squared error: the two figures completion is judged by; L1 alone picks one side of a
+        depth edge, which the squared error punishes when it is the wrong one).
+        dense_target: what DG learns on SG's dense output: ``"returns"`` (the scan's returns: DG
+        corrects SG, and ``estimate`` changes) or ``"input"`` (SG's output itself: DG passes a
+        dense input through, so ``estimate`` stays SG's answer whatever the scans teach DG).
+        annotated_target: share of the ring / point splits of frames with annotated ground
+        truth whose target is that ground truth wherever the input has no return (between the
+        rings too) instead of the held-out returns alone.
+    """
+
+    out: str
+    steps: int = 2000
+    batch_size: int = 4
+    lr: float = 1e-3
+    crop_hw: tuple[int, int] = (256, 512)
+    crop_band: int = 352
+    ring_steps: tuple[int, ...] = (1, 2, 2, 4, 4, 8)
+    keep_range: tuple[float, float] = (0.1, 1.0)
+    full_rings: float = 0.4
+    seed: int = 0
+    val_every: int = 500
+    log_every: int = 50
+    ckpt_every: int = 500
+    dense_fraction: float = 0.15
+    accumulated_fraction: float = 0.25
+    accumulated_keep: tuple[float, float] = (0.05, 0.5)
+    dg_input: str | None = None
+    input_weight: float = 0.2
+    loss: str = "l1+rmse"
+    dense_target: str = "returns"
+    annotated_target: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.out, str) or not self.out:
+            raise DataError("out (the run folder) must be a non-empty path; pass --out RUN_DIR")
+        for name in ("steps", "batch_size", "crop_band", "val_every", "log_every", "ckpt_every"):
+            _integer(self, name, minimum=1)
+        _integer(self, "seed")
+        _number(self, "lr", low=0.0, low_open=True)
+        for name in ("full_rings", "dense_fraction", "accumulated_fraction", "annotated_target"):
+            _number(self, name, low=0.0, high=1.0)
+        _number(self, "input_weight", low=0.0)
+        _sequence(self, "crop_hw", int, length=2, low=1)
+        _sequence(self, "ring_steps", int, low=1)
+        for name in ("keep_range", "accumulated_keep"):
+            _sequence(self, name, float, length=2, low=0.0, high=1.0)
+            low, high = getattr(self, name)
+            if not 0.0 < low <= high:
+                raise DataError(f"{name} must be [low, high] with 0 < low <= high <= 1, got {list(getattr(self, name))}")
+        for name, allowed in (("loss", SCAN_LOSSES), ("dense_target", DENSE_TARGETS)):
+            if getattr(self, name) not in allowed:
+                raise DataError(f"--{name.replace('_', '-')} must be one of {', '.join(allowed)}, "
+                                f"got {getattr(self, name)!r}")
+        if self.dg_input is not None and self.dg_input not in TRAINED_DG_INPUTS:
+            raise DataError(f"--dg-input must be one of {', '.join(TRAINED_DG_INPUTS)}, got {self.dg_input!r}")
+
+    def lr_at(self, step: int) -> float:
+        """Learning rate of step ``step`` (0-based): cosine from ``lr`` to 0, a pure function of the step."""
+        return cosine_lr(self.lr, step, self.steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types (tuples become lists); :meth:`from_dict` reads it back."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2) + "\n"
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ScanConfig":
+        """Build from a dict (e.g. parsed JSON), refusing unknown keys (a typo must not be ignored).
+
+        Options an older depthmt had are read through :func:`depthcli.legacy.filter_scan_config`.
+
+        Raises:
+            DataError: an unknown key, no ``out``, or a value of the wrong type or range.
+        """
+        try:
+            fields = filter_scan_config(data)
+        except LegacyError as exc:
+            raise DataError(str(exc)) from None
+        known = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(fields) - set(known))
+        if unknown:
+            raise DataError(f"unknown train-dg config keys: {', '.join(unknown)} (known: {', '.join(known)})")
+        if not fields.get("out"):
+            raise DataError("train-dg config has no 'out' (the run folder); pass --out RUN_DIR")
+        for name in ("crop_hw", "ring_steps", "keep_range", "accumulated_keep"):
+            if isinstance(fields.get(name), list):
+                fields[name] = tuple(fields[name])
+        return cls(**fields)
+
+    @classmethod
+    def read(cls, path: str | Path, **overrides: Any) -> "ScanConfig":
+        """Load a JSON file (a run folder's ``scan_config.json``, or by hand); ``overrides`` win.
+
+        Raises:
+            DataError: unreadable file, not a JSON object, or a bad field (naming the file).
+        """
+        path = Path(path)
+        try:
+            fields = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DataError(f"{path}: cannot read train-dg config JSON ({exc})") from None
+        if not isinstance(fields, dict):
+            raise DataError(f"{path}: train-dg config must be a JSON object of ScanConfig fields")
+        try:
+            return cls.from_dict({**fields, **overrides})
+        except DataError as exc:
+            raise DataError(f"{path}: {exc}") from None
+
+
+def defaults() -> dict[str, Any]:
+    """Field name -> default value (``out`` has none): what the CLI shows and starts from."""
+    return {f.name: f.default for f in dataclasses.fields(ScanConfig) if f.default is not dataclasses.MISSING}
+
+
+def _integer(cfg: ScanConfig, name: str, minimum: int | None = None) -> None:
+    value = getattr(cfg, name)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise DataError(f"{name} must be an integer, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise DataError(f"{name} must be >= {minimum}, got {value}")
+
+
+def _number(cfg: ScanConfig, name: str, low: float | None = None, high: float | None = None,
+            low_open: bool = False) -> None:
+    value = getattr(cfg, name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+        raise DataError(f"{name} must be a number, got {value!r}")
+    if (low is not None and (value <= low if low_open else value < low)) or (high is not None and value > high):
+        bounds = f"{'(' if low_open else '['}{low}, {high if high is not None else 'inf'}{']' if high is not None else ')'}"
+        raise DataError(f"{name} must be in {bounds}, got {value}")
+
+
+def _sequence(cfg: ScanConfig, name: str, kind: type, length: int | None = None, low: float | None = None,
+              high: float | None = None) -> None:
+    value = getattr(cfg, name)
+    ok = isinstance(value, tuple) and len(value) > 0 and (length is None or len(value) == length)
+    ok = ok and all(not isinstance(v, bool) and isinstance(v, (int, float) if kind is float else int) for v in value)
+    ok = ok and all((low is None or v >= low) and (high is None or v <= high) for v in value)
+    if not ok:
+        size = f"{length} " if length else ""
+        bounds = f" in [{low}, {high}]" if high is not None else f" >= {low}" if low is not None else ""
+        raise DataError(f"{name} must be a list of {size}{'integers' if kind is int else 'numbers'}{bounds}, "
+                        f"got {value!r}")

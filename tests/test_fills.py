@@ -1,0 +1,55 @@
+"""The classical fills DG builds on: known values, what they keep, what they ignore."""
+
+from __future__ import annotations
+
+import torch
+
+def test_pyramid_fill_keeps_measurements_fills_everything_and_ignores_density():
+    from depthcli.fills import pyramid_fill
+
+    sparse = torch.zeros(1, 1, 16, 16)
+    sparse[0, 0, 2, 3], sparse[0, 0, 12, 10] = 10.0, 30.0
+    fill, level = pyramid_fill(sparse, 4)
+    assert fill[0, 0, 2, 3] == 10.0 and fill[0, 0, 12, 10] == 30.0 and level[0, 0, 2, 3] == 0
+    assert (fill > 0).all() and ((fill >= 10.0 - 1e-5) & (fill <= 30.0 + 1e-5)).all()  # an average of the returns
+    assert level[0, 0, 7, 7] > level[0, 0, 2, 2] > 0  # farther from a return -> coarser level
+    # a constant scene gives the same fill at any density
+    for density in (0.02, 0.3, 1.0):
+        mask = torch.rand(1, 1, 32, 32, generator=torch.Generator().manual_seed(1)) < density
+        mask[0, 0, 0, 0] = True
+        const = torch.where(mask, torch.tensor(7.0), torch.tensor(0.0))
+        torch.testing.assert_close(pyramid_fill(const, 5)[0], torch.full((1, 1, 32, 32), 7.0))
+    empty_fill, empty_level = pyramid_fill(torch.zeros(1, 1, 8, 8), 3)
+    assert (empty_fill == 0).all() and (empty_level == 1).all()
+
+def test_scan_top_is_the_top_return_of_each_column_or_its_neighbours():
+    from depthcli.fills import scan_top
+
+    sparse = torch.zeros(1, 1, 8, 40)
+    sparse[0, 0, 5, 2], sparse[0, 0, 6, 4], sparse[0, 0, 3, 30] = 10.0, 12.0, 20.0
+    top = scan_top(sparse, 4)[0, 0, 0]
+    assert (top[:7] == 5).all() and (top[7:9] == 6).all()  # columns 0..6 reach row 5 (column 2), 7..8 only row 6
+    assert (top[26:35] == 3).all() and (top[10:26] == 8).all()  # no return within 4 columns: H
+    assert (scan_top(torch.rand(1, 1, 8, 40) + 1, 4) == 0).all()  # a dense input (SG's output): from row 0
+    deep = torch.zeros(1, 1, 384, 16)
+    deep[0, 0, 301, 3] = 5.0
+    assert (scan_top(deep.bfloat16(), 4)[0, 0, 0, :8] == 301).all()  # exact rows under bf16 too (301 is no bf16 number)
+
+def test_line_channels_are_the_fills_along_each_axis_and_their_spans():
+    from depthcli.fills import SPAN_SCALE_PX, line_channels
+
+    sparse = torch.zeros(1, 1, 16, 16)
+    sparse[0, 0, 4, 2], sparse[0, 0, 4, 10] = 10.0, 26.0  # two returns on row 4, 8 pixels apart
+    sparse[0, 0, 12, 10] = 6.0  # column 10 holds 26 m (row 4) and 6 m (row 12)
+    fallback = torch.full_like(sparse, 50.0)
+    depths, spans = line_channels(sparse, fallback)
+    row, row_nearest, column, column_nearest = depths[0]
+    row_span, column_span = spans[0]
+    assert depths.shape == (1, 4, 16, 16) and spans.shape == (1, 2, 16, 16)
+    assert torch.isclose(row[4, 4], torch.tensor(14.0)) and row_nearest[4, 5] == 10.0 and row_nearest[4, 7] == 26.0
+    assert torch.isclose(column[8, 10], torch.tensor(16.0)) and column_nearest[10, 10] == 6.0
+    assert row[4, 10] == 26.0 and column[12, 10] == 6.0  # a return keeps its depth
+    assert row[0, 0] == 50.0 and column[8, 3] == 50.0  # out of reach: the fallback
+    assert torch.isclose(row_span[4, 5], torch.log1p(torch.tensor(8.0)) / torch.log1p(torch.tensor(SPAN_SCALE_PX)))
+    assert row_span[4, 2] == 0 and row_span[5, 5] == 0 and column_span[8, 3] == 0
+    assert torch.isclose(column_span[8, 10], row_span[4, 5])  # 26 m and 6 m are 8 rows apart
