@@ -14,7 +14,8 @@ Resolving ``weights`` (a manifest name or a path), in order:
 
 1. an explicit path to a file;
 2. ``$DEPTHMT_HOME/<file>`` (default ``$XDG_CACHE_HOME/depthmt``, i.e. ``~/.cache/depthmt``);
-3. ``<package>/checkpoints/<file>``, files shipped inside the installed package;
+3. ``<package>/checkpoints/<file>``: the wheel ships the default's file there; a clone of the
+   repository (or an editable install) has every entry's file there;
 4. download from the entry's ``urls`` into ``$DEPTHMT_HOME`` (temporary file, sha256 check,
    atomic rename).
 
@@ -332,11 +333,31 @@ def resolve(
         target = home_dir() / entry.file
         download(entry.urls, target, entry.sha256, entry.size, progress)
         return ResolvedWeights(target, entry.sha256, entry)
-    how = "download it from " + " or ".join(entry.urls) if entry.urls else "train it with `depthmt train`"
     raise WeightsError(
         f"weights '{entry.name}' not found: expected {entry.file} in {home_dir()} ($DEPTHMT_HOME) or in "
-        f"{PACKAGE_CHECKPOINTS}; {how} and place it in {home_dir()}"
+        f"{PACKAGE_CHECKPOINTS}; {how_to_get(entry)}"
     )
+
+
+def how_to_get(entry: WeightsEntry) -> str:
+    """What to do when ``entry``'s file is not here, as one clause for a message.
+
+    The wheel ships the default's file only; the other entries of the package manifest have
+    their files in the repository's ``depthcli/checkpoints/`` (found there by a clone or an
+    editable install), and each one's model card holds the commands that rebuild it. An entry
+    of the user's own manifest comes from a training run.
+    """
+    if entry.urls:
+        return f"download it from {' or '.join(entry.urls)} and place it in {home_dir()}"
+    try:
+        packaged = Manifest._read(PACKAGE_MANIFEST).entries.get(entry.name)
+    except ManifestError:
+        packaged = None
+    if packaged is not None and packaged.file == entry.file:
+        return (f"the installed package ships the default weights only: copy depthcli/checkpoints/{entry.file} "
+                f"from the depthmt repository into {home_dir()}, or rebuild it with the recipe in its model card "
+                f"(docs/model-card-{entry.name}.md)")
+    return f"train it with `depthmt train` (or `depthmt train-dg`) and place it in {home_dir()}"
 
 
 def _resolve_path(path: Path, manifest: Manifest) -> ResolvedWeights:

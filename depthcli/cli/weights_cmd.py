@@ -34,10 +34,11 @@ def weights_group() -> None:
 @handle_errors
 def list_cmd() -> None:
     """Name, size, whether the file is present (and where), and measured metrics."""
-    from ..weights import Manifest, home_dir, locate
+    from ..weights import Manifest, home_dir, how_to_get, locate
 
     manifest = Manifest.load()
     table = Table(title=f"depthmt weights (home: {home_dir()})", title_justify="left")
+    missing = 0
     for column in ("name", "size", "status", "trained on", "metrics"):
         table.add_column(column, overflow="fold")
     for name, entry in manifest.entries.items():
@@ -47,8 +48,13 @@ def list_cmd() -> None:
         else:
             where = locate(entry)
             status = f"present: {where}" if where else ("downloadable" if entry.urls else "missing")
+            missing += where is None and not entry.urls
         table.add_row(label, _size(entry.size), status, entry.trained_on, _metrics(entry.metrics))
     Console(width=160 if not sys.stdout.isatty() else None).print(table)
+    if missing:
+        console.print(f"missing weights: the installed package ships the default only; copy an entry's file from "
+                      f"the depthmt repository's depthcli/checkpoints/ into {home_dir()}, or rebuild it with the "
+                      "recipe in its model card (docs/model-card-NAME.md)", markup=False)
     if manifest.default is None:
         console.print("no default weights are registered yet; train with `depthmt train`", markup=False)
 
