@@ -204,6 +204,43 @@ def test_cli_refuses_bad_size_and_variation(tmp_path):
     assert result.exit_code == 2 and "unknown variation" in result.output
 
 
+def test_mixed_pixels_warn_about_nothing_where_no_beam_hits():
+    import warnings
+
+    ranges = np.array([[np.inf, np.inf, 10.0, 30.0, np.inf, np.inf]] * 50, np.float32)  # sky on both sides of an edge
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's "invalid value" RuntimeWarning would fail here
+        mixed = lidar.mixed_pixels(ranges, np.random.default_rng(0), probability=1.0)
+    assert np.isinf(mixed[:, [0, 1, 4, 5]]).all() and ((mixed[:, 2:4] != ranges[:, 2:4]).sum(axis=1) == 1).all()
+
+
+def test_synth_modules_import_one_way_only():
+    """No import circle in depthcli/synth, counting the imports made only for type checking."""
+    import ast
+
+    folder = Path(__file__).resolve().parents[1] / "depthcli" / "synth"
+    graph = {}
+    for path in folder.glob("*.py"):
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                names |= {node.module} if node.module else {alias.name for alias in node.names}
+        graph[path.stem] = {name.split(".")[0] for name in names if (folder / f"{name.split('.')[0]}.py").is_file()}
+    done, path_of = set(), []
+
+    def visit(module):
+        assert module not in path_of, f"import circle: {' -> '.join(path_of[path_of.index(module):] + [module])}"
+        if module not in done:
+            path_of.append(module)
+            for imported in graph[module]:
+                visit(imported)
+            path_of.pop()
+            done.add(module)
+
+    for module in graph:
+        visit(module)
+
+
 def test_mixed_pixels_put_one_return_between_the_surfaces_of_a_depth_edge():
     ranges = np.array([[10.0, 10.0, 10.0, 30.0, 30.0, np.inf, 30.0]] * 200, np.float32)
     mixed = lidar.mixed_pixels(ranges, np.random.default_rng(0), probability=1.0)

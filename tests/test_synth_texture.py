@@ -46,7 +46,23 @@ def _check_filter(noise, bound):
     u, v, fp = _plane(4.0)  # a texel covers ~5 pixels: both agree up to interpolation
     near = mip.sample(u, v, texels_per_m, fp)
     assert near.std() > 0.6 * texture.tex(noise, u, v, texels_per_m).std()
-    assert NOISE_TILE == noise.shape[0]
+
+
+def test_the_scene_noise_is_a_seamless_tile_that_lookups_repeat():
+    noise = smooth_noise(np.random.default_rng(5))
+    assert noise.shape == (NOISE_TILE, NOISE_TILE) and noise.min() == 0.0 and noise.max() == 1.0
+    texels_per_m = 37.0
+    centres = (np.arange(NOISE_TILE) + 0.5) / texels_per_m  # one coordinate per texel centre
+    u, v = (a.ravel() for a in np.meshgrid(centres, centres))
+    np.testing.assert_array_equal(texture.tex(noise, u, v, texels_per_m), noise.ravel())
+    period_m = NOISE_TILE / texels_per_m
+    np.testing.assert_array_equal(texture.tex(noise, u + period_m, v - 3 * period_m, texels_per_m), noise.ravel())
+    # seamless: across the tile's edge the noise steps no more than between neighbouring texels inside it
+    inside = np.abs(np.diff(noise, axis=1)).mean()
+    assert np.abs(noise[:, 0] - noise[:, -1]).mean() < 2.0 * inside
+    assert np.abs(noise[0, :] - noise[-1, :]).mean() < 2.0 * inside
+    white = np.random.default_rng(5).random((NOISE_TILE, NOISE_TILE))  # what a non-tiling field does there
+    assert np.abs(white[:, 0] - white[:, -1]).mean() > 10.0 * inside
 
 
 def test_multichannel_mip_filters_every_channel():

@@ -80,12 +80,14 @@ def mixed_pixels(range_m: np.ndarray, rng: np.random.Generator, probability: flo
     point floating between the foreground and the background, as real scans have at edges.
     """
     near, far = np.fmin(range_m[:, :-1], range_m[:, 1:]), np.fmax(range_m[:, :-1], range_m[:, 1:])
-    with np.errstate(invalid="ignore"):
-        edge = np.isfinite(far) & (far - near > np.maximum(MIXED_EDGE_M, MIXED_EDGE_REL * near))
+    both = np.isfinite(far)  # near <= far: both beams hit something
+    gap = np.zeros_like(far)
+    np.subtract(far, near, out=gap, where=both)  # not inf - inf where neither hit
+    edge = both & (gap > np.maximum(MIXED_EDGE_M, MIXED_EDGE_REL * near))
     lasers, left = np.nonzero(edge & (rng.random(edge.shape) < probability))
     mixed = range_m.copy()
     weight = rng.uniform(0.1, 0.9, left.size)
-    mixed[lasers, left + rng.integers(0, 2, left.size)] = near[lasers, left] + weight * (far - near)[lasers, left]
+    mixed[lasers, left + rng.integers(0, 2, left.size)] = near[lasers, left] + weight * gap[lasers, left]
     return mixed
 
 

@@ -28,6 +28,7 @@ from . import lidar as lidar_mod
 from . import raycast, render, rig, texture, writer
 from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL
 from .scene import Scene, make_scene
+from .surface import Surface
 
 VKITTI, KITTI = 0, 1  #: domain codes (part of every seed)
 LAYOUTS = ("kitti", "vkitti", "both")
@@ -119,7 +120,7 @@ class _Frame:
         self.bounds = raycast.pinhole_bounds(self.origin, self.world_to_cam, k[0, 0], k[1, 1], k[0, 2], k[1, 2],
                                              self.camera.width, self.camera.height)
         self.hits = raycast.cast(self.origin, self.dirs, self.geometry, self.bounds)
-        self.surface = render.Surface(self.scene, self.geometry, self.hits, self.origin, self.dirs)
+        self.surface = Surface(self.scene, self.geometry, self.hits, self.origin, self.dirs)
         self.albedo = texture.albedo(self.scene, self.surface)
         self.sky = self.hits.prim == raycast.SKY_ID
         self.depth_m = np.where(self.sky, 0.0, self.hits.t).astype(np.float32)  # camera z-depth

@@ -5,17 +5,13 @@ fences and cars. Every function adds its primitives to a scene builder (``b.box`
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
+from .geometry import Builder
 from .materials import CAR_BODY, CAR_CABIN, CAR_PAINTS, FENCE, FOLIAGE, HEDGE, TRUNK, WALL, jitter
 
-if TYPE_CHECKING:  # scene builds with these functions
-    from .scene import _Builder
 
-
-def tree(b: _Builder, rng, x, y):
+def tree(b: Builder, rng, x, y):
     trunk_h = rng.uniform(1.8, 3.2)
     radius = rng.uniform(1.2, 2.6)
     b.cylinder(x, y, rng.uniform(0.12, 0.25), 0.0, trunk_h + radius * 0.5, TRUNK, jitter(rng, (0.30, 0.22, 0.15), 0.2))
@@ -27,7 +23,7 @@ def leaf_colour(rng):
     return jitter(rng, (0.15, 0.30, 0.08), 0.25)
 
 
-def bush(b: _Builder, rng, x, y, size):
+def bush(b: Builder, rng, x, y, size):
     """A bush: 2-5 overlapping ellipsoids sitting on the ground, ``size`` metres across."""
     colour = leaf_colour(rng)
     obj = rng.uniform(0, 100)
@@ -38,7 +34,7 @@ def bush(b: _Builder, rng, x, y, size):
                     FOLIAGE, jitter(rng, colour, 0.08), (obj + rng.uniform(0, 3), 0, 0, 0))
 
 
-def tree_mass(b: _Builder, rng, x, y, big=False):
+def tree_mass(b: Builder, rng, x, y, big=False):
     """A group of trees whose canopies merge and come down low: 1-3 trunks, 3-7 overlapping
     ellipsoids from about 0.5 m above the ground up to 6-14 m."""
     colour = leaf_colour(rng)
@@ -56,7 +52,7 @@ def tree_mass(b: _Builder, rng, x, y, big=False):
                     FOLIAGE, jitter(rng, colour, 0.1), (obj + i * 0.37, 0, 0, 0))
 
 
-def hedge(b: _Builder, rng, x0, x1, y0, y1, height):
+def hedge(b: Builder, rng, x0, x1, y0, y1, height):
     """A clipped hedge (a box, leaf-textured), in pieces of a few metres with slightly varying tops."""
     colour = leaf_colour(rng) * np.array([1.0, 1.05, 1.2])
     x = x0
@@ -67,20 +63,20 @@ def hedge(b: _Builder, rng, x0, x1, y0, y1, height):
         x = xe
 
 
-def wall(b: _Builder, rng, x0, x1, y0, y1, height):
+def wall(b: Builder, rng, x0, x1, y0, y1, height):
     """A low garden wall, rendered (style 0) or brick (style 1)."""
     brick = rng.random() < 0.5
     colour = jitter(rng, (0.58, 0.30, 0.22) if brick else (0.62, 0.60, 0.56), 0.1)
     b.box((x0, y0, 0.0), (x1, y1, height), WALL, colour, (0, 0, float(brick), 0))
 
 
-def fence(b: _Builder, rng, x0, x1, y0, y1, height):
+def fence(b: Builder, rng, x0, x1, y0, y1, height):
     """A wooden board fence (thin box) with posts."""
     colour = jitter(rng, (0.45, 0.33, 0.22) if rng.random() < 0.6 else (0.55, 0.55, 0.52), 0.15)
     b.box((x0, y0, 0.0), (x1, y1, height), FENCE, colour)
 
 
-def car(b: _Builder, rng, x, y_c, length, speed):
+def car(b: Builder, rng, x, y_c, length, speed):
     width = rng.uniform(1.65, 1.9)
     paint = jitter(rng, CAR_PAINTS[rng.integers(len(CAR_PAINTS))], 0.05)
     body_top = rng.uniform(0.85, 1.0)

@@ -45,7 +45,7 @@ def cast(origin: np.ndarray, dirs: np.ndarray, scene_geometry, bounds: BoundsFn,
         origin: ``(3,)`` world position of the sensor, metres.
         dirs: ``H x W x 3`` float32 world directions (need not be unit length; ``t`` is in units
             of ``|dir|``, so camera rays with unit camera-z give z-depth directly).
-        scene_geometry: a :class:`depthcli.synth.scene.Geometry` (boxes, cylinders, ellipsoids).
+        scene_geometry: a :class:`depthcli.synth.geometry.Geometry` (boxes, cylinders, ellipsoids).
         bounds: maps a world AABB to the block of rays that can hit it (see :data:`BoundsFn`).
         max_ground_t: ground hits beyond this ``t`` are left as sky.
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import props
+from .geometry import Builder, Geometry
 from .materials import FACADE, FACADE_COLOURS, POLE, SIDEWALK, SIGN, SIGN_COLOURS, jitter
 
 LANE_WIDTH_M = 3.4
@@ -22,37 +23,6 @@ SEGMENT_M = 12.0  #: long objects (sidewalks) are split into segments this long 
 NOISE_TILE = 256  #: side of the per-scene noise texture, texels
 VIEW_AHEAD_M = 160.0  #: scene content is generated this far beyond the last ego position
 VIEW_BEHIND_M = 30.0  #: and this far behind the first (the LiDAR's neighbours look back)
-
-@dataclass
-class Geometry:
-    """The primitives of one frame.
-
-    Attributes:
-        box_lo, box_hi: ``(B, 3)`` float64 AABB corners, metres.
-        cyl: ``(C, 5)`` vertical cylinders ``(cx, cy, radius, z0, z1)``, metres.
-        ell_c, ell_r: ``(E, 3)`` ellipsoid centres and semi-axes, metres.
-    Primitive ids: boxes ``0..B-1``, cylinders ``B..B+C-1``, ellipsoids ``B+C..B+C+E-1``.
-    """
-
-    box_lo: np.ndarray
-    box_hi: np.ndarray
-    cyl: np.ndarray
-    ell_c: np.ndarray
-    ell_r: np.ndarray
-
-    def box_id(self, k: int) -> int:
-        return k
-
-    def cyl_id(self, k: int) -> int:
-        return len(self.box_lo) + k
-
-    def ell_id(self, k: int) -> int:
-        return len(self.box_lo) + len(self.cyl) + k
-
-    @property
-    def n_prims(self) -> int:
-        return len(self.box_lo) + len(self.cyl) + len(self.ell_c)
-
 
 @dataclass
 class Scene:
@@ -124,37 +94,6 @@ def smooth_noise(rng: np.random.Generator, size: int = NOISE_TILE, octaves: int 
     return out.astype(np.float32)
 
 
-class _Builder:
-    def __init__(self):
-        self.boxes, self.box_speed, self.cyl, self.ell = [], [], [], []
-        self.box_mat, self.cyl_mat, self.ell_mat = [], [], []
-
-    def box(self, lo, hi, material, colour, param=(0, 0, 0, 0), speed=0.0):
-        self.boxes.append((lo, hi))
-        self.box_speed.append(speed)
-        self.box_mat.append((material, colour, param))
-
-    def cylinder(self, cx, cy, radius, z0, z1, material, colour, param=(0, 0, 0, 0)):
-        self.cyl.append((cx, cy, radius, z0, z1))
-        self.cyl_mat.append((material, colour, param))
-
-    def ellipsoid(self, centre, radii, material, colour, param=(0, 0, 0, 0)):
-        self.ell.append((centre, radii))
-        self.ell_mat.append((material, colour, param))
-
-    def build(self):
-        lo = np.array([b[0] for b in self.boxes], dtype=np.float64).reshape(-1, 3)
-        hi = np.array([b[1] for b in self.boxes], dtype=np.float64).reshape(-1, 3)
-        cyl = np.array(self.cyl, dtype=np.float64).reshape(-1, 5)
-        ell_c = np.array([e[0] for e in self.ell], dtype=np.float64).reshape(-1, 3)
-        ell_r = np.array([e[1] for e in self.ell], dtype=np.float64).reshape(-1, 3)
-        mats = self.box_mat + self.cyl_mat + self.ell_mat
-        material = np.array([m[0] for m in mats], dtype=np.int16)
-        colour = np.array([m[1] for m in mats], dtype=np.float32).reshape(-1, 3)
-        param = np.array([m[2] for m in mats], dtype=np.float32).reshape(-1, 4)
-        return Geometry(lo, hi, cyl, ell_c, ell_r), np.array(self.box_speed, dtype=np.float64), material, colour, param
-
-
 @dataclass(frozen=True)
 class _Street:
     """The layout numbers that every part of a street is placed by."""
@@ -210,7 +149,7 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
             sidewalk_w, verge_w = 0.0, float(rng.uniform(1.5, 4.0))
         else:
             sidewalk_w = float(rng.uniform(1.5, 2.6))
-    b = _Builder()
+    b = Builder()
 
     # side streets: X intervals where both kerbs and buildings open up
     side = []
@@ -250,7 +189,7 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
     )
 
 
-def _sidewalks(b: _Builder, rng, street: _Street, sign: float) -> None:
+def _sidewalks(b: Builder, rng, street: _Street, sign: float) -> None:
     """Sidewalk segments on side ``sign`` (raised by the kerb height), broken at side streets;
     behind a grass verge when the street has one, the road edged by a kerb stone."""
     kerb = street.road_half + street.verge_w
@@ -268,7 +207,7 @@ def _sidewalks(b: _Builder, rng, street: _Street, sign: float) -> None:
         x = x1
 
 
-def _buildings(b: _Builder, rng, street: _Street, sign: float) -> None:
+def _buildings(b: Builder, rng, street: _Street, sign: float) -> None:
     """The front row of buildings with random setbacks and gaps; front gardens, hedges, trees."""
     urban, outer = street.urban, street.outer
     setback_mean = rng.uniform(0.0, 5.0) * (1.2 - urban)
@@ -303,7 +242,7 @@ def _buildings(b: _Builder, rng, street: _Street, sign: float) -> None:
         x = x1 + gap
 
 
-def _back_row(b: _Builder, rng, street: _Street, sign: float) -> None:
+def _back_row(b: Builder, rng, street: _Street, sign: float) -> None:
     """A second row of buildings, visible through gaps and side streets (in residential streets a
     sparse one, with tree masses between, so sky and far background show through the gaps)."""
     outer = street.outer
@@ -324,7 +263,7 @@ def _back_row(b: _Builder, rng, street: _Street, sign: float) -> None:
         x += width + rng.uniform(0, 6)
 
 
-def _street_furniture(b: _Builder, rng, street: _Street, sign: float) -> None:
+def _street_furniture(b: Builder, rng, street: _Street, sign: float) -> None:
     """Poles (with lamp heads), signs and trees on the sidewalk."""
     kerb = street.road_half
     x = street.x_start + rng.uniform(0, 10)
@@ -348,7 +287,7 @@ def _street_furniture(b: _Builder, rng, street: _Street, sign: float) -> None:
         x += rng.uniform(8, 25)
 
 
-def _traffic(b: _Builder, rng, street: _Street, parking: bool, speed: float) -> None:
+def _traffic(b: Builder, rng, street: _Street, parking: bool, speed: float) -> None:
     """Cars parked along both kerbs, oncoming traffic, and traffic ahead in the ego lane."""
     if parking:
         for sign in (1.0, -1.0):
@@ -369,7 +308,7 @@ def _traffic(b: _Builder, rng, street: _Street, parking: bool, speed: float) -> 
         props.car(b, rng, rng.uniform(12, 30), -LANE_WIDTH_M / 2, rng.uniform(3.8, 4.9), speed * rng.uniform(1.0, 1.1))
 
 
-def _houses(b: _Builder, rng, street: _Street, sign: float) -> None:
+def _houses(b: Builder, rng, street: _Street, sign: float) -> None:
     """Residential side: detached houses 3-10 m back with gaps between them (the far background
     and the sky show through), front gardens with lawns, bushes and trees, and at the property
     line a hedge (some 1-2.5 m tall), a fence, a low wall or nothing."""
@@ -423,7 +362,7 @@ def _houses(b: _Builder, rng, street: _Street, sign: float) -> None:
         x = x1
 
 
-def _verge_plants(b: _Builder, rng, street: _Street, sign: float) -> None:
+def _verge_plants(b: Builder, rng, street: _Street, sign: float) -> None:
     """Bushes on the grass verge and hedges right at the road side where there is no sidewalk."""
     if street.verge_w < 0.6:
         return

@@ -9,15 +9,12 @@ reproducible from its seed.
 from __future__ import annotations
 
 import functools
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL
 from .scene import NOISE_TILE, Scene
-
-if TYPE_CHECKING:  # render imports this module
-    from .render import Surface
+from .surface import Surface
 
 DASH_PERIOD_M, DASH_LENGTH_M, LINE_HALF_WIDTH_M = 9.0, 3.0, 0.07  #: lane markings
 
@@ -244,7 +241,7 @@ def _cell_hash(a: np.ndarray, b: np.ndarray, seed: float) -> np.ndarray:
     return x - np.floor(x)
 
 
-def albedo(scene: Scene, s: "Surface") -> np.ndarray:
+def albedo(scene: Scene, s: Surface) -> np.ndarray:
     """``(N, 3)`` linear albedo of the visible points from the materials' procedural textures."""
     m = mips(scene)
     noise = m["noise"]
@@ -299,7 +296,7 @@ LEAF_DARK = np.array([0.045, 0.12, 0.035], dtype=np.float32)
 FOLIAGE_REF = np.array([0.15, 0.30, 0.08], dtype=np.float32)  #: the scene's mean foliage albedo
 
 
-def _leaves(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, coarse: np.ndarray, hedge: bool) -> np.ndarray:
+def _leaves(scene: Scene, s: Surface, k: np.ndarray, base: np.ndarray, coarse: np.ndarray, hedge: bool) -> np.ndarray:
     """Leaf canopy at metric scale: leaves 4-7 cm (hedges a little smaller), dark gaps between
     them, colour from yellow-green to dark green per leaf, each object with its own offset,
     scale and hue. Filtered by the pixel footprint, so a distant bush averages to a flat green."""
@@ -324,7 +321,7 @@ def _leaves(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, coarse:
     return colour * tint * (lum * 1.6)[:, None]
 
 
-def _fence(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: np.ndarray) -> np.ndarray:
+def _fence(scene: Scene, s: Surface, k: np.ndarray, base: np.ndarray, fine: np.ndarray) -> np.ndarray:
     """Wooden board fence: vertical boards with dark gaps (contrast fading with the footprint, a
     box-filtered square wave), wood grain along the boards."""
     period = np.float32(0.14)
@@ -340,7 +337,7 @@ def _fence(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: np
     return base * shade[:, None]
 
 
-def _ground(scene: Scene, s: "Surface", g: np.ndarray, fine: np.ndarray, coarse: np.ndarray) -> np.ndarray:
+def _ground(scene: Scene, s: Surface, g: np.ndarray, fine: np.ndarray, coarse: np.ndarray) -> np.ndarray:
     """Asphalt on the road and side streets, grass / dirt elsewhere, painted lines."""
     x, y = s.p[g, 0], s.p[g, 1]
     on_road = np.abs(y) < scene.road_half_width_m
@@ -382,7 +379,7 @@ def _ground(scene: Scene, s: "Surface", g: np.ndarray, fine: np.ndarray, coarse:
     return ground
 
 
-def _sidewalk(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: np.ndarray,
+def _sidewalk(scene: Scene, s: Surface, k: np.ndarray, base: np.ndarray, fine: np.ndarray,
               coarse: np.ndarray) -> np.ndarray:
     """Paving (the scene's slabs, pavers or cobbles; dark joints) on top, kerb stones on the sides."""
     m = mips(scene)
@@ -395,7 +392,7 @@ def _sidewalk(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine:
     return base * np.where(top, shade, kerb)[:, None]
 
 
-def _facade(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: np.ndarray,
+def _facade(scene: Scene, s: Surface, k: np.ndarray, base: np.ndarray, fine: np.ndarray,
             coarse: np.ndarray) -> np.ndarray:
     """Plaster or brick walls with a window grid (shop windows on some ground floors), dark roofs."""
     spacing, floor_h, style, phase = (scene.param[s.prim[k], i] for i in range(4))
@@ -430,7 +427,7 @@ def _facade(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: n
     return colour
 
 
-def _car_body(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: np.ndarray,
+def _car_body(scene: Scene, s: Surface, k: np.ndarray, base: np.ndarray, fine: np.ndarray,
               coarse: np.ndarray) -> np.ndarray:
     """Paint with black wheels and sills and red rear lamps."""
     prim = s.prim[k]
@@ -448,7 +445,7 @@ def _car_body(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine:
     return colour
 
 
-def _car_cabin(scene: Scene, s: "Surface", k: np.ndarray, base: np.ndarray, fine: np.ndarray,
+def _car_cabin(scene: Scene, s: Surface, k: np.ndarray, base: np.ndarray, fine: np.ndarray,
                coarse: np.ndarray) -> np.ndarray:
     """Dark glass, painted roof."""
     roof = s.normal_axis[k] == 2
