@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # How small-synth (depthcli/checkpoints/depthmt-small-synth.pt, the first default; the default
 # today, small-snap, descends from it: small-synth -> small-synth-fill -> small-synth-transfer ->
-# small-scanfit -> small-snap, each step in its model card under docs/) was made: synthetic training data, a held-out test set from other seeds, training with the paper's
-# recipe (SG + DG end to end, D_S and D_R, all four losses) with this project's changes (eq. 1
-# at the scan's returns, discriminators from step 1500 at weight 1, cosine lr, augmentation,
-# DG also on LiDAR input), then the evaluation tables of the README.
+# small-scanfit -> small-snap, each step in its model card under docs/) was made: synthetic
+# training data, a held-out test set from other seeds, training with the paper's recipe (SG + DG
+# end to end, D_S and D_R, all four losses) with this project's changes (eq. 1 at the scan's
+# returns, discriminators from step 1500 at weight 1, cosine lr, augmentation, DG also on LiDAR
+# input), then the evaluation tables of the README.
 # Usage: bash examples/train_default.sh WORK_DIR   (CPU, 2 cores: about 20 min of data, 1.6 h of training, 5 min of evaluation)
 set -euo pipefail
 work=${1:?usage: train_default.sh WORK_DIR}
