@@ -14,8 +14,7 @@ Resolving ``weights`` (a manifest name or a path), in order:
 
 1. an explicit path to a file;
 2. ``$DEPTHMT_HOME/<file>`` (default ``$XDG_CACHE_HOME/depthmt``, i.e. ``~/.cache/depthmt``);
-3. ``<package>/checkpoints/<file>``: the wheel ships the default's file there; a clone of the
-   repository (or an editable install) has every entry's file there;
+3. ``<package>/checkpoints/<file>`` (a wheel holds the default's file; a clone every entry's);
 4. download from the entry's ``urls`` into ``$DEPTHMT_HOME`` (temporary file, sha256 check,
    atomic rename).
 
@@ -340,20 +339,11 @@ def resolve(
 
 
 def how_to_get(entry: WeightsEntry) -> str:
-    """What to do when ``entry``'s file is not here, as one clause for a message.
-
-    The wheel ships the default's file only; the other entries of the package manifest have
-    their files in the repository's ``depthcli/checkpoints/`` (found there by a clone or an
-    editable install), and each one's model card holds the commands that rebuild it. An entry
-    of the user's own manifest comes from a training run.
-    """
+    """What to do when ``entry``'s file is missing, one clause: download it; for a package entry (the
+    wheel ships the default's file only) copy it from a clone or rebuild it by its model card; else train it."""
     if entry.urls:
         return f"download it from {' or '.join(entry.urls)} and place it in {home_dir()}"
-    try:
-        packaged = Manifest._read(PACKAGE_MANIFEST).entries.get(entry.name)
-    except ManifestError:
-        packaged = None
-    if packaged is not None and packaged.file == entry.file:
+    if entry.file in {e.file for e in Manifest._read(PACKAGE_MANIFEST).entries.values()}:
         return (f"the installed package ships the default weights only: copy depthcli/checkpoints/{entry.file} "
                 f"from the depthmt repository into {home_dir()}, or rebuild it with the recipe in its model card "
                 f"(docs/model-card-{entry.name}.md)")
@@ -455,17 +445,15 @@ def save_checkpoint(path: str | os.PathLike, config: ModelConfig, model_state: d
 
 
 def read_checkpoint(path: str | os.PathLike, sha256: str | None) -> dict[str, Any]:
-    """Read a checkpoint with ``torch.load(weights_only=True)``, after checking its sha256.
-
-    An older depthmt's checkpoint comes back as this one builds it (:func:`depthcli.legacy.filter_checkpoint`).
+    """Read a checkpoint with ``torch.load(weights_only=True)``, after checking its sha256; an older
+    depthmt's checkpoint comes back as this one builds it (:func:`depthcli.legacy.filter_checkpoint`).
 
     Args:
         sha256: expected hash; None only for files this process wrote itself (e.g. resuming
             from its own run folder, whose side file is checked by the caller).
 
     Raises:
-        WeightsError: hash mismatch, pickled Python objects, not a depthmt checkpoint, or one
-            that uses a design or option this depthmt no longer has.
+        WeightsError: hash mismatch, pickled Python objects, not a depthmt checkpoint or a removed design.
     """
     import torch
 
