@@ -109,9 +109,9 @@ def train_dg_cmd(raw_roots, annotated, out, config_file, weights, val_dirs, devi
       depthmt train-dg --scans my_raw/ --out runs/dg --resume auto     continue a run
       depthmt complete my_scans/ -o dense/ --weights runs/dg/final.pt
     """
+    cfg = _scan_config(click.get_current_context(), config_file, out, flags)  # checked before torch loads
     from ..train.scans import train_dg_on_scans
 
-    cfg = _scan_config(click.get_current_context(), config_file, out, flags)
     progress = Progress(TextColumn("[bold]train-dg"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeRemainingColumn(), console=console, disable=quiet)
     task = progress.add_task("train-dg", total=cfg.steps, info="")
