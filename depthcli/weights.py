@@ -14,7 +14,7 @@ Resolving ``weights`` (a manifest name or a path), in order:
 
 1. an explicit path to a file;
 2. ``$DEPTHMT_HOME/<file>`` (default ``$XDG_CACHE_HOME/depthmt``, i.e. ``~/.cache/depthmt``);
-3. ``<package>/checkpoints/<file>``, files shipped inside the installed package;
+3. ``<package>/checkpoints/<file>`` (a wheel holds the default's file; a clone every entry's);
 4. download from the entry's ``urls`` into ``$DEPTHMT_HOME`` (temporary file, sha256 check,
    atomic rename).
 
@@ -40,6 +40,7 @@ from typing import Any, Callable
 from .config import ModelConfig
 from .errors import ManifestError, WeightsError
 from .atomic import atomic_write, new_file_mode
+from .legacy import LegacyError, filter_checkpoint, filter_model_config
 
 CHECKPOINT_FORMAT = "depthmt-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -177,7 +178,7 @@ def _parse_entry(name: str, raw: Any, where: str) -> WeightsEntry:
     if not isinstance(raw["config"], dict):
         raise bad("field 'config' must be an object of model config fields")
     try:
-        config = ModelConfig.from_dict(raw["config"])
+        config = ModelConfig.from_dict(filter_model_config(raw["config"]))
     except (TypeError, ValueError) as exc:
         raise bad(f"field 'config': {exc}") from None
     if not isinstance(raw["metrics"], dict):
@@ -331,11 +332,22 @@ def resolve(
         target = home_dir() / entry.file
         download(entry.urls, target, entry.sha256, entry.size, progress)
         return ResolvedWeights(target, entry.sha256, entry)
-    how = "download it from " + " or ".join(entry.urls) if entry.urls else "train it with `depthmt train`"
     raise WeightsError(
         f"weights '{entry.name}' not found: expected {entry.file} in {home_dir()} ($DEPTHMT_HOME) or in "
-        f"{PACKAGE_CHECKPOINTS}; {how} and place it in {home_dir()}"
+        f"{PACKAGE_CHECKPOINTS}; {how_to_get(entry)}"
     )
+
+
+def how_to_get(entry: WeightsEntry) -> str:
+    """What to do when ``entry``'s file is missing, one clause: download it; for a package entry (the
+    wheel ships the default's file only) copy it from a clone or rebuild it by its model card; else train it."""
+    if entry.urls:
+        return f"download it from {' or '.join(entry.urls)} and place it in {home_dir()}"
+    if entry.file in {e.file for e in Manifest._read(PACKAGE_MANIFEST).entries.values()}:
+        return (f"the installed package ships the default weights only: copy depthcli/checkpoints/{entry.file} "
+                f"from the depthmt repository into {home_dir()}, or rebuild it with the recipe in its model card "
+                f"(docs/model-card-{entry.name}.md)")
+    return f"train it with `depthmt train` (or `depthmt train-dg`) and place it in {home_dir()}"
 
 
 def _resolve_path(path: Path, manifest: Manifest) -> ResolvedWeights:
@@ -433,14 +445,15 @@ def save_checkpoint(path: str | os.PathLike, config: ModelConfig, model_state: d
 
 
 def read_checkpoint(path: str | os.PathLike, sha256: str | None) -> dict[str, Any]:
-    """Read a checkpoint with ``torch.load(weights_only=True)``, after checking its sha256.
+    """Read a checkpoint with ``torch.load(weights_only=True)``, after checking its sha256; an older
+    depthmt's checkpoint comes back as this one builds it (:func:`depthcli.legacy.filter_checkpoint`).
 
     Args:
         sha256: expected hash; None only for files this process wrote itself (e.g. resuming
             from its own run folder, whose side file is checked by the caller).
 
     Raises:
-        WeightsError: hash mismatch, pickled Python objects, or not a depthmt checkpoint.
+        WeightsError: hash mismatch, pickled Python objects, not a depthmt checkpoint or a removed design.
     """
     import torch
 
@@ -469,7 +482,10 @@ def read_checkpoint(path: str | os.PathLike, sha256: str | None) -> dict[str, An
         raise WeightsError(f"{path}: checkpoint format_version {payload.get('format_version')!r} is not supported")
     if not isinstance(payload.get("config"), dict) or not isinstance(payload.get("model"), dict):
         raise WeightsError(f"{path}: checkpoint lacks its 'config' or 'model' section")
-    return payload
+    try:
+        return filter_checkpoint(payload)  # an older depthmt's checkpoint, as this one builds it
+    except LegacyError as exc:
+        raise WeightsError(f"{path}: {exc}") from None
 
 
 def load_resolved(weights: str | os.PathLike | None = None, progress: ProgressFn | None = None

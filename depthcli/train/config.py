@@ -38,6 +38,11 @@ RANGES = {
 }
 
 
+def cosine_lr(lr: float, step: int, steps: int) -> float:
+    """Cosine decay from ``lr`` at step 0 towards 0 at ``steps`` (0-based ``step``)."""
+    return lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything about a run except the model's shape (:class:`ModelConfig`) and the data roots.
@@ -167,7 +172,7 @@ class TrainConfig:
         A pure function of the step, so a resumed run follows the same schedule exactly.
         """
         if self.lr_schedule == "cosine":
-            return self.lr * 0.5 * (1.0 + math.cos(math.pi * step / self.steps))
+            return cosine_lr(self.lr, step, self.steps)
         return self.lr
 
     def to_dict(self) -> dict[str, Any]:

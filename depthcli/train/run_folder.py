@@ -32,11 +32,12 @@ from ..atomic import atomic_write
 from ..weights import read_checkpoint, read_sidecar, save_checkpoint
 from .config import CONFIG_NAME, TrainConfig
 from .data import Splits
+from .scan_config import SCAN_CONFIG_NAME
 
 CHECKPOINT_NAME, FINAL_NAME, LOG_NAME, ENTRY_NAME = "ckpt.pt", "final.pt", "log.jsonl", "manifest_entry.json"
 BEST_NAME = "best.pt"
 #: what a run writes (checkpoints also have a ``.sha256`` side file); any of them marks a run folder
-RUN_FILES = (FINAL_NAME, CHECKPOINT_NAME, BEST_NAME, LOG_NAME, ENTRY_NAME, CONFIG_NAME)
+RUN_FILES = (FINAL_NAME, CHECKPOINT_NAME, BEST_NAME, LOG_NAME, ENTRY_NAME, CONFIG_NAME, SCAN_CONFIG_NAME)
 WEIGHTS_LICENSE = "MIT (weights); the training data's own terms apply (KITTI, Virtual KITTI: CC BY-NC-SA 3.0)"
 
 
@@ -100,17 +101,17 @@ def clear_run(out: Path) -> None:
             path.unlink(missing_ok=True)
 
 
-def start(out: Path, cfg: TrainConfig, fresh: bool) -> None:
+def start(out: Path, cfg, fresh: bool, name: str = CONFIG_NAME) -> None:
     """Create the run folder, delete an earlier run's files when ``fresh`` (see :func:`claim`), write the config."""
     out.mkdir(parents=True, exist_ok=True)
     if fresh:
         clear_run(out)
-    write_config(out, cfg)
+    write_config(out, cfg, name)
 
 
-def write_config(out: Path, cfg: TrainConfig) -> Path:
-    """Write ``train_config.json`` (replacing the previous start's)."""
-    path = out / CONFIG_NAME
+def write_config(out: Path, cfg: TrainConfig, name: str = CONFIG_NAME) -> Path:
+    """Write ``cfg`` as ``name`` (``train_config.json``; train-dg's ``scan_config.json``), replacing the previous start's."""
+    path = out / name
     atomic_write(path, cfg.to_json().encode("utf-8"), overwrite=True)
     return path
 
