@@ -68,7 +68,7 @@ def as_sparse(item: Any, name: str = "<input>", max_pixels: int | None = None) -
 
 
 def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto",
-             fx=None):
+             fx=None, cy=None):
     """Monocular metric depth from RGB: SG then DG.
 
     Args:
@@ -81,8 +81,11 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
             ``fp32``, ``bf16`` or ``fp16`` (GPU).
         fx: the camera's focal length in pixels, one for all inputs or a list (None: KITTI's
             721.5 px). The model learned KITTI's camera; images of another focal length are
-            resized to it before the networks (see :mod:`depthcli.intrinsics`). Without it, a
-            camera of focal length f gets depths about ``721.5 / f`` times the truth.
+            resized to it before the networks (see :mod:`depthcli.intrinsics`) and shown to them
+            as KITTI's camera frames a scene (:mod:`depthcli.framing`). Without it, a camera of
+            focal length f gets depths about ``721.5 / f`` times the truth.
+        cy: with ``fx``, the principal point's row in pixels (one for all or a list; None: the
+            image centre). It places the horizon of a level camera, which the framing uses.
 
     Returns:
         ``H x W float32`` metres in (0, max_depth_m] (a list for a list input).
@@ -94,7 +97,7 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
     single = not isinstance(inputs, (list, tuple))
     items = [inputs] if single else list(inputs)
     arrays = [as_rgb(item, f"input {i}") for i, item in enumerate(items)]
-    out = _predictor(weights, device, precision).estimate(arrays, batch_size, fx)
+    out = _predictor(weights, device, precision).estimate(arrays, batch_size, fx, cy)
     return out[0] if single else out
 
 

@@ -22,7 +22,7 @@ from .data import DepthSample
 from .eigen import EigenItem, read_eigen_gt
 from .errors import DataError, InputError
 from .io import read_kitti_depth, read_rgb
-from .projection import read_calib_fx
+from .projection import read_calib_camera
 from .metrics import (COMPLETION_METRICS, ESTIMATION_METRICS, ESTIMATION_PROTOCOLS, MetricAverager,
                       completion_metrics, crop_mask, estimation_metrics)
 from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY, KITTI_HEIGHT
@@ -83,9 +83,9 @@ def evaluate_estimation(estimate: EstimateFn, items: list[EigenItem], raw_root: 
                         progress: ProgressFn | None = None, calib_fx: bool = False) -> EvalResult:
     """Eigen-split metrics over ``items``, under ``protocol`` (``eigen`` or ``eigen_benchmark``).
 
-    With ``calib_fx``, ``estimate`` is called as ``estimate([rgb], fx=[fx])`` with each frame's
-    calibrated focal length (``P_rect_0c[0, 0]`` of its date), as ``depthmt estimate --fx`` would
-    be used on that camera.
+    With ``calib_fx``, ``estimate`` is called as ``estimate([rgb], fx=[fx], cy=[cy])`` with each
+    frame's calibrated focal length and principal point row (``P_rect_0c[0, 0]`` and ``[1, 2]``
+    of its date), as ``depthmt estimate --intrinsics`` would be used on that camera.
 
     Ground truth is each item's projected velodyne scan or annotated PNG (whichever the index
     found); valid pixels and the default crop come from the protocol
@@ -107,7 +107,8 @@ def evaluate_estimation(estimate: EstimateFn, items: list[EigenItem], raw_root: 
         gt = read_eigen_gt(item, raw_root)
         gt_kinds.add("annotated" if item.annotated is not None else "velodyne")
         if calib_fx:
-            pred = estimate([rgb], fx=[read_calib_fx(raw_root / item.frame.date, item.frame.camera)])[0]
+            fx, cy = read_calib_camera(raw_root / item.frame.date, item.frame.camera)
+            pred = estimate([rgb], fx=[fx], cy=[cy])[0]
         else:
             pred = estimate([rgb])[0]
         if pred.shape != gt.shape:

@@ -20,6 +20,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
+from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
 from .models import ConvBNAct, DepthModel
@@ -141,13 +142,17 @@ class DepthPredictor:
         return results  # type: ignore[return-value]
 
     def estimate(self, rgbs: Sequence[np.ndarray], batch_size: int = 4,
-                 fx: float | Sequence[float | None] | None = None) -> list[np.ndarray]:
+                 fx: float | Sequence[float | None] | None = None,
+                 cy: float | Sequence[float | None] | None = None) -> list[np.ndarray]:
         """Monocular depth. ``rgbs``: validated ``H x W x 3 uint8`` RGB arrays (sizes may differ).
 
         Args:
             fx: the camera's focal length in pixels (one for all, or one per image; None =
                 KITTI's). Each image is resized to KITTI's focal length before the networks
-                and its depth map resized back (:mod:`depthcli.intrinsics`).
+                and its depth map resized back (:mod:`depthcli.intrinsics`), and shown to them
+                as KITTI's camera frames a scene (:mod:`depthcli.framing`).
+            cy: the principal point's row in pixels, for images with ``fx`` (one for all, or
+                one per image; None = the image centre, ``(H - 1) / 2``).
 
         Returns:
             One ``H x W float32`` metre map per input, each in (0, max_depth_m].
@@ -155,13 +160,26 @@ class DepthPredictor:
         Raises:
             InputError: a focal length that is not positive or maps to an unusable size.
         """
-        focals = list(fx) if isinstance(fx, (list, tuple)) else [fx] * len(rgbs)
-        if len(focals) != len(rgbs):
-            raise DepthmtError(f"got {len(focals)} focal lengths for {len(rgbs)} images")
-        scales = [canonical_scale(f) for f in focals]
-        canonical = [rgb if scale == 1.0 else resize_rgb(rgb, scale) for rgb, scale in zip(rgbs, scales)]
-        outs = self._batched(canonical, batch_size, rgb_to_tensor, self._estimate, "replicate")
-        return [out if out.shape == rgb.shape[:2] else resize_depth(out, rgb.shape[:2]) for rgb, out in zip(rgbs, outs)]
+        focals, rows = _per_image(fx, len(rgbs), "focal lengths"), _per_image(cy, len(rgbs), "principal points")
+        crops: list[np.ndarray] = []
+        plans: list[tuple[Framing | None, int, int]] = []  # per image: framing, first crop, crop count
+        for rgb, focal, row in zip(rgbs, focals, rows):
+            scale = canonical_scale(focal)
+            canonical = rgb if scale == 1.0 else resize_rgb(rgb, scale)
+            framing = None
+            if focal is not None:
+                row = (rgb.shape[0] - 1) / 2 if row is None else float(row)
+                framing = Framing.of(canonical.shape[0], (row + 0.5) * canonical.shape[0] / rgb.shape[0] - 0.5)
+            framed = framing is not None and framing.needed
+            parts = framing.crops(canonical) if framed else [canonical]
+            plans.append((framing if framed else None, len(crops), len(parts)))
+            crops += parts
+        outs = self._batched(crops, batch_size, rgb_to_tensor, self._estimate, "replicate")
+        results = []
+        for rgb, (framing, first, count) in zip(rgbs, plans):
+            out = framing.compose(outs[first:first + count]) if framing is not None else outs[first]
+            results.append(out if out.shape == rgb.shape[:2] else resize_depth(out, rgb.shape[:2]))
+        return results
 
     def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4, keep_input: bool = True) -> list[np.ndarray]:
         """Depth completion. ``sparses``: validated ``H x W float32`` metres, 0 = no measurement.
@@ -177,6 +195,14 @@ class DepthPredictor:
         if keep_input:
             outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
         return outs
+
+
+def _per_image(value, count: int, what: str) -> list:
+    """One value for all ``count`` images, or a list of one per image."""
+    values = list(value) if isinstance(value, (list, tuple)) else [value] * count
+    if len(values) != count:
+        raise DepthmtError(f"got {len(values)} {what} for {count} images")
+    return values
 
 
 def _usable_cores() -> int:

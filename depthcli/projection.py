@@ -110,18 +110,18 @@ def read_scan_depth(velodyne: Path, date_dir: Path, camera: int, rgb: Path | Non
     return velodyne_to_depth(points, cam_to_cam, velo_to_cam, camera, shape)
 
 
-def read_calib_fx(date_dir: Path, camera: int) -> float:
-    """The rectified focal length fx (pixels) of ``image_0<camera>``: ``P_rect_0c[0, 0]`` of the date's calibration.
+def read_calib_camera(date_dir: Path, camera: int) -> tuple[float, float]:
+    """``(fx, cy)`` in pixels of ``image_0<camera>``: ``P_rect_0c[0, 0]`` and ``P_rect_0c[1, 2]`` of the date's calibration.
 
     Raises:
         DataError: unreadable calibration or no usable ``P_rect_0c`` line.
     """
     try:
-        calib = read_calib_file(date_dir / CAM_TO_CAM)
+        calib = read_calib_file(date_dir / CAM_TO_CAM, required={f"P_rect_0{camera}": 12})
     except InputError as exc:
         raise DataError(str(exc)) from None
-    values = calib.get(f"P_rect_0{camera}")
-    if values is None or values.size != 12 or not np.isfinite(values[0]) or values[0] <= 0:
-        raise DataError(f"{date_dir / CAM_TO_CAM}: no 'P_rect_0{camera}:' line with 12 numbers and fx > 0; "
+    values = calib[f"P_rect_0{camera}"]
+    if values[0] <= 0:
+        raise DataError(f"{date_dir / CAM_TO_CAM}: P_rect_0{camera} has fx {values[0]:g}; "
                         "use the calibration file of the KITTI raw drive's date")
-    return float(values[0])
+    return float(values[0]), float(values[6])

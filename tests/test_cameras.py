@@ -11,7 +11,7 @@ from depthcli.cli import main
 from depthcli.data import index_kitti_raw
 from depthcli.eigen import index_eigen, read_eigen_list
 from depthcli.evaluate import evaluate_estimation
-from depthcli.projection import read_calib_fx, read_scan_depth
+from depthcli.projection import read_calib_camera, read_scan_depth
 from depthcli.synth import generate, rig
 
 SIZE = (200, 120)  # not KITTI's aspect ratio
@@ -38,7 +38,8 @@ def test_the_camera_has_square_pixels_and_kittis_relative_principal_point():
 
 def test_calibration_intrinsics_and_scans_agree_with_the_camera(other_camera):
     date = other_camera / "kitti_raw" / "2000_01_01"
-    assert read_calib_fx(date, 2) == pytest.approx(FX, abs=1e-3)
+    fx, cy = read_calib_camera(date, 2)
+    assert fx == pytest.approx(FX, abs=1e-3) and cy == pytest.approx(rig.Camera(*SIZE, fx=FX).K[1, 2], abs=1e-3)
     intrinsic = (other_camera / "vkitti" / "Scene01" / "clone" / "intrinsic.txt").read_text().splitlines()
     assert float(intrinsic[1].split()[2]) == pytest.approx(FX)
     sample = index_kitti_raw(other_camera / "kitti_raw")[0][0]
@@ -61,14 +62,15 @@ def test_eval_gives_the_model_each_frames_calibrated_focal_length(other_camera, 
     items, _ = index_eigen(read_eigen_list(split), other_camera / "kitti_raw")
     seen = []
 
-    def estimate(rgbs, fx=None):
-        seen.append(fx)
+    def estimate(rgbs, fx=None, cy=None):
+        seen.append((fx, cy))
         return [np.full(rgb.shape[:2], 10.0, np.float32) for rgb in rgbs]
 
     evaluate_estimation(estimate, items, other_camera / "kitti_raw", calib_fx=True)
-    assert len(seen) == 2 and all(f == [pytest.approx(FX, abs=1e-3)] for f in seen)
+    row = rig.Camera(*SIZE, fx=FX).K[1, 2]
+    assert len(seen) == 2 and all(f == ([pytest.approx(FX, abs=1e-3)], [pytest.approx(row, abs=1e-3)]) for f in seen)
     evaluate_estimation(estimate, items, other_camera / "kitti_raw")
-    assert seen[2:] == [None, None]
+    assert seen[2:] == [(None, None), (None, None)]
     result = CliRunner().invoke(main, ["eval", "estimate", "--baseline", "ground", "--mean-depth", "17", "--calib-fx",
                                        "--split-file", str(split), "--kitti-raw-root", str(other_camera / "kitti_raw")])
     assert result.exit_code == 2 and "--calib-fx is for models" in result.output
@@ -78,3 +80,53 @@ def test_synth_refuses_a_focal_length_that_is_not_one(tmp_path):
     result = CliRunner().invoke(main, ["synth", str(tmp_path / "s"), "--size", "64x32", "--fx", "-3"])
     assert result.exit_code == 2 and "--fx must be a focal length" in result.output
     assert not (tmp_path / "s").exists()
+
+
+# ----------------------------------------------------------------------------- KITTI framing
+
+
+def _rows(height: int, width: int = 3) -> np.ndarray:
+    """An image whose every pixel holds its row number (float), to see which rows a crop takes."""
+    return np.repeat(np.arange(height, dtype=np.float32)[:, None], width, axis=1)
+
+
+@pytest.mark.parametrize("height, cy, crops_expected", [
+    (587, 293.0, 2),     # a tall image: the window around the horizon, then the rows below it
+    (300, 100.0, 1),     # horizon high in the image: the window starts above it and covers the rest
+    (375, 172.854, 0),   # KITTI's own framing: nothing to do
+])
+def test_framing_puts_the_principal_point_on_kittis_row(height, cy, crops_expected):
+    from depthcli.framing import Framing
+    from depthcli.sensors import KITTI_CY, KITTI_HEIGHT
+
+    framing = Framing.of(height, cy)
+    assert framing.needed == (crops_expected > 0)
+    if not framing.needed:
+        return
+    assert framing.top == round(cy - KITTI_CY) and framing.bottom - framing.top == KITTI_HEIGHT
+    first = max(framing.top, 0)
+    crops = framing.crops(_rows(height))
+    assert len(crops) == crops_expected and crops[0].shape[0] == KITTI_HEIGHT
+    if len(crops) > 1:
+        assert crops[1].shape[0] == height - first
+    # the window's row KITTI_CY is the principal point's row; rows outside the image repeat the edge rows
+    window = crops[0][:, 0]
+    assert window[int(round(KITTI_CY))] == round(cy)
+    np.testing.assert_array_equal(window, np.clip(np.arange(framing.top, framing.bottom), 0, height - 1))
+    depth = framing.compose(crops)  # "depth" = the row each pixel came from
+    np.testing.assert_array_equal(depth[first:, 0], np.arange(first, height))  # every row from its own crop
+    assert (depth[:first] == depth[first]).all()  # above the window: its top row
+
+
+def test_estimate_with_kittis_camera_given_is_what_it_is_without(tiny_weights):
+    from depthcli.inference import load_model
+    from depthcli.sensors import KITTI_CY, KITTI_FX
+
+    predictor = load_model(str(tiny_weights), "cpu", "fp32")
+    rgb = np.random.default_rng(0).integers(0, 256, (375, 200, 3), dtype=np.uint8)
+    plain = predictor.estimate([rgb])[0]
+    np.testing.assert_array_equal(predictor.estimate([rgb], fx=KITTI_FX, cy=KITTI_CY)[0], plain)
+    # another camera: the image is framed, so the output differs but keeps the input's size
+    tall = np.random.default_rng(1).integers(0, 256, (500, 200, 3), dtype=np.uint8)
+    out = predictor.estimate([tall, rgb], fx=[KITTI_FX, None], cy=[300.0, None])
+    assert out[0].shape == (500, 200) and np.array_equal(out[1], plain)

@@ -8,6 +8,7 @@ from click.testing import CliRunner
 
 from depthcli.cli import main
 from depthcli.errors import InputError
+from depthcli.framing import Framing
 from depthcli.imgproc import resize_depth, resize_rgb
 from depthcli.inference import load_model
 from depthcli.intrinsics import canonical_scale, read_focal_length
@@ -43,11 +44,14 @@ def test_estimate_with_another_focal_length_runs_at_kitti_scale_and_returns_full
     predictor = load_model(str(tiny_weights), "cpu", "fp32")
     out = predictor.estimate([rgb], fx=2 * KITTI_FX)[0]
     assert out.shape == (48, 80)
-    # the same as resizing to half size (KITTI's focal length), estimating, resizing back
-    manual = resize_depth(predictor.estimate([resize_rgb(rgb, 0.5)])[0], (48, 80))
+    # the same as resizing to half size (KITTI's focal length), framing it as KITTI's camera would
+    # (principal point at the image centre), estimating the crops, composing and resizing back
+    half = resize_rgb(rgb, 0.5)
+    framing = Framing.of(half.shape[0], (47 / 2 + 0.5) * 0.5 - 0.5)
+    crops = [predictor.estimate([crop])[0] for crop in framing.crops(half)]
+    manual = resize_depth(framing.compose(crops), (48, 80))
     np.testing.assert_allclose(out, manual, rtol=1e-5)
     assert not np.allclose(out, predictor.estimate([rgb])[0])
-    np.testing.assert_allclose(predictor.estimate([rgb], fx=KITTI_FX)[0], predictor.estimate([rgb])[0])
 
 
 def test_cli_intrinsics_folder_fails_only_the_image_without_a_file(tiny_weights, tmp_path):

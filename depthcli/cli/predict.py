@@ -167,11 +167,15 @@ def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, 
             camera = camera_of(path)
             return camera.fx if camera is not None else None
 
+        def row(path):  # the principal point's row: the file's, else (None) the image centre
+            camera = camera_of(path)
+            return camera.cy if camera is not None else None
+
         def predict(arrays, sources):
-            return model().estimate(arrays, batch_size, [focal(s) for s in sources])
+            return model().estimate(arrays, batch_size, [focal(s) for s in sources], [row(s) for s in sources])
 
         def predict_frames(src):
-            return lambda frames: model().estimate(frames, batch_size, focal(src))
+            return lambda frames: model().estimate(frames, batch_size, focal(src), row(src))
         return read, predict, predict_frames
 
     def read(path):
