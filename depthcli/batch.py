@@ -24,7 +24,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from . import io
+from . import io, plyio
 from .atomic import atomic_write, remove_stale_temps
 from .errors import DepthmtError, InputError
 from .pointcloud import Camera, depth_to_points, point_colors
@@ -295,7 +295,7 @@ def ply_encoder(camera_of: Callable[[Path], Camera], colour: bool) -> Encoder:
         fx, fy, cx, cy = camera_of(src).resolved(*depth_m.shape)
         points = depth_to_points(depth_m, fx, fy, cx, cy)
         colors = point_colors(depth_m, source) if colour else None
-        return io.encode_ply(points, colors, comment=f"depthmt {src.name}: camera frame, x right, y down, z forward, "
+        return plyio.encode_ply(points, colors, comment=f"depthmt {src.name}: camera frame, x right, y down, z forward, "
                                                      f"metres\nfx {fx:g} fy {fy:g} cx {cx:g} cy {cy:g} px")
 
     return encode

@@ -376,30 +376,6 @@ def encode_rgb_jpeg(rgb: np.ndarray, quality: int = 95) -> bytes:
     return buf.tobytes()
 
 
-def encode_ply(points: np.ndarray, colors: np.ndarray | None = None, comment: str = "") -> bytes:
-    """Points -> binary little-endian PLY bytes, as Open3D, MeshLab and CloudCompare read them.
-
-    Args:
-        points: ``N x 3`` (x, y, z), written as ``float`` (float32).
-        colors: ``N x 3 uint8`` RGB (``uchar red/green/blue``), or None for no colour properties.
-        comment: one line for the header's ``comment`` (e.g. the axes and the camera).
-    """
-    points = np.asarray(points, dtype="<f4").reshape(-1, 3)
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    if colors is not None:
-        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    vertex = np.empty(len(points), dtype=fields)
-    vertex["x"], vertex["y"], vertex["z"] = points.T
-    if colors is not None:
-        colors = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
-        vertex["red"], vertex["green"], vertex["blue"] = colors.T
-    kind = {"<f4": "float", "u1": "uchar"}
-    header = ["ply", "format binary_little_endian 1.0"] + [f"comment {line}" for line in comment.splitlines()]
-    header += [f"element vertex {len(points)}"] + [f"property {kind[t]} {name}" for name, t in fields]
-    # the header is ASCII: characters outside it (a file name in the comment) become "?"
-    return ("\n".join(header + ["end_header"]) + "\n").encode("ascii", "replace") + vertex.tobytes()
-
-
 # ----------------------------------------------------------------------------- writing
 
 
@@ -418,12 +394,6 @@ def write_color(path, depth_m: np.ndarray, max_depth_m: float = 80.0, overwrite:
                 compression: int = DEFAULT_PNG_COMPRESSION) -> bool:
     """Write a colourised visualisation PNG of ``H x W`` metres (atomic)."""
     return atomic_write(path, encode_color(depth_m, max_depth_m, compression), overwrite)
-
-
-def write_ply(path, points: np.ndarray, colors: np.ndarray | None = None, overwrite: bool = False,
-              comment: str = "") -> bool:
-    """Write ``N x 3`` points (and ``N x 3 uint8`` colours) as a binary PLY (atomic). See :func:`encode_ply`."""
-    return atomic_write(path, encode_ply(points, colors, comment), overwrite)
 
 
 def write_rgb(path, rgb: np.ndarray, overwrite: bool = False) -> bool:
@@ -507,23 +477,3 @@ def read_text_lines(path: str | os.PathLike) -> list[str]:
     path = Path(path)
     text = _read_bytes(path).decode("utf-8", errors="replace")
     return [line.strip() for line in text.splitlines() if line.strip()]
-
-
-def nearest_valid_index(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For every pixel, the (row, col) of the nearest pixel where ``valid`` is True (L2 distance).
-
-    Args:
-        valid: ``H x W bool``, at least one True.
-
-    Returns:
-        Two ``H x W int`` arrays ``(rows, cols)``; ``image[rows, cols]`` is a nearest-neighbour fill.
-    """
-    valid = np.asarray(valid, dtype=bool)
-    if not valid.any():
-        raise InputError("nearest-neighbour fill needs at least one valid pixel")
-    # distance to the nearest zero pixel; each zero pixel gets its own label
-    _, labels = cv2.distanceTransformWithLabels(
-        (~valid).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE, labelType=cv2.DIST_LABEL_PIXEL
-    )
-    rows, cols = np.nonzero(valid)  # labels 1..K are numbered in row-major scan order of the zero pixels
-    return rows[labels - 1], cols[labels - 1]

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 import depthcli
-from depthcli import io
+from depthcli import plyio
 from depthcli.cli import main
 from depthcli.pointcloud import Camera, depth_to_points, point_colors
 from depthcli.sensors import KITTI_FX
@@ -75,7 +75,7 @@ def test_ply_round_trip_and_header(tmp_path):
     rng = np.random.default_rng(1)
     points = rng.normal(size=(50, 3)).astype(np.float32)
     colors = rng.integers(0, 256, (50, 3), dtype=np.uint8)
-    assert io.write_ply(tmp_path / "a.ply", points, colors, comment="camera frame\nfx 1")
+    assert plyio.write_ply(tmp_path / "a.ply", points, colors, comment="camera frame\nfx 1")
     header, vertex = read_ply(tmp_path / "a.ply")
     assert header[:2] == ["ply", "format binary_little_endian 1.0"]
     assert header[2:4] == ["comment camera frame", "comment fx 1"]
@@ -83,8 +83,8 @@ def test_ply_round_trip_and_header(tmp_path):
                           "property uchar red", "property uchar green", "property uchar blue", "end_header"]
     np.testing.assert_array_equal(np.stack([vertex["x"], vertex["y"], vertex["z"]], 1), points)
     np.testing.assert_array_equal(np.stack([vertex["red"], vertex["green"], vertex["blue"]], 1), colors)
-    assert not io.write_ply(tmp_path / "a.ply", points[:3])  # never over a finished file unasked
-    assert io.write_ply(tmp_path / "b.ply", points[:0])
+    assert not plyio.write_ply(tmp_path / "a.ply", points[:3])  # never over a finished file unasked
+    assert plyio.write_ply(tmp_path / "b.ply", points[:0])
     assert read_ply(tmp_path / "b.ply")[0][-5:] == ["element vertex 0", "property float x", "property float y",
                                                    "property float z", "end_header"]
 

@@ -158,23 +158,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
             _bad_file(exc, on_bad_file)
     if frame is None:
         raise DataError(f"{MAX_DRAWS} frames in a row could not be read (last: {sample.rgb}); check the dataset")
-    shape = frame.dense_m.shape
-    if is_synthetic:
-        mask = None
-        for _ in range(MAX_DRAWS if sources.lidar_masks else 0):
-            try:
-                mask = fit_to_shape(read_lidar_mask(sources.lidar_masks[int(rng.integers(len(sources.lidar_masks)))]),
-                                    shape)
-                break
-            except DataError as exc:
-                _bad_file(exc, on_bad_file)
-        if sources.lidar_masks and mask is None:
-            raise DataError(f"{MAX_DRAWS} velodyne_raw files in a row could not be read; check the dataset")
-        if mask is None:  # no real scans given: a simulated HDL-64E pattern
-            mask = simulated_scan_mask(shape, rng)
-        sparse = synthetic_sparse(frame.dense_m, mask, frame.sky)
-    else:
-        sparse = frame.sparse_m
+    sparse = _eq2_sparse(sources, frame, rng, on_bad_file) if is_synthetic else frame.sparse_m
     crop_h, crop_w = crop_hw
     rgb_frame, sparse, dense, valid = pad_to_crop(frame.rgb, sparse, frame.dense_m, frame.dense_valid, crop_hw,
                                                   pad_limit, sample.rgb)
@@ -209,6 +193,25 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
             raise DataError("feature-level alignment needs style photos (--style-photos)")
         out["photo"] = np.ascontiguousarray(style.crop(crop_hw, rng))
     return out
+
+
+def _eq2_sparse(sources: TrainSources, frame, rng: np.random.Generator, on_bad_file: str) -> np.ndarray:
+    """A synthetic frame's sparse target (eq. 2): its dense depth where a random real scan has a
+    return, or, with no real scans given, where a simulated HDL-64E pattern has one."""
+    shape = frame.dense_m.shape
+    mask = None
+    for _ in range(MAX_DRAWS if sources.lidar_masks else 0):
+        try:
+            mask = fit_to_shape(read_lidar_mask(sources.lidar_masks[int(rng.integers(len(sources.lidar_masks)))]),
+                                shape)
+            break
+        except DataError as exc:
+            _bad_file(exc, on_bad_file)
+    if sources.lidar_masks and mask is None:
+        raise DataError(f"{MAX_DRAWS} velodyne_raw files in a row could not be read; check the dataset")
+    if mask is None:
+        mask = simulated_scan_mask(shape, rng)
+    return synthetic_sparse(frame.dense_m, mask, frame.sky)
 
 
 def pad_to_crop(rgb: np.ndarray, sparse: np.ndarray, dense: np.ndarray, valid: np.ndarray, crop_hw: tuple[int, int],
