@@ -29,8 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DataError, InputError
-from .io import read_kitti_depth, read_rgb, read_vkitti_depth
-from .projection import CAM_TO_CAM, VELO_TO_CAM, read_scan_depth
+from .framing import Framing
+from .imgproc import move_returns, resize_nearest, resize_rgb
+from .intrinsics import canonical_scale
+from .io import read_kitti_depth, read_rgb, read_text_lines, read_vkitti_depth
+from .projection import CAM_TO_CAM, VELO_TO_CAM, read_calib_camera, read_scan_depth
 
 ENV_ROOTS = {
     "kitti_root": "DEPTHMT_KITTI_ROOT",
@@ -39,6 +42,7 @@ ENV_ROOTS = {
 }
 KITTI_CAMERAS = ("image_02", "image_03")
 VKITTI1_RGB, VKITTI1_DEPTH = "vkitti_1.3.1_rgb", "vkitti_1.3.1_depthgt"
+VKITTI2_INTRINSIC = "intrinsic.txt"  #: per variation: frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]
 RGB_SUFFIXES = (".png", ".jpg")
 
 # ----------------------------------------------------------------------------- roots
@@ -96,7 +100,9 @@ class DepthSample:
 
     ``kind`` is ``kitti`` (uint16/256 depth PNGs), ``vkitti`` (cm depth PNG) or ``kitti_raw``
     (``dense`` = ``sparse`` = a velodyne ``.bin`` scan, projected on read with the calibration
-    files in ``calib``, the drive's date folder).
+    files in ``calib``, the drive's date folder). ``camera`` is the frame's focal length and
+    principal point row where its files give them: :func:`read_frame` then shows the frame as
+    ``depthmt estimate --fx`` shows an image to the networks (:func:`canonical_frame`).
     """
 
     rgb: Path
@@ -105,6 +111,7 @@ class DepthSample:
     kind: str
     sequence: str = ""
     calib: Path | None = None
+    camera: tuple[float, float] | None = None  # (fx, cy) pixels when known; None: KITTI's camera
 
 
 @dataclass
@@ -180,10 +187,12 @@ def index_kitti_raw(raw_root: Path) -> tuple[list[DepthSample], IndexReport]:
     ``calib_cam_to_cam.txt`` / ``calib_velo_to_cam.txt``. The scan, projected into the camera on
     read (nearest return per pixel, as the Eigen ground truth), is both the sparse input and the
     target: no depth-completion tree is needed. A scan without its image, or a date without its
-    calibration, is counted in the report, not used.
+    calibration, is counted in the report, not used. Each sample's ``camera`` is its date's
+    ``P_rect_0c`` (fx, cy).
 
     Raises:
-        DataError: the root is missing, or holds no velodyne scan at all.
+        DataError: the root is missing, holds no velodyne scan at all, or a calibration file
+            has no usable ``P_rect_0c``.
     """
     raw_root = require_dir(raw_root, "KITTI raw root", "--kitti-raw-root", ENV_ROOTS["kitti_raw_root"])
     scans = sorted(raw_root.glob("*/*_sync/velodyne_points/data/*.bin"))
@@ -192,6 +201,7 @@ def index_kitti_raw(raw_root: Path) -> tuple[list[DepthSample], IndexReport]:
                         f"{raw_root}/<date>/<date>_drive_<id>_sync/velodyne_points/data/<frame>.bin")
     report = IndexReport("kitti raw", raw_root)
     samples = []
+    cameras: dict[tuple[Path, str], tuple[float, float]] = {}
     for scan in scans:
         drive_dir = scan.parents[2]
         date_dir = drive_dir.parent
@@ -203,7 +213,10 @@ def index_kitti_raw(raw_root: Path) -> tuple[list[DepthSample], IndexReport]:
         for camera in KITTI_CAMERAS:
             rgb = rgb_path(drive_dir / camera / "data", scan.stem)
             if rgb is not None:
-                samples.append(DepthSample(rgb, scan, scan, "kitti_raw", f"{drive_dir.name}/{camera}", date_dir))
+                if (date_dir, camera) not in cameras:
+                    cameras[date_dir, camera] = read_calib_camera(date_dir, int(camera[-1]))
+                samples.append(DepthSample(rgb, scan, scan, "kitti_raw", f"{drive_dir.name}/{camera}", date_dir,
+                                           cameras[date_dir, camera]))
                 found = True
         if not found:
             report.drop("without its camera image", drive_dir / KITTI_CAMERAS[0] / "data" / f"{scan.stem}.png")
@@ -270,6 +283,7 @@ def index_vkitti(vkitti_root: Path) -> tuple[list[DepthSample], IndexReport]:
                 report.drop("without depthgt", depth)
     else:
         report = IndexReport("vkitti 2", root)
+        intrinsics: dict[Path, dict[tuple[int, int], tuple[float, float]]] = {}
         rgb_files = sorted(p for p in root.glob("Scene*/*/frames/rgb/Camera_*/rgb_*")
                            if p.suffix.lower() in RGB_SUFFIXES)
         for rgb in rgb_files:
@@ -277,7 +291,11 @@ def index_vkitti(vkitti_root: Path) -> tuple[list[DepthSample], IndexReport]:
             depth = rgb.parents[2] / "depth" / rgb.parent.name / f"depth_{frame}.png"
             if depth.is_file():
                 sequence = str(rgb.parents[3].relative_to(root) / rgb.parent.name)
-                samples.append(DepthSample(rgb, depth, None, "vkitti", sequence))
+                variation = rgb.parents[3]
+                if variation not in intrinsics:
+                    intrinsics[variation] = read_vkitti_intrinsics(variation / VKITTI2_INTRINSIC)
+                camera = intrinsics[variation].get((int(frame), int(rgb.parent.name.rsplit("_", 1)[1])))
+                samples.append(DepthSample(rgb, depth, None, "vkitti", sequence, camera=camera))
             else:
                 report.drop("without depth", depth)
     if not samples:
@@ -288,6 +306,58 @@ def index_vkitti(vkitti_root: Path) -> tuple[list[DepthSample], IndexReport]:
         )
     report.usable = len(samples)
     return samples, report
+
+
+def read_vkitti_intrinsics(path: Path) -> dict[tuple[int, int], tuple[float, float]]:
+    """Virtual KITTI 2 ``intrinsic.txt``: ``(frame, camera) -> (fx, cy)`` pixels; {} if there is none.
+
+    Raises:
+        DataError: a line that is not ``frame cameraID fx fy cx cy`` numbers.
+    """
+    if not path.is_file():
+        return {}
+    try:
+        lines = read_text_lines(path)
+    except InputError as exc:
+        raise DataError(str(exc)) from None
+    out = {}
+    for number, line in enumerate(lines[1:], 2):  # line 1 is the header
+        try:
+            frame, camera, fx, _, _, cy = (float(v) for v in line.split())
+        except ValueError:
+            raise DataError(f"{path}:{number}: '{line[:60]}' is not 'frame cameraID fx fy cx cy'; "
+                            "restore the file from the dataset") from None
+        out[int(frame), int(camera)] = (fx, cy)
+    return out
+
+
+def canonical_frame(frame: "Frame", fx: float, cy: float, name: Path) -> "Frame":
+    """A frame of another camera as the networks see it in ``depthmt estimate --fx`` (training
+    through the same transform): resized to KITTI's focal length (RGB as estimate resizes it,
+    dense depth and masks by nearest neighbour, scan returns moved to their new pixel, never
+    blended), then the KITTI window around the principal point (:class:`depthcli.framing.Framing`;
+    depth outside the image is 0, not scored). A KITTI-camera frame comes back unchanged.
+
+    Raises:
+        DataError: a focal length that is not one (naming ``name``).
+    """
+    try:
+        scale = canonical_scale(fx)
+    except InputError as exc:
+        raise DataError(f"{name}: {exc}") from None
+    height = frame.rgb.shape[0]
+    if scale != 1.0:
+        rgb = resize_rgb(frame.rgb, scale)
+        shape = rgb.shape[:2]
+        frame = Frame(rgb, resize_nearest(frame.dense_m, shape), resize_nearest(frame.dense_valid, shape),
+                      None if frame.sparse_m is None else move_returns(frame.sparse_m, shape),
+                      None if frame.sky is None else resize_nearest(frame.sky, shape))
+    framing = Framing.of(frame.rgb.shape[0], (cy + 0.5) * frame.rgb.shape[0] / height - 0.5)
+    if not framing.needed:
+        return frame
+    return Frame(framing.window(frame.rgb), framing.window(frame.dense_m, 0.0), framing.window(frame.dense_valid, False),
+                 None if frame.sparse_m is None else framing.window(frame.sparse_m, 0.0),
+                 None if frame.sky is None else framing.window(frame.sky, False))
 
 
 def split_holdout(samples: list[DepthSample], fraction: float) -> tuple[list[DepthSample], list[DepthSample]]:
@@ -356,7 +426,8 @@ def read_frame(sample: DepthSample, max_depth_m: float) -> Frame:
         if array is not None and array.shape != rgb.shape[:2]:
             raise DataError(f"{sample.rgb}: RGB is {rgb.shape[1]}x{rgb.shape[0]} but its {name} is "
                             f"{array.shape[1]}x{array.shape[0]}; the files do not belong together")
-    return Frame(rgb, dense.astype(np.float32), valid, sparse, sky)
+    frame = Frame(rgb, dense.astype(np.float32), valid, sparse, sky)
+    return frame if sample.camera is None else canonical_frame(frame, *sample.camera, sample.rgb)
 
 
 def read_lidar_mask(sample: DepthSample) -> np.ndarray:

@@ -53,19 +53,29 @@ class Framing:
         """False when the image is KITTI-framed already (one pass over it, as without framing)."""
         return not (self.top == 0 and self.bottom == self.height)
 
+    def window(self, image: np.ndarray, fill: float | None = None) -> np.ndarray:
+        """Rows ``[top, bottom)`` of ``image`` (``H x W [x C]``, ``H == height``): ``KITTI_HEIGHT`` rows.
+
+        Rows outside the image repeat its edge rows (``fill`` None, for images) or hold ``fill``
+        (e.g. 0 = no measurement, for depth targets).
+        """
+        first, last = max(self.top, 0), min(self.bottom, self.height)
+        pad = [(first - self.top, self.bottom - last)] + [(0, 0)] * (image.ndim - 1)
+        if fill is None:
+            return np.pad(image[first:last], pad, mode="edge")
+        return np.pad(image[first:last], pad, mode="constant", constant_values=fill)
+
     def crops(self, image: np.ndarray) -> list[np.ndarray]:
-        """What the network sees: the window (``KITTI_HEIGHT`` rows, edge rows repeated where it
-        leaves the image) and, when the image goes on below it, rows ``[max(top, 0), height)``.
+        """What the network sees: the :meth:`window` and, when the image goes on below it, rows
+        ``[max(top, 0), height)``.
 
         Args:
             image: ``H x W x C`` (or ``H x W``) with ``H == height``.
         """
-        first, last = max(self.top, 0), min(self.bottom, self.height)
-        pad = [(first - self.top, self.bottom - last)] + [(0, 0)] * (image.ndim - 1)
-        window = np.pad(image[first:last], pad, mode="edge")
-        if last < self.height:
-            return [window, np.ascontiguousarray(image[first:])]
-        return [window]
+        first = max(self.top, 0)
+        if self.bottom < self.height:
+            return [self.window(image), np.ascontiguousarray(image[first:])]
+        return [self.window(image)]
 
     def compose(self, depths: list[np.ndarray]) -> np.ndarray:
         """One ``height x W`` depth map from the crops' depths (same order as :meth:`crops`)."""

@@ -56,6 +56,27 @@ def resize_depth(depth_m: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return cv2.resize(np.ascontiguousarray(depth_m, np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
+def resize_nearest(array: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``H x W`` (any dtype, bool too) resized to ``shape`` (H, W) by nearest neighbour: no value is blended."""
+    kind = array.dtype
+    source = np.ascontiguousarray(array, np.uint8 if kind == bool else None)
+    out = cv2.resize(source, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+    return out.astype(bool) if kind == bool else out
+
+
+def move_returns(sparse_m: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A sparse ``H x W`` depth map (0 = none) on a resized grid ``shape``: each return moves to the
+    pixel its centre falls in, the nearest one winning where several land together."""
+    height, width = sparse_m.shape
+    rows, cols = np.nonzero(sparse_m > 0)
+    depth = sparse_m[rows, cols]
+    new_rows = np.clip(np.floor((rows + 0.5) * shape[0] / height), 0, shape[0] - 1).astype(np.int64)
+    new_cols = np.clip(np.floor((cols + 0.5) * shape[1] / width), 0, shape[1] - 1).astype(np.int64)
+    out = np.full(shape, np.inf, dtype=np.float64)
+    np.minimum.at(out, (new_rows, new_cols), depth)
+    return np.where(np.isfinite(out), out, 0).astype(sparse_m.dtype)
+
+
 #: EXIF orientation (tag 0x0112) -> the numpy steps that show the image upright, as
 #: ``PIL.ImageOps.exif_transpose`` does: 2 mirror, 3 rotate 180, 4 flip, 5 transpose,
 #: 6 rotate 90 clockwise, 7 transverse, 8 rotate 90 counter-clockwise

@@ -169,3 +169,26 @@ def eigen_points() -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- tests
+
+
+def make_raw_drive(raw_root: Path, frames=((1, 5),), wall_m: float = 20.0) -> None:
+    """A KITTI raw tree whose camera is KITTI's own (fx 721.5377, principal point row 172.854,
+    1242 x 375): velodyne (x fwd, y left, z up) -> camera (-y, -z, x), no translation. Each scan
+    is a grid of points on a wall ``wall_m`` ahead, so its projection has many returns."""
+    from depthcli.sensors import KITTI_CX, KITTI_CY, KITTI_FX, KITTI_HEIGHT, KITTI_WIDTH
+
+    date_dir = raw_root / DATE
+    date_dir.mkdir(parents=True, exist_ok=True)
+    p_rect = f"{KITTI_FX} 0 {KITTI_CX} 0 0 {KITTI_FX} {KITTI_CY} 0 0 0 1 0"
+    (date_dir / "calib_cam_to_cam.txt").write_text(
+        f"S_rect_02: {KITTI_WIDTH}.0 {KITTI_HEIGHT}.0\nR_rect_00: 1 0 0 0 1 0 0 0 1\nP_rect_02: {p_rect}\n"
+        f"P_rect_03: {p_rect}\n")
+    (date_dir / "calib_velo_to_cam.txt").write_text("calib_time: x\nR: 0 -1 0 0 0 -1 1 0 0\nT: 0 0 0\n")
+    y, z = np.meshgrid(np.linspace(-12, 12, 200), np.linspace(-2.5, 3.0, 40))
+    points = np.stack([np.full(y.size, wall_m), y.ravel(), z.ravel(), np.ones(y.size)], axis=1).astype(np.float32)
+    for d, frame in frames:
+        drive = date_dir / drive_name(d)
+        (drive / "velodyne_points" / "data").mkdir(parents=True, exist_ok=True)
+        (drive / "velodyne_points" / "data" / f"{frame:010d}.bin").write_bytes(points.tobytes())
+        (drive / "image_02" / "data").mkdir(parents=True, exist_ok=True)
+        write_rgb(drive / "image_02" / "data" / f"{frame:010d}.png", scene(frame, KITTI_HEIGHT, KITTI_WIDTH)[0])

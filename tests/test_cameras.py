@@ -12,6 +12,7 @@ from depthcli.data import index_kitti_raw
 from depthcli.eigen import index_eigen, read_eigen_list
 from depthcli.evaluate import evaluate_estimation
 from depthcli.projection import read_calib_camera, read_scan_depth
+from depthcli.sensors import KITTI_FX as KITTI_FX_PX
 from depthcli.synth import generate, rig
 
 SIZE = (200, 120)  # not KITTI's aspect ratio
@@ -130,3 +131,50 @@ def test_estimate_with_kittis_camera_given_is_what_it_is_without(tiny_weights):
     tall = np.random.default_rng(1).integers(0, 256, (500, 200, 3), dtype=np.uint8)
     out = predictor.estimate([tall, rgb], fx=[KITTI_FX, None], cy=[300.0, None])
     assert out[0].shape == (500, 200) and np.array_equal(out[1], plain)
+
+
+def test_training_frames_of_another_camera_are_shown_as_estimate_shows_them(other_camera, tmp_path):
+    """Through the focal-length resize and KITTI framing, another camera's frame looks like KITTI's:
+    the road at the bottom rows lies at the depths a KITTI-camera frame of the same scene has there."""
+    from depthcli.data import index_vkitti, read_frame
+    from depthcli.sensors import KITTI_HEIGHT, KITTI_WIDTH
+
+    kitti = tmp_path / "kitti_cam"
+    generate(kitti, scenes=1, frames=1, seed=3, layout="vkitti", size=(KITTI_WIDTH, KITTI_HEIGHT), workers=1,
+             variations=("clone",), preview=False)
+    ours = read_frame(index_vkitti(other_camera / "vkitti")[0][0], 80.0)
+    theirs = read_frame(index_vkitti(kitti / "vkitti")[0][0], 80.0)
+    assert theirs.rgb.shape == (KITTI_HEIGHT, KITTI_WIDTH, 3)  # KITTI's own camera: unchanged
+    assert ours.rgb.shape[0] == KITTI_HEIGHT and ours.dense_m.shape == ours.rgb.shape[:2]
+    assert ours.rgb.shape[1] == round(SIZE[0] * KITTI_FX_PX / FX)
+    # the bottom rows: road seen from the same height through the same (canonical) camera
+    for row in (300, 340, 370):
+        a, b = np.median(ours.dense_m[row][ours.dense_valid[row]]), np.median(theirs.dense_m[row])
+        assert abs(a / b - 1) < 0.1, (row, a, b)
+    assert ours.dense_valid.all()  # this camera's KITTI window lies inside its resized image
+
+
+def test_a_window_leaving_the_image_is_padded_with_unscored_depth():
+    from depthcli.data import Frame, canonical_frame
+    from depthcli.sensors import KITTI_FX, KITTI_HEIGHT
+
+    rgb = np.random.default_rng(0).integers(0, 256, (300, 40, 3), dtype=np.uint8)
+    dense = np.full((300, 40), 12.0, np.float32)
+    frame = Frame(rgb, dense, np.ones((300, 40), bool), dense * (np.arange(40) % 3 == 0), None)
+    out = canonical_frame(frame, KITTI_FX, 100.0, "f.png")  # horizon high: the window starts 73 rows above
+    assert out.rgb.shape == (KITTI_HEIGHT, 40, 3)
+    assert not out.dense_valid[:73].any() and (out.dense_m[:73] == 0).all() and (out.sparse_m[:73] == 0).all()
+    np.testing.assert_array_equal(out.rgb[:73], np.broadcast_to(rgb[0], (73, 40, 3)))  # edge rows repeated
+    np.testing.assert_array_equal(out.dense_m[73:373], dense)  # rows [-73, 302): 2 padded rows below too
+    assert not out.dense_valid[373:].any()
+
+
+def test_scan_returns_move_to_their_pixel_and_keep_their_depth():
+    from depthcli.imgproc import move_returns
+
+    sparse = np.zeros((4, 6), np.float32)
+    sparse[0, 0], sparse[1, 1], sparse[3, 5] = 5.0, 7.0, 9.0
+    down = move_returns(sparse, (2, 3))  # 2 x 2 pixels become one: the nearest return of each wins
+    np.testing.assert_array_equal(down, [[5.0, 0, 0], [0, 0, 9.0]])
+    up = move_returns(sparse, (8, 12))
+    assert (up > 0).sum() == 3 and sorted(up[up > 0]) == [5.0, 7.0, 9.0]
