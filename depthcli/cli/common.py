@@ -10,6 +10,8 @@ import warnings
 from pathlib import Path
 from typing import Callable, NoReturn
 
+import click
+from click.core import ParameterSource
 from rich.console import Console
 from rich.text import Text
 
@@ -75,3 +77,23 @@ def warnings_as_lines(show: Callable[[str], None], *always: type[Warning]):
             warnings.simplefilter("always", category)
         warnings.showwarning = lambda message, *args, **kwargs: show(str(message))
         yield
+
+
+def run_config(config_class, config_file: Path | None, out: Path | None, flags: dict, to_field: dict):
+    """A run config (``TrainConfig`` / ``ScanConfig``): its defaults, then the ``--config`` file,
+    then the flags the user actually typed (``to_field``: click parameter -> (field, conversion)).
+
+    Raises:
+        DataError: a bad file or field (the config's own checks).
+    """
+    ctx = click.get_current_context()
+    overrides = {}
+    for name, value in flags.items():
+        if ctx.get_parameter_source(name) is ParameterSource.COMMANDLINE:
+            field, convert = to_field.get(name, (name, lambda v: v))
+            overrides[field] = convert(value)
+    if out is not None:
+        overrides["out"] = str(out)
+    if config_file is not None:
+        return config_class.read(config_file, **overrides)
+    return config_class.from_dict(overrides)

@@ -8,11 +8,10 @@ import sys
 from pathlib import Path
 
 import click
-from click.core import ParameterSource
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from ..train.config import AMP_CHOICES, FREEZE_CHOICES, LOSS_SETS, LR_SCHEDULES, defaults
-from .common import EXIT_USAGE, console, fail, handle_errors, warnings_as_lines
+from .common import EXIT_USAGE, console, fail, handle_errors, run_config, warnings_as_lines
 
 
 def _crop(value: str) -> tuple[int, int]:
@@ -23,22 +22,6 @@ def _crop(value: str) -> tuple[int, int]:
     if height < 1 or width < 1:
         raise click.BadParameter(f"'{value}': height and width must be >= 1, e.g. 256x512")
     return height, width
-
-
-def _train_config(ctx: click.Context, config_file: Path | None, out: Path | None, flags: dict):
-    """TrainConfig defaults, then the --config file, then the flags the user actually typed."""
-    from ..train import TrainConfig
-
-    overrides = {}
-    for name, value in flags.items():
-        if ctx.get_parameter_source(name) is ParameterSource.COMMANDLINE:
-            field, convert = _TO_FIELD.get(name, (name, lambda v: v))
-            overrides[field] = convert(value)
-    if out is not None:
-        overrides["out"] = str(out)
-    if config_file is not None:
-        return TrainConfig.read(config_file, **overrides)
-    return TrainConfig.from_dict(overrides)
 
 
 def _model_fields(model_config_file: Path | None) -> dict:
@@ -158,7 +141,9 @@ def train_cmd(out, config_file, roots_file, kitti_root, kitti_raw_root, vkitti_r
     from ..data import resolve_roots
     from ..train import train
 
-    cfg = _train_config(click.get_current_context(), config_file, out, flags)
+    from ..train import TrainConfig
+
+    cfg = run_config(TrainConfig, config_file, out, flags, _TO_FIELD)
     model_cfg = _model_config(config_preset, model_config, arch)  # refused here, before any work
     out = Path(cfg.out)
     roots = resolve_roots(kitti_root, kitti_raw_root, vkitti_root, roots_file)

@@ -5,11 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-from click.core import ParameterSource
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from ..train.scan_config import DENSE_TARGETS, SCAN_LOSSES, TRAINED_DG_INPUTS, defaults
-from .common import console, handle_errors
+from .common import console, handle_errors, run_config
 from .train_cmd import _crop
 
 #: without a terminal (output to a log file) a line every this many steps replaces the progress bar
@@ -33,22 +32,6 @@ def _joined(values: tuple, sep: str) -> str:
 
 #: click parameter -> (ScanConfig field, conversion of the flag's value); the others keep their name and value
 _TO_FIELD = {"crop": ("crop_hw", _crop), "ring_steps": ("ring_steps", _ints)}
-
-
-def _scan_config(ctx: click.Context, config_file: Path | None, out: Path | None, flags: dict):
-    """ScanConfig defaults, then the --config file, then the flags the user actually typed."""
-    from ..train.scan_config import ScanConfig
-
-    overrides = {}
-    for name, value in flags.items():
-        if ctx.get_parameter_source(name) is ParameterSource.COMMANDLINE:
-            field, convert = _TO_FIELD.get(name, (name, lambda v: v))
-            overrides[field] = convert(value)
-    if out is not None:
-        overrides["out"] = str(out)
-    if config_file is not None:
-        return ScanConfig.read(config_file, **overrides)
-    return ScanConfig.from_dict(overrides)
 
 
 @click.command("train-dg")
@@ -113,7 +96,9 @@ def train_dg_cmd(raw_roots, annotated, out, config_file, weights, val_dirs, devi
       depthmt train-dg --scans my_raw/ --out runs/dg --resume auto     continue a run
       depthmt complete my_scans/ -o dense/ --weights runs/dg/final.pt
     """
-    cfg = _scan_config(click.get_current_context(), config_file, out, flags)  # checked before torch loads
+    from ..train.scan_config import ScanConfig
+
+    cfg = run_config(ScanConfig, config_file, out, flags, _TO_FIELD)  # checked before torch loads
     from ..train.scans import train_dg_on_scans
 
     progress = Progress(TextColumn("[bold]train-dg"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),

@@ -7,14 +7,12 @@ subset; flags given on the command line override the file).
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from ..errors import DataError
+from .run_config import RunConfig
 from ..fields import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, Range, check_fields
 
 LOSS_SETS = ("l1", "l1+adv", "all")
@@ -44,7 +42,7 @@ def cosine_lr(lr: float, step: int, steps: int) -> float:
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(RunConfig):
     """Everything about a run except the model's shape (:class:`ModelConfig`) and the data roots.
 
     Loss weights are the paper's (150, 100, 10, 1). ``sg_loss`` says where eq. 1 compares SG's
@@ -79,6 +77,8 @@ class TrainConfig:
     """
 
     out: str
+
+    KIND: ClassVar[str] = "training"
     data: tuple[str, ...] = DATA_CHOICES
     steps: int = 10000
     batch_size: int = 4
@@ -175,48 +175,7 @@ class TrainConfig:
             return cosine_lr(self.lr, step, self.steps)
         return self.lr
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON types (tuples become lists); :meth:`from_dict` reads it back."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
-        """Build from a dict (e.g. parsed JSON), refusing unknown keys (a typo must not be ignored).
-
-        Raises:
-            DataError: an unknown key, no ``out``, or a value the checks above refuse.
-        """
-        known = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise DataError(f"unknown training config keys: {', '.join(unknown)} (known: {', '.join(known)})")
-        if not data.get("out"):
-            raise DataError("training config has no 'out' (the run folder); pass --out RUN_DIR")
-        return cls(**data)  # lists become tuples in check_fields
-
-    @classmethod
-    def read(cls, path: str | Path, **overrides: Any) -> "TrainConfig":
-        """Load a JSON file (a run folder's ``train_config.json``, or by hand); ``overrides`` win.
-
-        Raises:
-            DataError: unreadable file, not a JSON object, or a bad field.
-        """
-        path = Path(path)
-        try:
-            fields = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DataError(f"{path}: cannot read training config JSON ({exc})") from None
-        if not isinstance(fields, dict):
-            raise DataError(f"{path}: training config must be a JSON object of TrainConfig fields")
-        try:
-            return cls.from_dict({**fields, **overrides})
-        except DataError as exc:
-            raise DataError(f"{path}: {exc}") from None
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2) + "\n"
-
 
 def defaults() -> dict[str, Any]:
     """Field name -> default value (``out`` has none): what the CLI shows and starts from."""
-    return {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}
+    return TrainConfig.defaults()

@@ -9,17 +9,15 @@ No torch here, so ``depthmt train-dg --help`` stays fast.
 
 from __future__ import annotations
 
-import dataclasses
-import json
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from ..config import DG_INPUTS
 from ..errors import DataError
 from ..fields import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
 from ..legacy import LegacyError, filter_scan_config
 from .config import cosine_lr
+from .run_config import RunConfig
 
 SCAN_CONFIG_NAME = "scan_config.json"  #: written into the run folder
 SCAN_LOSSES = ("l1+rmse", "l1")
@@ -35,7 +33,7 @@ SCAN_RANGES = {"steps": AT_LEAST_ONE, "batch_size": AT_LEAST_ONE, "lr": POSITIVE
 
 
 @dataclass(frozen=True)
-class ScanConfig:
+class ScanConfig(RunConfig):
     """Options of :func:`depthcli.train.scans.train_dg_on_scans`.
 
     Attributes:
@@ -62,6 +60,8 @@ class ScanConfig:
         rings too) instead of the held-out returns alone.
     """
 
+
+    KIND: ClassVar[str] = "train-dg"
     out: str
     steps: int = 2000
     batch_size: int = 4
@@ -103,58 +103,16 @@ class ScanConfig:
         """Learning rate of step ``step`` (0-based): cosine from ``lr`` to 0, a pure function of the step."""
         return cosine_lr(self.lr, step, self.steps)
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON types (tuples become lists); :meth:`from_dict` reads it back."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2) + "\n"
-
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "ScanConfig":
-        """Build from a dict (e.g. parsed JSON), refusing unknown keys (a typo must not be ignored).
-
-        Options an older depthmt had are read through :func:`depthcli.legacy.filter_scan_config`.
-
-        Raises:
-            DataError: an unknown key, no ``out``, or a value of the wrong type or range.
-        """
+    def _upgrade(cls, data: dict[str, Any]) -> dict[str, Any]:
+        """Options an older depthmt had, read through :func:`depthcli.legacy.filter_scan_config`."""
         try:
-            fields = filter_scan_config(data)
+            return filter_scan_config(data)
         except LegacyError as exc:
             raise DataError(str(exc)) from None
-        known = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(fields) - set(known))
-        if unknown:
-            raise DataError(f"unknown train-dg config keys: {', '.join(unknown)} (known: {', '.join(known)})")
-        if not fields.get("out"):
-            raise DataError("train-dg config has no 'out' (the run folder); pass --out RUN_DIR")
-        for name in ("crop_hw", "ring_steps", "keep_range", "accumulated_keep"):
-            if isinstance(fields.get(name), list):
-                fields[name] = tuple(fields[name])
-        return cls(**fields)
-
-    @classmethod
-    def read(cls, path: str | Path, **overrides: Any) -> "ScanConfig":
-        """Load a JSON file (a run folder's ``scan_config.json``, or by hand); ``overrides`` win.
-
-        Raises:
-            DataError: unreadable file, not a JSON object, or a bad field (naming the file).
-        """
-        path = Path(path)
-        try:
-            fields = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise DataError(f"{path}: cannot read train-dg config JSON ({exc})") from None
-        if not isinstance(fields, dict):
-            raise DataError(f"{path}: train-dg config must be a JSON object of ScanConfig fields")
-        try:
-            return cls.from_dict({**fields, **overrides})
-        except DataError as exc:
-            raise DataError(f"{path}: {exc}") from None
 
 
 def defaults() -> dict[str, Any]:
     """Field name -> default value (``out`` has none): what the CLI shows and starts from."""
-    return {f.name: f.default for f in dataclasses.fields(ScanConfig) if f.default is not dataclasses.MISSING}
+    return ScanConfig.defaults()
 
