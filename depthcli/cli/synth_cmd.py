@@ -8,7 +8,7 @@ import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ..sensors import KITTI_HEIGHT, KITTI_WIDTH
+from ..sensors import DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M, LIDARS
 from .common import EXIT_USAGE, console, fail, handle_errors
 
 #: what the statistics mean, and the ranges real KITTI data shows (see docs/synthetic-data.md)
@@ -45,6 +45,12 @@ def _size(ctx, param, value: str) -> tuple:
               help="Another camera: its focal length in pixels (square pixels, principal point where KITTI's "
                    "is relative to the image); written into the calibration / intrinsic files. Default: "
                    "KITTI's intrinsics scaled to --size.")
+@click.option("--lidar", default=DEFAULT_LIDAR, show_default=True, metavar="NAME",
+              help=f"The simulated LiDAR: {', '.join(LIDARS)} (docs/synthetic-data.md); shapes velodyne_raw, the "
+                   "scans and the annotated ground truth accumulated from them.")
+@click.option("--lidar-height", type=float, default=LIDAR_HEIGHT_M, show_default=True, metavar="M",
+              help="The LiDAR's height above the road in metres (the camera stays at KITTI's); written into "
+                   "calib_velo_to_cam.txt.")
 @click.option("--variations", default="clone,morning,sunset,overcast,fog,rain", show_default=True,
               help="Comma-separated Virtual KITTI variations to render.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
@@ -53,7 +59,8 @@ def _size(ctx, param, value: str) -> tuple:
               help="Write OUT/preview.png: RGB, LiDAR overlay and dense depth of one frame.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar or summary table.")
 @handle_errors
-def synth_cmd(out, scenes, frames, seed, layout, size, fx, variations, workers, preview, quiet) -> None:
+def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, variations, workers, preview,
+              quiet) -> None:
     """Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR into OUT.
 
     \b
@@ -67,10 +74,13 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, variations, workers, 
     from ..batch import check_output_dir
     from ..synth import generate
 
+    from ..sensors import check_lidar_height, lidar_spec
     from ..synth.pipeline import check_fx
 
     try:
         check_fx(fx, size[0])
+        lidar_spec(lidar)
+        check_lidar_height(lidar_height)
     except ValueError as exc:
         fail(str(exc), EXIT_USAGE)
     check_output_dir(Path(out))  # a file, a path under a file or an unwritable place: one line, before any work
@@ -85,7 +95,8 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, variations, workers, 
 
         try:
             stats = generate(out, scenes, frames, seed=seed, layout=layout, size=size, workers=workers,
-                             variations=names, progress=report, preview=preview, fx=fx)
+                             variations=names, progress=report, preview=preview, fx=fx, lidar=lidar,
+                             lidar_height_m=lidar_height)
         except ValueError as exc:
             fail(str(exc), EXIT_USAGE)
     if quiet:
@@ -99,4 +110,6 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, variations, workers, 
         value = stats.get(key)
         table.add_row(label, "n/a" if value is None else str(value), target)
     console.print(table)
-    console.print(f"crop {stats['crop'][0]}x{stats['crop'][1]}; statistics -> {Path(out) / 'stats.json'}", markup=False)
+    lidar_note = f"; LiDAR {stats['lidar']} at {stats['lidar_height_m']:g} m" if stats["kitti_frames"] else ""
+    console.print(f"crop {stats['crop'][0]}x{stats['crop'][1]}{lidar_note}; statistics -> {Path(out) / 'stats.json'}",
+                  markup=False)

@@ -1,10 +1,12 @@
-"""A Velodyne HDL-64E model and its projection into the camera (KITTI ``velodyne_raw``).
+"""A spinning LiDAR model (the Velodyne HDL-64E by default) and its projection into the camera (KITTI ``velodyne_raw``).
 
-The 64 lasers sit in two blocks like the real sensor (:func:`depthcli.sensors.beam_elevations_deg`:
-32 upper lasers from +2.0 to about -8.3 degrees, 1/3 degree apart, and 32 lower lasers from about
--8.8 to -24.9 degrees, 1/2 degree apart), each with a small fixed calibration offset. Beams are cast from the LiDAR's own position,
-so points the camera cannot see (behind a pole, under a car) still land in the image, as in real
-velodyne_raw. Only the azimuth window that can reach the camera's field of view is cast.
+The sensor is one of :data:`depthcli.sensors.LIDARS`: the HDL-64E's 64 lasers sit in two blocks
+like the real sensor (:func:`depthcli.sensors.beam_elevations_deg`: 32 upper lasers from +2.0 to
+about -8.3 degrees, 1/3 degree apart, and 32 lower lasers from about -8.8 to -24.9 degrees, 1/2
+degree apart); the VLP-16, VLP-32C and OS1-128 patterns are listed there too. Each laser has a
+small fixed calibration offset. Beams are cast from the LiDAR's own position, so points the
+camera cannot see (behind a pole, under a car) still land in the image, as in real velodyne_raw.
+Only the azimuth window that can reach the camera's field of view is cast.
 """
 
 from __future__ import annotations
@@ -13,18 +15,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sensors import N_BEAMS, beam_elevations_deg
+from ..sensors import HDL_64E, LidarSpec
 from . import raycast
 from .rig import Camera, RigPose
-#: azimuth step, degrees. The HDL-64E datasheet gives 0.08 deg at 5 Hz; KITTI spun it at 10 Hz,
-#: which doubles the step (~0.17 deg, about 2000 points per laser per turn, ~120k points per scan).
-AZIMUTH_STEP_DEG = 0.08 * 10 / 5
+
 AZIMUTH_WINDOW_DEG = 47.0  #: half-width of the cast window around the forward axis (camera hFOV is ~40.3)
-RANGE_NOISE_M = 0.025  #: 1-sigma range noise
-DROPOUT = 0.03  #: probability that a return is lost on ordinary surfaces
-MAX_RANGE_M = 120.0
-MIN_RANGE_M = 0.9
-BEAM_OFFSET_DEG = 0.04  #: 1-sigma fixed per-laser elevation calibration offset
+#: the HDL-64E's figures (``depthcli.sensors.HDL_64E``), for code that knows that sensor only
+AZIMUTH_STEP_DEG = HDL_64E.azimuth_step_deg
+RANGE_NOISE_M = HDL_64E.range_noise_m
+BEAM_OFFSET_DEG = HDL_64E.beam_offset_deg
+REFLECTANCE_NOISE = 0.03  #: 1-sigma noise of the reported reflectance
 #: a laser's two neighbouring beams straddle a depth edge where their ranges differ by more than
 #: max(MIXED_EDGE_M, MIXED_EDGE_REL x the nearer); one of the two then returns a mixed range with
 #: probability MIXED_PIXEL_P (see :func:`mixed_pixels`)
@@ -35,35 +35,41 @@ MIXED_PIXEL_P = 0.08
 
 @dataclass(frozen=True)
 class Lidar:
-    """Beam geometry: ``elevations_rad`` (64,) sorted descending and the azimuth grid (radians)."""
+    """Beam geometry: ``elevations_rad`` (n_beams,) sorted descending and the azimuth grid (radians),
+    and the sensor it is an instance of (``spec``: ranges, noise, dropout)."""
 
     elevations_rad: np.ndarray
     azimuths_rad: np.ndarray
+    spec: LidarSpec = HDL_64E
 
     @property
     def azimuth_step_rad(self) -> float:
         return float(self.azimuths_rad[1] - self.azimuths_rad[0])
 
     def dirs_velo(self) -> np.ndarray:
-        """``64 x A x 3`` unit directions in the velodyne frame (so ray ``t`` is range in metres)."""
+        """``n_beams x A x 3`` unit directions in the velodyne frame (so ray ``t`` is range in metres)."""
         el = self.elevations_rad[:, None]
         az = self.azimuths_rad[None, :]
         return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
 
 
-def make_lidar(rng: np.random.Generator, azimuth_step_deg: float = AZIMUTH_STEP_DEG) -> Lidar:
-    """An HDL-64E with per-laser calibration offsets drawn from ``rng``."""
-    elevations = beam_elevations_deg() + rng.normal(0, BEAM_OFFSET_DEG, N_BEAMS)
+def make_lidar(rng: np.random.Generator, spec: LidarSpec = HDL_64E, azimuth_step_deg: float | None = None) -> Lidar:
+    """One unit of the sensor ``spec``, with per-laser calibration offsets drawn from ``rng``.
+
+    ``azimuth_step_deg`` overrides the sensor's horizontal step (None: ``spec.azimuth_step_deg``).
+    """
+    azimuth_step_deg = spec.azimuth_step_deg if azimuth_step_deg is None else azimuth_step_deg
+    elevations = spec.elevations() + rng.normal(0, spec.beam_offset_deg, spec.n_beams)
     elevations = np.sort(elevations)[::-1]
     n_az = int(round(2 * AZIMUTH_WINDOW_DEG / azimuth_step_deg)) + 1
     azimuths = np.deg2rad(-AZIMUTH_WINDOW_DEG + azimuth_step_deg * np.arange(n_az))
-    return Lidar(np.deg2rad(elevations), azimuths)
+    return Lidar(np.deg2rad(elevations), azimuths, spec)
 
 
 @dataclass
 class Scan:
     """One sweep: ``points_velo`` (N x 3 float32 metres, velodyne frame), ``reflectance`` (N,) in
-    [0, 1], ``beam`` (N,) laser index 0 (top) .. 63, ``prim`` (N,) primitive hit."""
+    [0, 1], ``beam`` (N,) laser index 0 (top) .. n_beams - 1, ``prim`` (N,) primitive hit."""
 
     points_velo: np.ndarray
     reflectance: np.ndarray
@@ -92,26 +98,28 @@ def mixed_pixels(range_m: np.ndarray, rng: np.random.Generator, probability: flo
 
 
 def scan(lidar: Lidar, pose: RigPose, geometry, material_of, dropout_of, rng: np.random.Generator) -> Scan:
-    """Cast all beams from the LiDAR at ``pose``; add mixed returns at depth edges, range noise and dropouts.
+    """Cast all beams from the LiDAR at ``pose``; add mixed returns at depth edges, range noise and dropouts
+    (the sensor's: ``lidar.spec``).
 
     Args:
         material_of: ``prim (N,) -> reflectance (N,)`` in [0, 1].
         dropout_of: ``prim (N,) -> dropout probability (N,)``.
     """
+    spec = lidar.spec
     dirs_v = lidar.dirs_velo()
     dirs_w = (dirs_v @ pose.R.T).astype(np.float32)
     bounds = raycast.spherical_bounds(pose.origin, pose.R.T, lidar.elevations_rad, float(lidar.azimuths_rad[0]),
-                                      lidar.azimuth_step_rad, len(lidar.azimuths_rad), MAX_RANGE_M)
-    hits = raycast.cast(pose.origin, dirs_w, geometry, bounds, max_ground_t=MAX_RANGE_M)
+                                      lidar.azimuth_step_rad, len(lidar.azimuths_rad), spec.max_range_m)
+    hits = raycast.cast(pose.origin, dirs_w, geometry, bounds, max_ground_t=spec.max_range_m)
     range_m = mixed_pixels(hits.t, rng)
-    beam = np.broadcast_to(np.arange(N_BEAMS)[:, None], range_m.shape)
-    ok = np.isfinite(range_m) & (range_m > MIN_RANGE_M) & (range_m < MAX_RANGE_M)
+    beam = np.broadcast_to(np.arange(len(lidar.elevations_rad))[:, None], range_m.shape)
+    ok = np.isfinite(range_m) & (range_m > spec.min_range_m) & (range_m < spec.max_range_m)
     prim = hits.prim[ok]
     keep = rng.random(prim.shape) >= dropout_of(prim)
-    r = range_m[ok][keep] + rng.normal(0, RANGE_NOISE_M, int(keep.sum())).astype(np.float32)
+    r = range_m[ok][keep] + rng.normal(0, spec.range_noise_m, int(keep.sum())).astype(np.float32)
     d = dirs_v[ok][keep]
     points = (d * r[:, None]).astype(np.float32)
-    reflect = np.clip(material_of(prim[keep]) + rng.normal(0, 0.03, len(r)), 0, 1).astype(np.float32)
+    reflect = np.clip(material_of(prim[keep]) + rng.normal(0, REFLECTANCE_NOISE, len(r)), 0, 1).astype(np.float32)
     return Scan(points, reflect, beam[ok][keep].astype(np.int16), prim[keep])
 
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import io
 from ..atomic import atomic_write
-from ..sensors import KITTI_HEIGHT, KITTI_WIDTH
+from ..sensors import DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M, check_lidar_height, lidar_spec
 from . import lidar as lidar_mod
 from . import raycast, render, rig, texture, writer
 from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL
@@ -61,10 +61,17 @@ class Settings:
     layout: str
     variations: tuple
     fx: float | None = None
+    lidar: str = DEFAULT_LIDAR  #: a ``depthcli.sensors.LIDARS`` name
+    lidar_height_m: float = LIDAR_HEIGHT_M
 
     @property
     def camera(self) -> rig.Camera:
-        return rig.Camera(self.width, self.height, self.fx)
+        """The KITTI-layout camera, with the LiDAR at ``lidar_height_m``."""
+        return rig.Camera(self.width, self.height, self.fx, self.lidar_height_m)
+
+    def height_of(self, domain: int) -> float:
+        """The rig's LiDAR height in ``domain``: Virtual KITTI has no LiDAR, so its rig stays KITTI's."""
+        return self.lidar_height_m if domain == KITTI else LIDAR_HEIGHT_M
 
     def split(self, scene_index: int) -> str:
         """``train`` or ``val`` for a KITTI-style drive (the last ~20 %, at least one, are val)."""
@@ -113,8 +120,8 @@ class _Frame:
 
     def __init__(self, settings: Settings, domain: int, index: int, frame: int):
         self.scene = get_scene(settings, domain, index)
-        self.camera = settings.camera
-        self.pose = rig.rig_pose(self.scene, frame)
+        self.camera = rig.Camera(settings.width, settings.height, settings.fx, settings.height_of(domain))
+        self.pose = rig.rig_pose(self.scene, frame, self.camera.lidar_height_m)
         self.geometry = self.scene.geometry_at(frame)
         self.origin, self.world_to_cam, self.dirs = rig.camera_world(self.camera, self.pose)
         k = self.camera.K
@@ -208,9 +215,9 @@ def kitti_job(settings: Settings, index: int, frame: int) -> dict:
     rgb = render.camera_look(linear, _rng(settings, KITTI, index, frame, 11))
     writer.write(paths.raw_image(frame), io.encode_rgb_png(rgb))
 
-    sensor = lidar_mod.make_lidar(_rng(settings, KITTI, index, 0, 3))
+    sensor = lidar_mod.make_lidar(_rng(settings, KITTI, index, 0, 3), lidar_spec(settings.lidar))
     sweep = lidar_mod.scan(sensor, f.pose, f.geometry, _lookup_table(REFLECTANCE, 0.4, f.scene),
-                           _lookup_table(DROPOUT, lidar_mod.DROPOUT, f.scene), _rng(settings, KITTI, index, frame, 12))
+                           _lookup_table(DROPOUT, sensor.spec.dropout, f.scene), _rng(settings, KITTI, index, frame, 12))
     points = np.concatenate([sweep.points_velo, sweep.reflectance[:, None]], axis=1).astype(np.float32)
     writer.write(paths.velodyne_bin(frame), points.tobytes())
     # project what was written (float32), so readers of the .bin reproduce velodyne_raw exactly
@@ -223,8 +230,8 @@ def kitti_job(settings: Settings, index: int, frame: int) -> dict:
     crop_index = _crop(index_px, f.camera)
     beams = sweep.beam[crop_index[crop_index >= 0]]
     stats = _crop_stats(_crop(sparse_m, f.camera))
-    stats.update(domain=KITTI, images=1, lines=int((np.bincount(beams, minlength=lidar_mod.N_BEAMS) >= MIN_LINE_POINTS).sum()),
-                 points_per_sweep=len(points))
+    lines = np.bincount(beams, minlength=sensor.spec.n_beams) >= MIN_LINE_POINTS
+    stats.update(domain=KITTI, images=1, lines=int(lines.sum()), points_per_sweep=len(points))
     return stats
 
 
@@ -237,11 +244,11 @@ def accumulate_gt(settings: Settings, index: int, frame: int, dense_m: np.ndarra
     scene = get_scene(settings, KITTI, index)
     camera = settings.camera
     paths = writer.KittiPaths(Path(settings.out), index, settings.split(index))
-    here = rig.rig_pose(scene, frame)
+    here = rig.rig_pose(scene, frame, settings.lidar_height_m)
     clouds = []
     for j in range(max(0, frame - GT_NEIGHBOURS), min(settings.n_frames, frame + GT_NEIGHBOURS + 1)):
         pts = np.frombuffer(paths.velodyne_bin(j).read_bytes(), dtype=np.float32).reshape(-1, 4)[:, :3]
-        there = rig.rig_pose(scene, j)
+        there = rig.rig_pose(scene, j, settings.lidar_height_m)
         clouds.append(here.world_to_velo(there.velo_to_world(pts.astype(np.float64))))
     pts = np.concatenate(clouds).astype(np.float32)
     # KITTI kept accumulated points only where stereo agreed: a point must match the dense depth
@@ -331,7 +338,8 @@ def check_fx(fx: float | None, width: int) -> None:
 def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
              size: tuple = (KITTI_WIDTH, KITTI_HEIGHT),
              workers: int = 2, variations: tuple = render.VARIATIONS, progress: Optional[Callable] = None,
-             preview: bool = True, fx: float | None = None) -> dict:
+             preview: bool = True, fx: float | None = None, lidar: str = DEFAULT_LIDAR,
+             lidar_height_m: float = LIDAR_HEIGHT_M) -> dict:
     """Write a synthetic KITTI / Virtual KITTI 2 dataset under ``out`` and return its statistics.
 
     Args:
@@ -346,13 +354,15 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
         variations: Virtual KITTI variations rendered per scene (see ``render.VARIATIONS``).
         progress: called as ``progress(done, total)`` after each frame job.
         preview: also write ``out/preview.png`` (RGB, LiDAR overlay, dense depth of one frame).
+        lidar: the simulated LiDAR, a ``depthcli.sensors.LIDARS`` name; lidar_height_m: its height
+            above the road, metres (the camera stays at KITTI's). Both shape the KITTI layout only.
 
     Returns:
         The statistics dict also written to ``out/stats.json`` (LiDAR / ground-truth numbers are
         measured on the val_selection-style bottom crops; None where the layout has no KITTI part).
 
     Raises:
-        ValueError: bad layout, variation, size or counts.
+        ValueError: bad layout, variation, size, counts, LiDAR name or height.
     """
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
@@ -365,9 +375,12 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     if width < 16 or height < 16:
         raise ValueError(f"size must be at least 16x16 pixels, got {width}x{height}")
     check_fx(fx, width)
+    lidar_spec(lidar)
+    check_lidar_height(lidar_height_m)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx)
+    settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx, lidar,
+                        float(lidar_height_m))
     start = time.perf_counter()
 
     pass1, pass2 = [], []
@@ -422,6 +435,7 @@ def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
     return {
         "seed": settings.seed, "scenes": settings.n_scenes, "frames_per_scene": settings.n_frames,
         "layout": settings.layout, "size": [settings.width, settings.height], "crop": [crop[3], crop[2]],
+        "lidar": settings.lidar, "lidar_height_m": settings.lidar_height_m,
         "variations": list(settings.variations) if settings.layout != "kitti" else [],
         "kitti_frames": len(kitti), "vkitti_frames": n_vkitti, "gt_frames": len(gts),
         "images_written": int(sum(r.get("images", 0) for r in results)),

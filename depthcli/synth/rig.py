@@ -1,9 +1,13 @@
-"""The sensor rig: KITTI's colour camera (image_02) and Velodyne HDL-64E on one car body.
+"""The sensor rig: KITTI's colour camera (image_02) and a LiDAR (the Velodyne HDL-64E) on one car body.
 
 Frames:
 * world: X forward along the road, Y left, Z up (metres).
-* velodyne / rig: x forward, y left, z up, origin at the LiDAR, 1.73 m above the road.
+* velodyne / rig: x forward, y left, z up, origin at the LiDAR, 1.73 m above the road (KITTI's).
 * camera (rectified image_02): x right, y down, z forward.
+
+A LiDAR mounted at another height (``depthmt synth --lidar-height``) sits on the body's up axis
+``lidar_height_m - 1.73`` m above KITTI's place; the camera stays where KITTI's is, so only the
+translation of the velodyne -> camera chain changes (and with it ``calib_velo_to_cam.txt``).
 
 The velodyne -> camera chain is KITTI's own (2011_09_26 calibration):
 ``p_cam = P_rect_02 @ R_rect_00 @ [R | T] @ p_velo`` (homogeneous), which puts the camera
@@ -50,6 +54,8 @@ class Camera:
     ``fx`` (pixels, square pixels) gives another camera: its focal length, with the principal
     point at KITTI's relative place in the image (``KITTI_CX / 1242`` of the width,
     ``KITTI_CY / 375`` of the height). None: KITTI's fx and fy scaled to the size.
+    ``lidar_height_m``: the LiDAR's height above the road, metres (module docstring); the
+    camera's own place on the body is KITTI's whatever the LiDAR's.
 
     Pixel (r, c) looks along the ray that projects to ``u = c, v = r`` (0-based pixel centres).
     """
@@ -57,6 +63,7 @@ class Camera:
     width: int
     height: int
     fx: float | None = None
+    lidar_height_m: float = LIDAR_HEIGHT_M
 
     @property
     def sx(self) -> float:
@@ -89,11 +96,17 @@ class Camera:
         crop_h = min(self.height, int(round(CROP_HEIGHT * self.sy)))
         return self.height - crop_h, (self.width - crop_w) // 2, crop_h, crop_w
 
+    @property
+    def velo_to_cam_t_m(self) -> np.ndarray:
+        """``(3,)`` translation ``T`` of ``p_cam0 = R @ p_velo + T`` (metres, unrectified camera 0) for
+        this LiDAR height: KITTI's ``T`` plus the LiDAR's offset along the body's up axis."""
+        return VELO_TO_CAM_T + VELO_TO_CAM_R[:, 2] * (self.lidar_height_m - LIDAR_HEIGHT_M)
+
     def velo_to_cam_of(self, col: np.ndarray = P_RECT_02_COL) -> tuple:
         """``(A 3x3, b 3)`` with ``p_cam = A @ p_velo + b`` in metres for the camera whose
         ``P_rect`` translation column is ``col`` (default image_02; ``P_RECT_03_COL`` = image_03)."""
         t_m = np.linalg.solve(self.K, self.P_rect(col)[:, 3])
-        return R_RECT_00 @ VELO_TO_CAM_R, R_RECT_00 @ VELO_TO_CAM_T + t_m
+        return R_RECT_00 @ VELO_TO_CAM_R, R_RECT_00 @ self.velo_to_cam_t_m + t_m
 
     @property
     def velo_to_cam(self) -> tuple:
@@ -132,11 +145,14 @@ class RigPose:
         return (p_world - self.origin) @ self.R
 
 
-def rig_pose(scene, frame: int) -> RigPose:
-    """Rig pose of ``scene`` at ``frame`` (ego trajectory plus small pitch / roll / yaw)."""
+def rig_pose(scene, frame: int, lidar_height_m: float = LIDAR_HEIGHT_M) -> RigPose:
+    """Rig pose of ``scene`` at ``frame`` (ego trajectory plus small pitch / roll / yaw), with the
+    LiDAR ``lidar_height_m`` above the road: KITTI's place moved along the body's up axis, so the
+    body (and the camera on it) is where it is for every LiDAR height."""
     ground = scene.ego_position(frame)
     R = rotation_xyz(scene.roll_rad[frame], scene.pitch_rad[frame], scene.yaw_rad[frame])
-    return RigPose(R=R, origin=ground + np.array([0.0, 0.0, LIDAR_HEIGHT_M]))
+    origin = ground + np.array([0.0, 0.0, LIDAR_HEIGHT_M]) + R[:, 2] * (lidar_height_m - LIDAR_HEIGHT_M)
+    return RigPose(R=R, origin=origin)
 
 
 def camera_world(camera: Camera, pose: RigPose, col: np.ndarray = P_RECT_02_COL) -> tuple:
@@ -174,7 +190,7 @@ def kitti_calib_texts(camera: Camera) -> tuple:
     velo = "\n".join([
         "calib_time: 15-Mar-2012 11:37:16 (synthetic: depthmt synth)",
         f"R: {fmt(VELO_TO_CAM_R)}",
-        f"T: {fmt(VELO_TO_CAM_T)}",
+        f"T: {fmt(camera.velo_to_cam_t_m)}",
         "delta_f: 0.000000e+00 0.000000e+00",
         "delta_c: 0.000000e+00 0.000000e+00",
     ]) + "\n"
