@@ -169,16 +169,21 @@ def line_interpolation(depth: torch.Tensor, dim: int) -> torch.Tensor:
     return _linear(line_neighbours(depth, dim), depth)
 
 
-def rowcol_fill(depth: torch.Tensor) -> torch.Tensor:
-    """Separable interpolation: along rows between returns, then along columns (0 where neither reaches)."""
-    return line_interpolation(line_interpolation(depth, -1), -2)
+def rowcol_fill(depth: torch.Tensor, rows: LineNeighbours | None = None) -> torch.Tensor:
+    """Separable interpolation: along rows between returns, then along columns (0 where neither reaches).
+
+    ``rows``: :func:`line_neighbours` of ``depth`` along the rows, if the caller has it already.
+    """
+    rows = line_neighbours(depth, -1) if rows is None else rows
+    return line_interpolation(_linear(rows, depth), -2)
 
 
 #: spans (pixels between the two measurements around a pixel) are fed as log1p(span) / log1p(this)
 SPAN_SCALE_PX = 255.0
 
 
-def line_channels(sparse: torch.Tensor, fallback: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def line_channels(sparse: torch.Tensor, fallback: torch.Tensor,
+                  rows: LineNeighbours | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Per axis (row, then column): the linear and the nearer-return fill, and the span between the returns.
 
     A scan's returns lie on laser rings that run along image rows: where a pixel sits between
@@ -189,10 +194,11 @@ def line_channels(sparse: torch.Tensor, fallback: torch.Tensor) -> tuple[torch.T
         ``(depths B x 4 x H x W metres: row, row_nearest, column, column_nearest, each
         ``fallback`` where its line does not reach; spans B x 2 x H x W: log1p(span) /
         log1p(SPAN_SCALE_PX) between returns, 0 at a return and where the line does not reach)``.
+        ``rows``: :func:`line_neighbours` of ``sparse`` along the rows, if the caller has it already.
     """
     depths, spans = [], []
     for dim in (-1, -2):
-        lines = line_neighbours(sparse, dim)
+        lines = rows if dim == -1 and rows is not None else line_neighbours(sparse, dim)
         for value in (_linear(lines, sparse), _nearest(lines, sparse)):
             depths.append(torch.where(value > 0, value, fallback))
         spans.append(_span(lines))

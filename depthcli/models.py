@@ -25,13 +25,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from .config import ModelConfig
-from .fills import carry_up, line_channels, pyramid_fill, rowcol_fill
+from .fills import LineNeighbours, carry_up, line_channels, line_neighbours, pyramid_fill, rowcol_fill
 
 LEAKY_SLOPE = 0.2
 #: initial output of SG and DG as a fraction of max_depth_m (15 m for 80 m, near the median scan return); see DepthHead
@@ -52,8 +53,36 @@ RESIDUAL_SCALE = 0.1
 SCAN_TOP_COLUMNS = 16
 
 
+#: a layer's input: one ``B x C x H x W`` tensor, or its channel blocks in order (never concatenated)
+Parts = torch.Tensor | Sequence[torch.Tensor]
+
+
+def split_conv(parts: Parts, weight: torch.Tensor, bias: torch.Tensor | None, stride=1, padding=0) -> torch.Tensor:
+    """``conv2d(cat(parts, dim=1), weight, bias)`` without building the concatenation.
+
+    A convolution is a sum over its input channels, so each block is convolved with its slice
+    of ``weight`` and the results are added: the decoder's skip connections and the heads'
+    ``[decoder features, input]`` then cost no copy of their inputs (the concatenation was a
+    full read and write of the widest maps, at full resolution). Same result up to fp32
+    rounding of the sum's order.
+
+    Args:
+        parts: a tensor, or blocks ``B x C_i x H x W`` whose channel counts add up to ``weight``'s.
+        weight: ``C_out x sum(C_i) x k x k``.
+    """
+    if isinstance(parts, torch.Tensor):
+        return F.conv2d(parts, weight, bias, stride, padding)
+    out, start = None, 0
+    for part in parts:
+        stop = start + part.shape[1]
+        y = F.conv2d(part, weight[:, start:stop], bias if out is None else None, stride, padding)
+        out = y if out is None else out + y
+        start = stop
+    return out
+
+
 class ConvBNAct(nn.Sequential):
-    """3x3 (or k x k) convolution + BatchNorm + LeakyReLU(0.2)."""
+    """3x3 (or k x k) convolution + BatchNorm + LeakyReLU(0.2); the input may be split (:data:`Parts`)."""
 
     def __init__(self, in_ch: int, out_ch: int, stride: int = 1, kernel: int = 3, act: bool = True):
         super().__init__(
@@ -61,6 +90,10 @@ class ConvBNAct(nn.Sequential):
             nn.BatchNorm2d(out_ch),
             nn.LeakyReLU(LEAKY_SLOPE, inplace=True) if act else nn.Identity(),
         )
+
+    def forward(self, x: Parts) -> torch.Tensor:
+        conv = self[0]
+        return self[2](self[1](split_conv(x, conv.weight, conv.bias, conv.stride, conv.padding)))
 
 
 class ResidualBlock(nn.Module):
@@ -97,9 +130,9 @@ class DepthHead(nn.Module):
         unit = (init_depth_m - min_depth_m) / (max_depth_m - min_depth_m)
         nn.init.constant_(self.conv.bias, math.log(unit / (1.0 - unit)))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``B x in_ch x H x W`` features -> ``B x 1 x H x W`` fp32 metres."""
-        unit = torch.sigmoid(self.conv(x).float())
+    def forward(self, x: Parts) -> torch.Tensor:
+        """``B x in_ch x H x W`` features (or their blocks, :data:`Parts`) -> ``B x 1 x H x W`` fp32 metres."""
+        unit = torch.sigmoid(split_conv(x, self.conv.weight, self.conv.bias, 1, 1).float())
         return self.min_depth_m + (self.max_depth_m - self.min_depth_m) * unit
 
 
@@ -131,8 +164,12 @@ class Trunk(nn.Module):
         #: channels of :meth:`features`
         self.feature_channels = widths[0] + in_ch
 
-    def features(self, x: torch.Tensor) -> torch.Tensor:
-        """``B x in_ch x H x W`` -> ``B x feature_channels x H x W``: decoder features, then ``x``."""
+    def feature_parts(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``B x in_ch x H x W`` -> :meth:`features` as its two blocks, ``(decoder features, x)``.
+
+        The decoder layers and the heads take their inputs as blocks (:func:`split_conv`), so
+        no skip connection is ever concatenated.
+        """
         skips = []
         y = x
         for layer in self.down:
@@ -140,8 +177,12 @@ class Trunk(nn.Module):
             skips.append(y)
         y = skips.pop()
         for layer in self.up:
-            y = layer(torch.cat([self.upsample(y), skips.pop()], dim=1))
-        return torch.cat([self.upsample(y), x], dim=1)
+            y = layer((self.upsample(y), skips.pop()))
+        return self.upsample(y), x
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """``B x in_ch x H x W`` -> ``B x feature_channels x H x W``: decoder features, then ``x``."""
+        return torch.cat(self.feature_parts(x), dim=1)
 
 
 class SparseGenerator(Trunk):
@@ -157,7 +198,7 @@ class SparseGenerator(Trunk):
                               INIT_DEPTH_FRACTION * config.max_depth_m)
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
-        return self.head(self.features(rgb * 2.0 - 1.0))
+        return self.head(self.feature_parts(rgb * 2.0 - 1.0))
 
 
 class Encoded(NamedTuple):
@@ -175,6 +216,24 @@ class Encoded(NamedTuple):
     lines: torch.Tensor | None
 
 
+def layout_of(weight: torch.Tensor) -> torch.memory_format:
+    """The memory format a network's weights are in (the inference wrapper puts them in channels_last)."""
+    if weight.dim() == 4 and not weight.is_contiguous() and weight.is_contiguous(memory_format=torch.channels_last):
+        return torch.channels_last
+    return torch.contiguous_format
+
+
+def stack_channels(maps: Sequence[torch.Tensor], memory_format: torch.memory_format) -> torch.Tensor:
+    """``B x C_i x H x W`` maps -> ``B x sum(C_i) x H x W`` in ``memory_format``, written once.
+
+    The trunk's convolutions read their input in the weights' layout; building it there
+    saves the conversion copy that each of the first layer's convolutions would make.
+    """
+    if memory_format == torch.channels_last:
+        return torch.cat([m.permute(0, 2, 3, 1) for m in maps], dim=-1).permute(0, 3, 1, 2)
+    return torch.cat(list(maps), dim=1)
+
+
 class SparseInput(nn.Module):
     """The paper's DG input: the sparse channel as it is, divided by ``max_depth_m``."""
 
@@ -184,7 +243,7 @@ class SparseInput(nn.Module):
         super().__init__()
         self.max_depth_m = config.max_depth_m
 
-    def forward(self, sparse: torch.Tensor) -> Encoded:
+    def forward(self, sparse: torch.Tensor, memory_format: torch.memory_format = torch.contiguous_format) -> Encoded:
         return Encoded(sparse / self.max_depth_m, sparse, None, None)
 
 
@@ -203,17 +262,19 @@ class FillInput(nn.Module):
         self.max_depth_m = config.max_depth_m
         self.levels = config.num_levels
 
-    def _inputs(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(trunk input B x 4 x H x W fp32, pyramid fill B x 1 x H x W fp32 metres)``."""
-        fill, level = pyramid_fill(sparse.float(), self.levels)
-        lines = rowcol_fill(sparse.float())
-        lines = torch.where(lines > 0, lines, fill)
-        x = torch.cat([fill / self.max_depth_m, lines / self.max_depth_m, (sparse > 0).float(), level], dim=1)
-        return x, fill
+    def _inputs(self, sparse: torch.Tensor, rows: LineNeighbours | None = None) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """``(the four trunk input maps, each B x 1 x H x W fp32, pyramid fill B x 1 x H x W fp32 metres)``.
 
-    def forward(self, sparse: torch.Tensor) -> Encoded:
-        x, fill = self._inputs(sparse)
-        return Encoded(x.to(sparse.dtype), sparse, fill, None)
+        ``rows``: :func:`line_neighbours` of ``sparse`` along the rows, if the caller has it.
+        """
+        fill, level = pyramid_fill(sparse, self.levels)
+        lines = rowcol_fill(sparse, rows)
+        lines = torch.where(lines > 0, lines, fill)
+        return [fill / self.max_depth_m, lines / self.max_depth_m, (sparse > 0).float(), level], fill
+
+    def forward(self, sparse: torch.Tensor, memory_format: torch.memory_format = torch.contiguous_format) -> Encoded:
+        maps, fill = self._inputs(sparse.float())
+        return Encoded(stack_channels(maps, memory_format).to(sparse.dtype), sparse, fill, None)
 
 
 class SnapInput(FillInput):
@@ -225,10 +286,12 @@ class SnapInput(FillInput):
 
     channels = SNAP_INPUT_CHANNELS
 
-    def forward(self, sparse: torch.Tensor) -> Encoded:
-        x, fill = self._inputs(sparse)
-        depths, spans = line_channels(sparse.float(), fill)
-        x = torch.cat([x, depths / self.max_depth_m, spans], dim=1)
+    def forward(self, sparse: torch.Tensor, memory_format: torch.memory_format = torch.contiguous_format) -> Encoded:
+        sparse32 = sparse.float()
+        rows = line_neighbours(sparse32, -1)  # shared by the row/column fill and the row's line channels
+        maps, fill = self._inputs(sparse32, rows)
+        depths, spans = line_channels(sparse32, fill, rows)
+        x = stack_channels(maps + [depths / self.max_depth_m, spans], memory_format)
         return Encoded(x.to(sparse.dtype), sparse, fill, depths)
 
 
@@ -238,7 +301,7 @@ class SparseHead(DepthHead):
     def __init__(self, in_ch: int, config: ModelConfig):
         super().__init__(in_ch, config.min_depth_m, config.max_depth_m, INIT_DEPTH_FRACTION * config.max_depth_m)
 
-    def forward(self, features: torch.Tensor, encoded: Encoded) -> torch.Tensor:  # type: ignore[override]
+    def forward(self, features: Parts, encoded: Encoded) -> torch.Tensor:  # type: ignore[override]
         return super().forward(features)
 
 
@@ -255,11 +318,15 @@ class ResidualHead(nn.Module):
         nn.init.zeros_(self.conv.bias)
         self.min_depth_m, self.max_depth_m = config.min_depth_m, config.max_depth_m
 
-    def residual(self, features: torch.Tensor) -> torch.Tensor:
+    def residual(self, features: Parts) -> torch.Tensor:
         """The correction of the pyramid fill, ``B x 1 x H x W`` fp32 metres."""
-        return self.conv(features).float() * self.max_depth_m * RESIDUAL_SCALE
+        return self.scaled(split_conv(features, self.conv.weight, self.conv.bias, 1, 1))
 
-    def forward(self, features: torch.Tensor, encoded: Encoded) -> torch.Tensor:
+    def scaled(self, conv_out: torch.Tensor) -> torch.Tensor:
+        """The residual conv's output -> metres."""
+        return conv_out.float() * self.max_depth_m * RESIDUAL_SCALE
+
+    def forward(self, features: Parts, encoded: Encoded) -> torch.Tensor:
         return bounded(encoded.fill + self.residual(features), encoded, self.min_depth_m, self.max_depth_m)
 
 
@@ -277,10 +344,13 @@ class SnapHead(ResidualHead):
         nn.init.zeros_(self.snap.weight)
         nn.init.constant_(self.snap.bias, SNAP_INIT_LOGIT / SNAP_LOGIT_SCALE)
 
-    def forward(self, features: torch.Tensor, encoded: Encoded) -> torch.Tensor:
-        logits = self.snap(features).float() * SNAP_LOGIT_SCALE
+    def forward(self, features: Parts, encoded: Encoded) -> torch.Tensor:
+        # the residual and the snap logits in one pass over the features
+        weight = torch.cat([self.conv.weight, self.snap.weight])
+        both = split_conv(features, weight, torch.cat([self.conv.bias, self.snap.bias]), 1, 1).float()
+        logits = both[:, 1:] * SNAP_LOGIT_SCALE
         logits = torch.cat([torch.zeros_like(logits[:, :1]), logits], dim=1)
-        candidates = torch.cat([encoded.fill + self.residual(features), encoded.lines], dim=1)
+        candidates = torch.cat([encoded.fill + self.scaled(both[:, :1]), encoded.lines], dim=1)
         blend = (torch.softmax(logits, dim=1) * candidates).sum(dim=1, keepdim=True)
         return bounded(blend, encoded, self.min_depth_m, self.max_depth_m)
 
@@ -339,8 +409,9 @@ class DenseGenerator(Trunk):
 
     def forward(self, sparse: torch.Tensor) -> torch.Tensor:
         # the depth heads answer in fp32; under reduced precision DG computes in its own dtype
-        encoded = self.encoder(sparse.to(self.head.conv.weight.dtype))
-        return self.head(self.features(encoded.x), encoded)
+        weight = self.head.conv.weight
+        encoded = self.encoder(sparse.to(weight.dtype), layout_of(weight))
+        return self.head(self.feature_parts(encoded.x), encoded)
 
 
 class DepthModel(nn.Module):

@@ -108,7 +108,7 @@ def test_a_lines_dg_becomes_a_snap_dg_that_answers_exactly_the_same(tmp_path):
     sparse[:, :, 12::3, ::2] = torch.rand(2, 1, 7, 24) * 30 + 3
     with torch.no_grad():  # what the lines DG computed: the fill plus its residual, bounded; no snaps
         encoded = model.dg.encoder(sparse)
-        features = model.dg.features(encoded.x)
+        features = model.dg.feature_parts(encoded.x)
         lines_answer = bounded(encoded.fill + model.dg.head.residual(features), encoded, config.min_depth_m,
                                config.max_depth_m)
         assert torch.equal(snap.dg(sparse), lines_answer)
