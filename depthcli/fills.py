@@ -33,24 +33,28 @@ def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch
     """
     valid = (sparse > 0).to(sparse.dtype)
     sums, weights = [sparse * valid], [valid]
-    for _ in range(levels):
-        sums.append(nn.functional.avg_pool2d(sums[-1], 2) * 4)
-        weights.append(nn.functional.avg_pool2d(weights[-1], 2) * 4)
+    for _ in range(levels):  # sums and weights pooled together, one pass per level
+        pooled = nn.functional.avg_pool2d(torch.cat([sums[-1], weights[-1]], dim=1), 2) * 4
+        sums.append(pooled[:, :1])
+        weights.append(pooled[:, 1:])
     fill = sums[-1] / weights[-1].clamp(min=1e-6)
     found = (weights[-1] > 0).to(sparse.dtype)
     level = torch.full_like(fill, float(levels))
     for index in range(levels - 1, -1, -1):
-        here = (weights[index] > 0).to(sparse.dtype)
-        up_fill = nn.functional.interpolate(fill, scale_factor=2, mode="bilinear", align_corners=False)
-        up_found = nn.functional.interpolate(found, scale_factor=2, mode="nearest")
-        up_level = nn.functional.interpolate(level, scale_factor=2, mode="nearest")
-        # bilinear upsampling mixes in empty coarse blocks (value 0): renormalise by the found mask
-        up_norm = nn.functional.interpolate(found, scale_factor=2, mode="bilinear", align_corners=False)
-        up_fill = up_fill / up_norm.clamp(min=1e-6) * up_found
-        value = sums[index] / weights[index].clamp(min=1e-6)
-        fill = here * value + (1 - here) * up_fill
-        level = here * index + (1 - here) * up_level
-        found = torch.maximum(here, up_found)
+        here = weights[index] > 0
+        # one bilinear pass for the fill and its found mask, one nearest pass for the mask and the level;
+        # bilinear upsampling mixes in empty coarse blocks (value 0): renormalised by the found mask
+        up_bilinear = nn.functional.interpolate(torch.cat([fill, found], dim=1), scale_factor=2, mode="bilinear",
+                                                align_corners=False)
+        up_nearest = nn.functional.interpolate(torch.cat([found, level], dim=1), scale_factor=2, mode="nearest")
+        up_found, up_level = up_nearest[:, :1], up_nearest[:, 1:]
+        up_fill = up_bilinear[:, :1] / up_bilinear[:, 1:].clamp(min=1e-6) * up_found
+        # a measured block keeps its mean (at full resolution the sum over a weight of 1: the return itself)
+        value = sums[index] if index == 0 else sums[index] / weights[index].clamp(min=1e-6)
+        fill = torch.where(here, value, up_fill)
+        level = torch.where(here, torch.full_like(up_level, float(index)), up_level)
+        if index:
+            found = torch.maximum(here.to(sparse.dtype), up_found)
     return fill, level / levels
 
 
@@ -94,12 +98,17 @@ def carry_up(depth: torch.Tensor, sparse: torch.Tensor, fallback: torch.Tensor, 
 
 
 def _positions(like: torch.Tensor, dim: int) -> torch.Tensor:
-    """0, 1, 2, ... along ``dim``, in ``like``'s shape (int64).
+    """0, 1, 2, ... along ``dim`` (int64), of size 1 along every other dim: it broadcasts to ``like``.
 
     From a running sum rather than ``arange(size)``: in a traced or exported graph the sizes
-    then follow the input instead of being frozen at the example's.
+    then follow the input instead of being frozen at the example's. One line, not a map: the
+    fills read it many times, and a full int64 map per use was a large share of their time.
     """
-    return torch.cumsum(torch.ones_like(like, dtype=torch.int64), dim=dim) - 1
+    line = like
+    for other in range(like.dim()):
+        if other != dim % like.dim():
+            line = line.narrow(other, 0, 1)
+    return torch.cumsum(torch.ones_like(line, dtype=torch.int64), dim=dim) - 1
 
 
 def _neighbour_returns(valid: torch.Tensor, index: torch.Tensor, dim: int):
@@ -111,13 +120,13 @@ def _neighbour_returns(valid: torch.Tensor, index: torch.Tensor, dim: int):
     """
     count = torch.cumsum(valid.to(torch.int64), dim=dim)  # returns at or before each pixel; a return's rank
     size = index.amax(dim=dim, keepdim=True) + 1  # the line length, as a tensor
-    # slot 0: none before; slots 1..n: the n returns' positions; the rest: none after (size)
-    table = torch.cat([index, index.narrow(dim, 0, 1), index.narrow(dim, 0, 1)], dim=dim)
-    slot = _positions(table, dim)
-    table = torch.zeros_like(table) + size
-    # pixels without a return write into the last slot, which is reset to "none after" below
-    table = torch.scatter(table, dim, torch.where(valid, count, size + 1), index)
-    table = torch.where(slot == 0, torch.full_like(table, -1), torch.where(slot == size + 1, size, table))
+    # slot 0: none before (-1); slots 1..n: the n returns' positions; the rest: none after (size).
+    # Pixels without a return write into slot size + 1, which is never read (it would be read
+    # only after a line of returns alone).
+    slots = torch.cat([count, count.narrow(dim, 0, 2)], dim=dim)  # the table's shape: line length + 2
+    slot = _positions(slots, dim)
+    table = torch.where(slot == 0, torch.full_like(slot, -1), size + torch.zeros_like(slots))
+    table = torch.scatter(table, dim, torch.where(valid, count, size + 1), index.expand_as(count))
     before = torch.gather(table, dim, count)
     after = torch.gather(table, dim, count + (~valid).to(torch.int64))
     return before, after, size
