@@ -1,12 +1,17 @@
 """depthmt benchmark: matrix-multiply peak, model-only speed, decode / encode, CLI end to end, RSS.
 
     python benchmarks/bench.py --json bench.json            # full run (a few minutes on 2 cores)
-    python benchmarks/bench.py --quick --configs small      # a fast look
+    python benchmarks/bench.py --quick                      # the default's design, 375 x 1242, < 5 min
+    python benchmarks/bench.py --quick --profile --images 0 # and the share of time per kind of op
 
 Every figure is a median over ``--repeats`` runs in this process, so compare rows of the same
 run only. Model FLOPs are counted with ``torch.utils.flop_counter.FlopCounterMode`` (multiply
-+ add = 2 FLOPs; element-wise ops not counted). Weights are random (speed does not depend on
-them); BatchNorm statistics are randomised so that folding is exercised.
++ add = 2 FLOPs; element-wise ops not counted) over one call; "fraction of fp32 GEMM" is that
+count over the model's time, divided by the rate of a 2048^3 fp32 ``torch.mm`` timed in the
+same run. Weights are random (speed does not depend on them); BatchNorm statistics are
+randomised so that folding is exercised. Reduced precisions are timed only where the hardware
+has them natively (bf16: AVX512-BF16 / AMX on a CPU; otherwise torch emulates it, hundreds of
+times slower, and the run says why it skipped it).
 
 End to end runs the real CLI (``python -m depthcli estimate``) in a child process over a
 generated folder, with the ``small`` config saved by ``depthcli.weights.save_checkpoint``.
@@ -37,6 +42,26 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 SIZES = [(352, 1216), (375, 1242)]  # KITTI crop used in training, full KITTI frame
 PRECISIONS = ["fp32", "bf16"]
+#: --profile: aten op -> kind of work (the rest is element-wise)
+OP_KINDS = {
+    "convolution": ("conv", "mkldnn_convolution", "_slow_conv2d", "addmm", "mm"),
+    "copy / layout": ("copy_", "cat", "clone", "contiguous", "to_dense", "stack"),
+    "upsampling": ("upsample",),
+    "pooling": ("avg_pool2d", "max_pool2d"),
+    "fills' indexing (cumsum, gather, scatter, min / max)": ("cumsum", "gather", "scatter", "amax", "amin"),
+}
+
+
+def native_precisions() -> tuple[list[str], list[str]]:
+    """``(precisions to time on this CPU, one line per skipped precision saying why)``."""
+    from depthcli.inference import cpu_has_native_bf16
+
+    skipped = ["fp16: not timed on a CPU (refused by --precision there)"]
+    if cpu_has_native_bf16():
+        return ["fp32", "bf16"], skipped
+    skipped.insert(0, "bf16: not timed, this CPU has no native bf16 (no avx512_bf16 / amx_bf16 in /proc/cpuinfo); "
+                      "torch would emulate it, hundreds of times slower, and --precision auto picks fp32 here")
+    return ["fp32"], skipped
 KITTI = (375, 1242)
 
 
@@ -124,11 +149,13 @@ def random_model(config):
 # ----------------------------------------------------------------------------- sections
 
 
-def bench_matmul(repeats: int, n: int = 2048) -> dict:
+def bench_matmul(repeats: int, precisions: list[str], n: int = 2048) -> dict:
     import torch
 
     out = {}
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        if name not in precisions:
+            continue
         a = torch.randn(n, n).to(dtype)
         b = torch.randn(n, n).to(dtype)
         ms, cpu_ms = timed_ms(lambda: torch.mm(a, b), max(repeats, 5), warmup=2)
@@ -152,7 +179,8 @@ def count_flops(predictor, task: str, height: int, width: int) -> int:
     return counter.get_total_flops()
 
 
-def bench_models(configs: list[str], sizes, repeats: int, peak: dict, compile: bool = False) -> tuple[list, dict]:
+def bench_models(configs: list[str], sizes, repeats: int, peak: dict, precisions: list[str],
+                 compile: bool = False) -> tuple[list, dict]:
     from depthcli.config import PRESETS
     from depthcli.inference import DepthPredictor
 
@@ -164,10 +192,10 @@ def bench_models(configs: list[str], sizes, repeats: int, peak: dict, compile: b
         base, _, variant = name.partition("-")
         config = PRESETS[base] if not variant else dataclasses.replace(PRESETS[base], dg_input=variant)
         model = random_model(config)
-        predictors = {p: DepthPredictor(model, device="cpu", precision=p) for p in PRECISIONS}
+        predictors = {p: DepthPredictor(model, device="cpu", precision=p) for p in precisions}
         if compile:  # the warm-up run of each size compiles (tens of seconds), then timed runs
             predictors.update({f"{p}+compile": DepthPredictor(model, device="cpu", precision=p, compile=True)
-                               for p in PRECISIONS})
+                               for p in precisions})
         for task in ("estimate", "complete"):
             for height, width in sizes:
                 item = kitti_like_rgb(height, width) if task == "estimate" else sparse_like(height, width)
@@ -182,17 +210,56 @@ def bench_models(configs: list[str], sizes, repeats: int, peak: dict, compile: b
                     rows.append({"config": name, "task": task, "size": f"{height}x{width}", "precision": precision,
                                  "ms_per_image": ms, "gflop_per_image": flops / 1e9, "gflops": gflops,
                                  "pct_of_matmul_peak": 100 * gflops / peak[precision.split("+")[0]],
+                                 "fraction_of_fp32_gemm": gflops / peak["fp32"],
                                  "cpu_ms_per_image_per_thread": cpu_wall_ms,
                                  "pct_of_matmul_peak_from_cpu_time":
                                      100 * flops / (cpu_wall_ms / 1000) / 1e9 / peak[precision.split("+")[0] + "_from_cpu_time"]})
                     print(f"  {name:6s} {task:8s} {height}x{width} {precision}: {ms:8.1f} ms  "
-                          f"{gflops:6.1f} GFLOP/s  (cpu/thread {cpu_wall_ms:.1f} ms)", file=sys.stderr, flush=True)
-                rel = np.abs(outs["bf16"] - outs["fp32"]) / outs["fp32"]
-                accuracy[f"{name}/{task}/{height}x{width}"] = float(np.median(rel))
+                          f"{gflops:6.1f} GFLOP/s = {gflops / peak['fp32']:.2f} of fp32 GEMM  "
+                          f"(cpu/thread {cpu_wall_ms:.1f} ms)", file=sys.stderr, flush=True)
+                if "bf16" in outs:
+                    rel = np.abs(outs["bf16"] - outs["fp32"]) / outs["fp32"]
+                    accuracy[f"{name}/{task}/{height}x{width}"] = float(np.median(rel))
     return rows, accuracy
 
 
-def e2e_parts(repeats: int, batch_size: int, folder: Path):
+def profile_tasks(config_name: str, height: int, width: int) -> dict:
+    """Share of the model's time per kind of op (:data:`OP_KINDS`), per task: two fp32 calls under torch.profiler.
+
+    Self CPU time of the aten ops, so nested ops are not counted twice.
+    """
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    from depthcli.config import PRESETS
+    from depthcli.inference import DepthPredictor
+
+    base, _, variant = config_name.partition("-")
+    config = PRESETS[base] if not variant else dataclasses.replace(PRESETS[base], dg_input=variant)
+    predictor = DepthPredictor(random_model(config), device="cpu", precision="fp32")
+    shares = {}
+    for task in ("estimate", "complete"):
+        item = kitti_like_rgb(height, width) if task == "estimate" else sparse_like(height, width)
+        run = getattr(predictor, task)
+        run([item], 1)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            run([item], 1)
+            run([item], 1)
+        times: dict[str, float] = {}
+        for event in prof.key_averages():
+            if not event.key.startswith("aten::"):
+                continue
+            op = event.key[len("aten::"):]
+            kind = next((k for k, names in OP_KINDS.items() if any(op.startswith(n) for n in names)), "element-wise")
+            times[kind] = times.get(kind, 0.0) + event.self_cpu_time_total
+        total = sum(times.values()) or 1.0
+        shares[task] = {kind: t / total for kind, t in sorted(times.items(), key=lambda kv: -kv[1])}
+        print(f"  profile {task}: " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares[task].items()),
+              file=sys.stderr, flush=True)
+    return shares
+
+
+def e2e_parts(repeats: int, batch_size: int, folder: Path, precisions: list[str]):
     """Returns ``parts(precision) -> {model_ms, decode_ms, encode_ms}``: the pieces of one CLI
     image (``small`` estimate on KITTI frames in CLI-sized batches, PNG decode, level-1 encode).
     Measured right before and after each CLI run, since the load on shared cores drifts."""
@@ -202,7 +269,7 @@ def e2e_parts(repeats: int, batch_size: int, folder: Path):
 
     model = random_model(PRESETS["small"])
     batch = [kitti_like_rgb(*KITTI, s) for s in range(batch_size)]
-    predictors = {p: DepthPredictor(model, device="cpu", precision=p) for p in PRECISIONS}
+    predictors = {p: DepthPredictor(model, device="cpu", precision=p) for p in precisions}
     png = sorted(folder.iterdir())[0]
     depth = kitti_like_depth(*KITTI)
 
@@ -300,7 +367,7 @@ def bench_e2e(workdir: Path, images: int, long_images: int, precisions: list[str
     folder = workdir / "kitti"
     _write_folder(folder, images, *KITTI)
     out = {}
-    parts = e2e_parts(repeats, 4, folder)  # 4 = the CLI's default --batch-size
+    parts = e2e_parts(repeats, 4, folder, precisions)  # 4 = the CLI's default --batch-size
     for precision in precisions:
         before = parts(precision)
         res = run_cli_child(["estimate", str(folder), "-o", str(workdir / f"out_{precision}"), "--weights", str(weights),
@@ -326,17 +393,24 @@ def bench_e2e(workdir: Path, images: int, long_images: int, precisions: list[str
 def print_report(result: dict) -> None:
     peak = result["matmul_gflops"]
     print(f"\n## machine: {result['machine']}")
-    print(f"matmul 2048^3, {result['threads']} threads: fp32 {peak['fp32']:.0f} GFLOP/s, bf16 {peak['bf16']:.0f} GFLOP/s "
-          f"(from CPU time: {peak['fp32_from_cpu_time']:.0f} / {peak['bf16_from_cpu_time']:.0f})\n")
-    print("| config | task | size | precision | ms/image | GFLOP/image | GFLOP/s | % of matmul peak "
-          "| CPU ms / threads | % of peak, CPU time |")
-    print("|---|---|---|---|---:|---:|---:|---:|---:|---:|")
+    print(f"matmul 2048^3, {result['threads']} threads: " + ", ".join(
+        f"{p} {peak[p]:.0f} GFLOP/s (from CPU time {peak[p + '_from_cpu_time']:.0f})" for p in result["precisions"]))
+    for line in result["skipped"]:
+        print(f"- {line}")
+    print("\n| config | task | size | precision | ms/image | GFLOP/image | GFLOP/s | fraction of fp32 GEMM "
+          "| % of its matmul peak | CPU ms / threads | % of peak, CPU time |")
+    print("|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in result["model"]:
         print(f"| {r['config']} | {r['task']} | {r['size']} | {r['precision']} | {r['ms_per_image']:.1f} | "
-              f"{r['gflop_per_image']:.1f} | {r['gflops']:.1f} | {r['pct_of_matmul_peak']:.0f} % | "
+              f"{r['gflop_per_image']:.1f} | {r['gflops']:.1f} | {r['fraction_of_fp32_gemm']:.2f} | "
+              f"{r['pct_of_matmul_peak']:.0f} % | "
               f"{r['cpu_ms_per_image_per_thread']:.1f} | {r['pct_of_matmul_peak_from_cpu_time']:.0f} % |")
-    print("\nbf16 vs fp32 depth, median relative difference: "
-          + ", ".join(f"{k} {100 * v:.3f} %" for k, v in result["bf16_vs_fp32_median_rel"].items()))
+    if result["bf16_vs_fp32_median_rel"]:
+        print("\nbf16 vs fp32 depth, median relative difference: "
+              + ", ".join(f"{k} {100 * v:.3f} %" for k, v in result["bf16_vs_fp32_median_rel"].items()))
+    for task, shares in result.get("profile", {}).items():
+        print(f"\nprofile, {task} ({result['profile_config']}, fp32, share of op time): "
+              + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items()))
     io_ = result["io"]
     print(f"\ndecode 1242x375 RGB: PNG {io_['decode_png_rgb_ms']:.1f} ms, JPEG {io_['decode_jpeg_rgb_ms']:.1f} ms; "
           "encode 16-bit depth PNG: " + ", ".join(
@@ -346,7 +420,7 @@ def print_report(result: dict) -> None:
     if e2e:
         print("\n| end to end (small, 1242x375 PNG -> png16 level 1, batch 4) | CLI ms/image | model + decode + encode | ratio | peak RSS |")
         print("|---|---:|---:|---:|---:|")
-        for precision in PRECISIONS:
+        for precision in result["precisions"]:
             if precision in e2e:
                 r = e2e[precision]
                 print(f"| --precision {precision} ({r['images']} images) | {r['steady_ms_per_image']:.1f} "
@@ -366,17 +440,21 @@ def print_report(result: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
-    parser.add_argument("--configs", default="small,paper",
-                        help="comma-separated PRESETS names, NAME-fill for the fill-input DG [small,paper]")
+    parser.add_argument("--configs", default=None,
+                        help="comma-separated PRESETS names, NAME-fill / NAME-snap for those DG designs "
+                             "[small-snap,paper; --quick: small-snap, the shipped default's design]")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per figure (median) [5]")
     parser.add_argument("--images", type=int, default=60, help="images in the end-to-end folder [60]; 0 = skip")
     parser.add_argument("--long-images", type=int, default=1000, help="images in the RSS-growth folder [1000]; 0 = skip")
     parser.add_argument("--compile", action="store_true", help="also time torch.compile'd predictors (slow to compile)")
-    parser.add_argument("--quick", action="store_true", help="3 repeats, 352x1216 only, 30 + 200 images")
+    parser.add_argument("--quick", action="store_true", help="3 repeats, 375x1242 only, small-snap, 30 + 100 images")
+    parser.add_argument("--profile", action="store_true", help="also the share of time per kind of op, per task")
     args = parser.parse_args()
     if args.quick:
-        args.repeats, args.images, args.long_images = 3, 30, min(args.long_images, 200)
-    sizes = SIZES[:1] if args.quick else SIZES
+        args.repeats, args.images, args.long_images = 3, min(args.images, 30), min(args.long_images, 100)
+    sizes = [KITTI] if args.quick else SIZES
+    if args.configs is None:
+        args.configs = "small-snap" if args.quick else "small-snap,paper"
 
     import platform
 
@@ -384,23 +462,32 @@ def main() -> None:
 
     from depthcli.inference import cpu_has_native_bf16, use_all_cores
 
+    precisions, skipped = native_precisions()
+    for line in skipped:
+        print(line, file=sys.stderr, flush=True)
+
     start = time.perf_counter()
     threads = use_all_cores()
     result: dict = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch "
                                f"{torch.__version__}, native bf16: {cpu_has_native_bf16()}",
-                    "threads": threads, "load_average_at_start": os.getloadavg()[0]}
+                    "threads": threads, "load_average_at_start": os.getloadavg()[0],
+                    "precisions": precisions, "skipped": skipped}
     print("matmul peak ...", file=sys.stderr, flush=True)
-    result["matmul_gflops"] = bench_matmul(args.repeats)
+    result["matmul_gflops"] = bench_matmul(args.repeats, precisions)
     print("models ...", file=sys.stderr, flush=True)
     configs = [c.strip() for c in args.configs.split(",") if c.strip()]
     result["model"], result["bf16_vs_fp32_median_rel"] = bench_models(configs, sizes, args.repeats, result["matmul_gflops"],
-                                                                      args.compile)
+                                                                      precisions, args.compile)
+    if args.profile:
+        print("profile ...", file=sys.stderr, flush=True)
+        result["profile_config"] = configs[0]
+        result["profile"] = profile_tasks(configs[0], *sizes[-1])
     with tempfile.TemporaryDirectory(prefix="depthmt-bench-") as tmp:
         print("decode / encode ...", file=sys.stderr, flush=True)
         result["io"] = bench_io(args.repeats, Path(tmp))
         if args.images:
             print("end to end ...", file=sys.stderr, flush=True)
-            result["e2e"] = bench_e2e(Path(tmp), args.images, args.long_images, PRECISIONS, max(2, args.repeats // 2))
+            result["e2e"] = bench_e2e(Path(tmp), args.images, args.long_images, precisions, max(2, args.repeats // 2))
     result["bench_peak_rss_mb"] = peak_rss_mb()
     result["seconds"] = time.perf_counter() - start
     result["load_average_at_end"] = os.getloadavg()[0]

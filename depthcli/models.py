@@ -92,6 +92,8 @@ class ConvBNAct(nn.Sequential):
         )
 
     def forward(self, x: Parts) -> torch.Tensor:
+        if isinstance(x, torch.Tensor):
+            return super().forward(x)
         conv = self[0]
         return self[2](self[1](split_conv(x, conv.weight, conv.bias, conv.stride, conv.padding)))
 
