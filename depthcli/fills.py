@@ -52,7 +52,7 @@ def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch
         # a measured block keeps its mean (at full resolution the sum over a weight of 1: the return itself)
         value = sums[index] if index == 0 else sums[index] / weights[index].clamp(min=1e-6)
         fill = torch.where(here, value, up_fill)
-        level = torch.where(here, torch.full_like(up_level, float(index)), up_level)
+        level = torch.where(here, float(index), up_level)
         if index:
             found = torch.maximum(here.to(sparse.dtype), up_found)
     return fill, level / levels
@@ -156,14 +156,19 @@ def line_neighbours(depth: torch.Tensor, dim: int) -> LineNeighbours:
     return LineNeighbours(valid, inside, low, high, weight, span)
 
 
-def _on_line(lines: LineNeighbours, depth: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
-    """``depth`` at measurements, ``value`` between two of them, 0 outside."""
-    return torch.where(lines.valid, depth, torch.where(lines.inside, value, torch.zeros_like(depth)))
+def _on_line(lines: LineNeighbours, value: torch.Tensor) -> torch.Tensor:
+    """``value`` at and between measurements, 0 outside them.
+
+    At a measurement both neighbours are the pixel itself, so the linear and the nearer-return
+    values there are its depth, exactly: one pass over ``inside`` does what a second ``where``
+    on the measurements did.
+    """
+    return torch.where(lines.inside, value, 0.0)
 
 
 def _linear(lines: LineNeighbours, depth: torch.Tensor) -> torch.Tensor:
     """The linear blend of the two measurements around each pixel (see :func:`line_interpolation`)."""
-    return _on_line(lines, depth, lines.low + (lines.high - lines.low) * lines.weight)
+    return _on_line(lines, lines.low + (lines.high - lines.low) * lines.weight)
 
 
 def line_interpolation(depth: torch.Tensor, dim: int) -> torch.Tensor:
@@ -216,10 +221,10 @@ def line_channels(sparse: torch.Tensor, fallback: torch.Tensor,
 
 def _nearest(lines: LineNeighbours, depth: torch.Tensor) -> torch.Tensor:
     """The nearer (in the image) of the two measurements around each pixel; 0 outside them."""
-    return _on_line(lines, depth, torch.where(lines.weight <= 0.5, lines.low, lines.high))
+    return _on_line(lines, torch.where(lines.weight <= 0.5, lines.low, lines.high))
 
 
 def _span(lines: LineNeighbours) -> torch.Tensor:
     """``log1p(span) / log1p(SPAN_SCALE_PX)`` between two measurements, 0 at one and outside them."""
     span = torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX)
-    return torch.where(lines.inside & ~lines.valid, span, torch.zeros_like(span))
+    return torch.where(lines.inside & ~lines.valid, span, 0.0)
