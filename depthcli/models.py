@@ -66,10 +66,19 @@ def split_conv(parts: Parts, weight: torch.Tensor, bias: torch.Tensor | None, st
     full read and write of the widest maps, at full resolution). Same result up to fp32
     rounding of the sum's order.
 
+    Splitting costs a copy of each weight slice and one read and write of the output per extra
+    block, where the concatenation costs a write of every input channel: it pays where the
+    input has more than twice the output's channels per extra block (the heads, the decoder
+    levels below the width cap). Where it does not (the capped levels, ``2 C`` in and ``C``
+    out, on small maps), the blocks are concatenated: a choice by channel counts only, so a
+    traced graph takes the same path at every size.
+
     Args:
         parts: a tensor, or blocks ``B x C_i x H x W`` whose channel counts add up to ``weight``'s.
         weight: ``C_out x sum(C_i) x k x k``.
     """
+    if not isinstance(parts, torch.Tensor) and weight.shape[1] <= 2 * weight.shape[0] * (len(parts) - 1):
+        parts = torch.cat(list(parts), dim=1)
     if isinstance(parts, torch.Tensor):
         return F.conv2d(parts, weight, bias, stride, padding)
     out, start = None, 0
