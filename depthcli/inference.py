@@ -59,11 +59,18 @@ def cpu_has_native_bf16() -> bool:
 
 
 def pick_precision(precision: str, device: torch.device) -> torch.dtype:
-    """Resolve ``auto|fp32|bf16|fp16`` for a device. fp16 is refused on CPU."""
+    """Resolve ``auto|fp32|bf16|fp16`` for a device. fp16 is refused on CPU.
+
+    bf16 asked for on a CPU without bf16 instructions runs (same answers as where it is
+    native), with a warning: torch emulates it there, hundreds of times slower than fp32.
+    """
     if precision not in PRECISIONS:
         raise DepthmtError(f"unknown precision '{precision}'; use one of {', '.join(PRECISIONS)}")
     if precision == "fp16" and device.type == "cpu":
         raise DepthmtError("fp16 is not supported on CPU (slow and inaccurate there); use --precision bf16 or fp32")
+    if precision == "bf16" and device.type == "cpu" and not cpu_has_native_bf16():
+        warnings.warn("this CPU has no native bf16 (no AVX512-BF16 / AMX): bf16 is emulated and far slower "
+                      "than fp32; --precision auto or fp32 is the fast choice here", RuntimeWarning, stacklevel=2)
     if precision == "auto":
         if device.type == "cuda":
             return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float32

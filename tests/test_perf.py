@@ -121,6 +121,17 @@ def test_auto_precision_is_bf16_only_where_native(monkeypatch):
     assert inference.pick_precision("auto", cpu) == torch.float32
 
 
+def test_bf16_on_a_cpu_without_it_warns_that_it_is_emulated(monkeypatch):
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(inference, "cpu_has_native_bf16", lambda: False)
+    with pytest.warns(RuntimeWarning, match="no native bf16"):
+        assert inference.pick_precision("bf16", cpu) == torch.bfloat16
+    monkeypatch.setattr(inference, "cpu_has_native_bf16", lambda: True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert inference.pick_precision("bf16", cpu) == torch.bfloat16
+
+
 @pytest.mark.parametrize("task", ["estimate", "complete"])
 def test_bf16_depth_within_one_percent_of_fp32(tiny_model, task):
     rng = np.random.default_rng(0)
