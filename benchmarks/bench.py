@@ -228,7 +228,6 @@ def profile_tasks(config_name: str, height: int, width: int) -> dict:
 
     Self CPU time of the aten ops, so nested ops are not counted twice.
     """
-    import torch
     from torch.profiler import ProfilerActivity, profile
 
     from depthcli.config import PRESETS

@@ -16,12 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from torch.nn import functional as F
 
 from depthcli import io
 from depthcli.config import PRESETS
 from depthcli.inference import DepthPredictor, load_model
-from depthcli.models import SNAP_LOGIT_SCALE, DepthModel, Encoded, bounded
+from depthcli.models import SNAP_LOGIT_SCALE, DepthModel, Encoded
 
 from . import reference_fills as ref
 
