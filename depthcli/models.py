@@ -429,19 +429,3 @@ class Discriminator(nn.Module):
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([rgb * 2.0 - 1.0, depth / self.max_depth_m * 2.0 - 1.0], dim=1))
-
-
-class FeatureDiscriminator(nn.Module):
-    """D_F: SG encoder features ``B x C x h x w`` -> patch logits ``B x 1 x h x w`` (synthetic > 0).
-
-    Two 3 x 3 conv + BatchNorm + LeakyReLU layers at the features' resolution and a 1 x 1 conv:
-    a patch classifier of the domain, for feature-level adversarial alignment of SG's encoder
-    (T2Net, Zheng et al. 2018; GASDA, Zhao et al. 2019). Used in training only.
-    """
-
-    def __init__(self, in_ch: int, width: int = 64):
-        super().__init__()
-        self.net = nn.Sequential(ConvBNAct(in_ch, width), ConvBNAct(width, width), nn.Conv2d(width, 1, 1))
-
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return self.net(features)

@@ -67,13 +67,6 @@ class TrainConfig(RunConfig):
     whose low-frequency Fourier amplitude replaces the training image's with probability
     ``style_prob`` (:func:`depthcli.augment.real_style`), and their fine detail is laid over it
     with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`).
-
-    Feature-level alignment (T2Net / GASDA style): ``w_feature_adv`` > 0 adds a discriminator
-    D_F on SG's encoder features (:class:`depthcli.models.FeatureDiscriminator`) that tells
-    synthetic frames from real images (the real-domain frames and a crop of a style photo per
-    sample), and a term ``w_feature_adv * BCE(D_F(features of real images), synthetic)`` that
-    teaches SG's encoder to see real images as it sees synthetic ones. Needs ``style_photos``;
-    0 (default) draws no photo and builds no D_F.
     """
 
     out: str
@@ -115,7 +108,6 @@ class TrainConfig(RunConfig):
     style_photos: str | None = None
     style_prob: float = 0.5
     detail_prob: float = 0.0
-    w_feature_adv: float = 0.0
 
     def __post_init__(self) -> None:
         check_fields(self, RANGES, DataError)  # types first: "steps": "two" or "flip": "no" end here
@@ -142,21 +134,12 @@ class TrainConfig(RunConfig):
         for name in ("style_prob", "detail_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise DataError(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        if not (isinstance(self.w_feature_adv, (int, float)) and math.isfinite(self.w_feature_adv)
-                and self.w_feature_adv >= 0):
-            raise DataError(f"w_feature_adv must be a number >= 0, got {self.w_feature_adv!r}")
-        if self.w_feature_adv > 0 and not self.style_photos:
-            raise DataError("w_feature_adv > 0 needs --style-photos (the real photos D_F compares with)")
         if len(self.crop_hw) != 2:
             raise DataError(f"crop_hw must be [height, width], got {list(self.crop_hw)}")
 
     @property
     def use_adv(self) -> bool:
         return self.losses in ("l1+adv", "all") and self.w_adv > 0
-
-    @property
-    def use_feature_adv(self) -> bool:
-        return self.w_feature_adv > 0
 
     @property
     def use_smooth(self) -> bool:

@@ -27,7 +27,7 @@ from ..data import DataRoots
 from ..errors import DataError, DepthmtError
 from ..inference import pick_device
 from ..io import opencv_for_workers
-from ..models import DepthModel, Discriminator, FeatureDiscriminator
+from ..models import DepthModel, Discriminator
 from ..weights import load_resolved
 from . import losses
 from . import run_folder as run
@@ -36,33 +36,6 @@ from .data import SampleDataset, StepBatches, build_splits
 from .validate import Validator
 
 AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
-#: the SG encoder layer whose output D_F sees (1/32 of the input; the deepest one of shallower models)
-FEATURE_LEVEL = 4
-
-
-def feature_level(model_config: ModelConfig) -> int:
-    return min(FEATURE_LEVEL, model_config.num_levels - 1)
-
-
-class EncoderTap:
-    """Keeps the output of one encoder layer from the latest forward pass (a forward hook).
-
-    Feature-level alignment reads SG's features this way, so the model's forward stays the
-    inference one.
-    """
-
-    def __init__(self, layer: nn.Module):
-        self.output: torch.Tensor | None = None
-        self.handle = layer.register_forward_hook(self._keep)
-
-    def _keep(self, module: nn.Module, inputs: tuple, output: torch.Tensor) -> None:
-        self.output = output
-
-    def take(self) -> torch.Tensor:
-        output, self.output = self.output, None
-        if output is None:
-            raise RuntimeError("the encoder layer did not run since the last take()")
-        return output
 
 
 class TrainingStopped(DepthmtError):
@@ -125,7 +98,7 @@ class TrainState:
     """What a checkpoint saves besides the step: the model, both discriminators, both optimisers."""
 
     model: DepthModel
-    discriminators: nn.ModuleDict  # "d_s" (synthetic domain), "d_r" (real domain), "d_f" (features, optional)
+    discriminators: nn.ModuleDict  # "d_s" (synthetic domain), "d_r" (real domain)
     opt_g: torch.optim.Optimizer
     opt_d: torch.optim.Optimizer
 
@@ -134,8 +107,6 @@ class TrainState:
         """Model first, then the discriminators, under the current torch seed."""
         model = DepthModel(model_config).to(device)
         discriminators = nn.ModuleDict({"d_s": Discriminator(model_config), "d_r": Discriminator(model_config)})
-        if cfg.use_feature_adv:
-            discriminators["d_f"] = FeatureDiscriminator(model_config.widths()[feature_level(model_config)])
         discriminators = discriminators.to(device)
         betas = (cfg.beta1, cfg.beta2)
         return cls(model, discriminators, torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=betas),
@@ -162,8 +133,6 @@ class Step:
     scaler: torch.amp.GradScaler
     use_lidar_term: bool
     full: bool
-    tap: EncoderTap | None = None  # SG's encoder features, for D_F
-    d_f: nn.Module | None = None
 
 
 def prepare_step(state: TrainState, cfg: TrainConfig, world: Distributed, device: torch.device) -> Step:
@@ -179,14 +148,8 @@ def prepare_step(state: TrainState, cfg: TrainConfig, world: Distributed, device
     amp_dtype = AMP_DTYPES.get(cfg.amp) if cfg.amp else None
     autocast = (lambda: torch.autocast("cuda", dtype=amp_dtype)) if amp_dtype else contextlib.nullcontext
     full = state.model.config.arch == "full"
-    tap = d_f = None
-    if cfg.use_feature_adv:
-        if world.enabled:
-            raise DataError("w_feature_adv runs SG a second time outside the DDP wrapper; "
-                            "train it in one process (no torchrun) or set w_feature_adv to 0")
-        tap, d_f = EncoderTap(state.model.sg.down[feature_level(state.model.config)]), state.discriminators["d_f"]
     return Step(generators, d_s, d_r, autocast, torch.amp.GradScaler("cuda", enabled=cfg.amp == "fp16"),
-                full and cfg.dg_sparse_weight > 0 and cfg.freeze != "dg", full, tap, d_f)
+                full and cfg.dg_sparse_weight > 0 and cfg.freeze != "dg", full)
 
 
 def freeze(model: DepthModel, cfg: TrainConfig) -> None:
@@ -224,17 +187,7 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
     with nets.autocast():
         sparse, dense, completed = nets.generators(rgb, sparse_target if nets.use_lidar_term else None)
 
-    features = is_source = None
-    if nets.tap is not None:  # SG's encoder features of the batch's images, then of one real photo per sample
-        features = nets.tap.take()
-        photo = batch["photo"].to(device).permute(0, 3, 1, 2).float().div_(255.0)
-        with nets.autocast():
-            state.model.sg(photo)
-        features = torch.cat([features, nets.tap.take()])
-        is_source = torch.cat([synthetic, torch.zeros_like(synthetic)])  # real frames and photos: target
-
-    # 1) discriminators: real (x, y_d) vs fake (x, G(x)); D_S scores synthetic samples, D_R real ones;
-    #    D_F tells synthetic frames' SG features from real images'
+    # 1) discriminators: real (x, y_d) vs fake (x, G(x)); D_S scores synthetic samples, D_R real ones
     loss_d = torch.zeros((), device=device)
     adversarial = cfg.adv_at(step)
     if adversarial:
@@ -243,11 +196,6 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
             with nets.autocast():
                 logits = disc(torch.cat([rgb, rgb]), torch.cat([dense_target, fake]))
             loss_d = loss_d + losses.discriminator_loss(*logits.float().chunk(2), weight)
-    if features is not None:
-        with nets.autocast():
-            logits = nets.d_f(features.detach())
-        loss_d = loss_d + losses.domain_discriminator_loss(logits.float(), is_source)
-    if adversarial or features is not None:
         state.opt_d.zero_grad(set_to_none=True)
         nets.scaler.scale(loss_d).backward()
         nets.scaler.step(state.opt_d)
@@ -261,16 +209,12 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
         with nets.autocast():
             logits_s, logits_r = nets.d_s(rgb, dense), nets.d_r(rgb, dense)
         terms["adv"] = losses.adversarial_loss(logits_s.float(), logits_r.float(), synthetic)
-    if features is not None:
-        with nets.autocast():
-            logits = nets.d_f(features)
-        terms["feature_adv"] = losses.feature_alignment_loss(logits.float(), is_source)
     if cfg.use_smooth:
         terms["smooth"] = losses.smoothness(dense, rgb, max_depth_m)
     if nets.use_lidar_term:
         terms["dg_sparse"] = losses.l1_masked(completed, dense_target, dense_valid, max_depth_m)
     loss = losses.weighted_sum(terms, {"sg": cfg.w_sg, "dg": cfg.w_dg, "adv": cfg.w_adv, "smooth": cfg.w_smooth,
-                                       "dg_sparse": cfg.dg_sparse_weight, "feature_adv": cfg.w_feature_adv})
+                                       "dg_sparse": cfg.dg_sparse_weight})
 
     # 3) stop on a non-finite loss everywhere at once, keeping the last good checkpoint
     finite = torch.isfinite(loss.detach() + loss_d.detach()).float()

@@ -88,19 +88,6 @@ def adversarial_loss(logits_s: torch.Tensor, logits_r: torch.Tensor, synthetic: 
     return weighted_bce(logits_s, True, synthetic) + weighted_bce(logits_r, True, 1.0 - synthetic)
 
 
-def domain_discriminator_loss(logits: torch.Tensor, is_source: torch.Tensor) -> torch.Tensor:
-    """D_F's objective: ``0.5 * (BCE(source, 1) + BCE(target, 0))`` on feature patch logits.
-
-    ``logits`` ``B x 1 x h x w``; ``is_source`` ``B`` float, 1 = a synthetic frame, 0 = a real image.
-    """
-    return 0.5 * (weighted_bce(logits, True, is_source) + weighted_bce(logits, False, 1.0 - is_source))
-
-
-def feature_alignment_loss(logits: torch.Tensor, is_source: torch.Tensor) -> torch.Tensor:
-    """SG's feature-level term: D_F should take the real images' features for synthetic ones."""
-    return weighted_bce(logits, True, 1.0 - is_source)
-
-
 def weighted_sum(terms: dict[str, torch.Tensor], weights: dict[str, float]) -> torch.Tensor:
     """``sum(weights[name] * term)`` over the terms present (eq. 7 of the paper, with its weights)."""
     return sum(weights[name] * value for name, value in terms.items())
