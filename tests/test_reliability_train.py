@@ -19,7 +19,7 @@ from depthcli.errors import DataError
 from depthcli.fields import FRACTION, POSITIVE, check_fields
 from depthcli.train import TrainConfig, train
 from depthcli.train.data import BadFileWarning
-from tests.helpers import make_eigen, make_kitti
+from tests.helpers import make_eigen, make_kitti, write_rgb_png
 
 CROP = (32, 64)
 
@@ -305,3 +305,30 @@ def test_train_dg_names_a_malformed_calibration_file(tmp_path, tiny_weights, nam
     assert result.exit_code == 2
     line = one_error_line(result)
     assert str(calib) in line and problem in line, line
+
+
+def test_train_dg_refuses_a_val_dir_with_nothing_to_score_before_writing_the_run(tmp_path, tiny_weights):
+    raw, _ = _scans(tmp_path)
+    val = tmp_path / "val"
+    (val / "image").mkdir(parents=True)
+    write_rgb_png(val / "image" / "2011_09_26_drive_0001_sync_image_0000000005_image_02.png", 48, 96)
+    result = run("train-dg", "--scans", raw, "--out", tmp_path / "run", "--weights", tiny_weights, "--steps", "1",
+                 "-b", "1", "--crop", "16x32", "--device", "cpu", "--val-dir", val, "-q")
+    assert result.exit_code == 2
+    line = one_error_line(result)
+    assert "--val-dir" in line and "groundtruth_depth" in line, line
+    assert not (tmp_path / "run").exists()  # refused before the run folder is written
+
+
+def test_train_dg_stops_on_a_non_finite_loss_keeping_the_last_checkpoint(tmp_path, tiny_weights, monkeypatch):
+    import torch
+
+    from depthcli.train import losses
+
+    raw, _ = _scans(tmp_path)
+    monkeypatch.setattr(losses, "scan_loss", lambda *args, **kwargs: torch.tensor(float("nan"), requires_grad=True))
+    result = _train_dg(raw, tmp_path / "run", tiny_weights)
+    assert result.exit_code == 2
+    line = one_error_line(result)
+    assert "non-finite loss at step 1" in line and "lower --lr" in line, line
+    assert not (tmp_path / "run" / "final.pt").exists()

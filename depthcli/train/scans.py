@@ -315,6 +315,9 @@ def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.n
     source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(device)
     target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(device)
     loss = losses.scan_loss(state.model.complete(source), source, target, cfg.input_weight, cfg.loss)
+    if loss is not None and not torch.isfinite(loss):
+        raise DataError(f"non-finite loss at step {step + 1} ({loss.item():.4g}); stopped before that update, the last "
+                        f"checkpoint ({run.CHECKPOINT_NAME}) is kept; try a lower --lr")
     if loss is not None:
         state.optimiser.zero_grad(set_to_none=True)
         loss.backward()
@@ -337,8 +340,9 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
 
     Raises:
         DataError: no scans, unreadable files, a crop larger than the scans' images or not a
-            multiple of the network stride, a checkpoint to resume that is not train-dg's, or a
-            run folder holding a run (neither resumed nor ``overwrite``).
+            multiple of the network stride, a checkpoint to resume that is not train-dg's, a
+            run folder holding a run (neither resumed nor ``overwrite``), a ``val_dirs`` folder
+            with nothing to score, or a non-finite loss (the last checkpoint is kept).
     """
     emit = on_event or (lambda kind, payload: None)
     out = Path(cfg.out)
@@ -351,7 +355,12 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     state, init_path, start_step = _start(cfg, init, checkpoint, where)
     gt_cache: dict[Path, np.ndarray] = {}
     dense = sg_input(state.model, where)
-    samples_of = lambda folder: index_val_selection(folder, layout="folder")[0]  # noqa: E731
+    val_samples = {folder: index_val_selection(folder, layout="folder") for folder in val_dirs}
+    for folder, (samples, report) in val_samples.items():  # before the run folder is written
+        if not samples:
+            raise DataError(f"--val-dir {folder}: no frame with its velodyne_raw and groundtruth_depth "
+                            f"({report.summary()}); give a folder in the val_selection_cropped layout")
+    samples_of = lambda folder: val_samples[folder][0]  # noqa: E731
     run.start(out, cfg, fresh=checkpoint is None, name=SCAN_CONFIG_NAME)
     log = run.Log(out, start_step)
     meta = lambda val: {"scan_training": {**dataclasses.asdict(cfg), "raw_roots": [str(r) for r in raw_roots],  # noqa: E731
