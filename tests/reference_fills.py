@@ -1,4 +1,8 @@
-"""The fills as they were before their passes were fused (commit e9f808a): the reference of test_same_outputs.py."""
+"""The fills as they were before their passes were fused (commit e9f808a): the reference of test_same_outputs.py.
+
+Only the functions that changed are here; ``scan_top`` and ``carry_up`` did not, and come from
+``depthcli.fills`` itself.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +11,8 @@ from typing import NamedTuple
 
 import torch
 from torch import nn
+
+from depthcli.fills import carry_up, scan_top  # noqa: F401  (unchanged since e9f808a)
 
 
 def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -47,45 +53,6 @@ def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch
         level = here * index + (1 - here) * up_level
         found = torch.maximum(here, up_found)
     return fill, level / levels
-
-
-def scan_top(sparse: torch.Tensor, columns: int) -> torch.Tensor:
-    """The first row at which a scan says anything, per column: its top return, or a neighbour's.
-
-    A LiDAR sees nothing above its top ring, so a DG has no evidence there (and no training
-    target: every held-out return lies on a ring). A column's top is the highest return within
-    ``columns`` columns of it, so that a column with no return of its own (a gap in the ring:
-    sky, glass) borrows its neighbours'.
-
-    Args:
-        sparse: ``B x 1 x H x W`` metres, 0 = none.
-
-    Returns:
-        ``B x 1 x 1 x W`` int64 row index; H where no return lies within reach. A dense input
-        (SG's output) has its top at row 0.
-    """
-    return _scan_top(sparse, _positions(sparse, -2), columns)
-
-
-def _scan_top(sparse: torch.Tensor, rows: torch.Tensor, columns: int) -> torch.Tensor:
-    """:func:`scan_top`, given ``rows`` (each pixel's row index, as :func:`_positions` gives it)."""
-    first = torch.where(sparse > 0, rows, rows.amax(dim=-2, keepdim=True) + 1).amin(dim=-2, keepdim=True)
-    # pooled in fp32, where row indices are exact (bf16 rounds integers above 256)
-    spread = -nn.functional.max_pool2d(-first.float(), (1, 2 * columns + 1), stride=1, padding=(0, columns))
-    return spread.round().to(torch.int64)
-
-
-def carry_up(depth: torch.Tensor, sparse: torch.Tensor, fallback: torch.Tensor, columns: int) -> torch.Tensor:
-    """``depth`` from each column's :func:`scan_top` down, and ``depth`` at that row above it.
-
-    IP-Basic's upward extension. Columns with no return within ``columns`` columns take
-    ``fallback``; all maps are ``B x 1 x H x W``.
-    """
-    rows = _positions(depth, -2)
-    top = _scan_top(sparse, rows, columns)
-    last = rows.amax(dim=-2, keepdim=True)
-    above = torch.where(top <= last, torch.gather(depth, -2, torch.minimum(top, last)), fallback)
-    return torch.where(rows >= top, depth, above)
 
 
 def _positions(like: torch.Tensor, dim: int) -> torch.Tensor:

@@ -124,7 +124,7 @@ def test_fast_layers_match_the_straightforward_ones(dg_input):
         assert max_rel(prepared, ref_dg(model.dg, sparse)) <= MAX_REL
 
 
-@pytest.mark.parametrize("fill", ["pyramid", "rowcol", "line_channels", "carry_up"])
+@pytest.mark.parametrize("fill", ["pyramid", "rowcol", "line_channels"])
 def test_the_fills_match_their_reference(fill):
     sparse = scan_like(2, 64, 96, seed=7)
     if fill == "pyramid":
@@ -139,10 +139,6 @@ def test_the_fills_match_their_reference(fill):
         fallback = ref.pyramid_fill(sparse, 4)[0]
         for new, old in zip(line_channels(sparse, fallback), ref.line_channels(sparse, fallback)):
             assert torch.equal(new, old)
-    else:
-        from depthcli.fills import carry_up
-        depth = torch.rand(sparse.shape, generator=torch.Generator().manual_seed(2)) * 50 + 1
-        assert torch.equal(carry_up(depth, sparse, depth * 0.5, 16), ref.carry_up(depth, sparse, depth * 0.5, 16))
 
 
 @pytest.mark.skipif(not (EXAMPLES / "velodyne_raw").is_dir(), reason="examples/ is not part of an installed package")
