@@ -66,6 +66,7 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     from ..inference import all_cores
 
     formats = list(dict.fromkeys(formats or ("png16",)))
+    camera_of = _cameras(fx, intrinsics, resizes=task == "estimate")  # options first: a bad --fx before any work
     the_plan = _plan(task, inputs, output, formats, recursive, shard)
     probes = {job.src: video.probe(job, output, formats, stride, overwrite) for job in the_plan.videos}
     pending = [j for j in the_plan.jobs if overwrite or not all(p.exists() for p in the_plan.outputs[j.src].values())]
@@ -86,7 +87,6 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     if pending or any(left for _, left in probes.values()):
         model()
 
-    camera_of = _cameras(fx, intrinsics, resizes=task == "estimate")
     read, predict, predict_frames = _predictors(task, model, camera_of, batch_size, keep_input, max_pixels,
                                                 "ply" in formats)
     max_depth_m = predictor.config.max_depth_m if predictor else 80.0
