@@ -352,7 +352,7 @@ def canonical_frame(frame: "Frame", fx: float, cy: float, name: Path) -> "Frame"
         frame = Frame(rgb, resize_nearest(frame.dense_m, shape), resize_nearest(frame.dense_valid, shape),
                       None if frame.sparse_m is None else move_returns(frame.sparse_m, shape),
                       None if frame.sky is None else resize_nearest(frame.sky, shape))
-    framing = Framing.of(frame.rgb.shape[0], (cy + 0.5) * frame.rgb.shape[0] / height - 0.5)
+    framing = Framing.after_resize(cy, height, frame.rgb.shape[0])
     if not framing.needed:
         return frame
     return Frame(framing.window(frame.rgb), framing.window(frame.dense_m, 0.0), framing.window(frame.dense_valid, False),

@@ -44,6 +44,12 @@ class Framing:
         """The framing of an image of ``height`` rows whose principal point is on row ``cy_px``."""
         return cls(height, int(round(cy_px - KITTI_CY)))
 
+    @classmethod
+    def after_resize(cls, cy_px: float, height: int, resized_height: int) -> "Framing":
+        """The framing of an image of ``height`` rows, principal point on row ``cy_px``, once
+        resized to ``resized_height`` rows (pixel centres map as the resize maps them)."""
+        return cls.of(resized_height, (cy_px + 0.5) * resized_height / height - 0.5)
+
     @property
     def bottom(self) -> int:
         return self.top + KITTI_HEIGHT

@@ -176,7 +176,7 @@ class DepthPredictor:
             framing = None
             if focal is not None:
                 row = (rgb.shape[0] - 1) / 2 if row is None else float(row)
-                framing = Framing.of(canonical.shape[0], (row + 0.5) * canonical.shape[0] / rgb.shape[0] - 0.5)
+                framing = Framing.after_resize(row, rgb.shape[0], canonical.shape[0])
             framed = framing is not None and framing.needed
             parts = framing.crops(canonical) if framed else [canonical]
             plans.append((framing if framed else None, len(crops), len(parts)))

@@ -47,7 +47,7 @@ def test_estimate_with_another_focal_length_runs_at_kitti_scale_and_returns_full
     # the same as resizing to half size (KITTI's focal length), framing it as KITTI's camera would
     # (principal point at the image centre), estimating the crops, composing and resizing back
     half = resize_rgb(rgb, 0.5)
-    framing = Framing.of(half.shape[0], (47 / 2 + 0.5) * 0.5 - 0.5)
+    framing = Framing.of(half.shape[0], (47 / 2 + 0.5) * 0.5 - 0.5)  # pixel centres: (y + 0.5) * s - 0.5
     crops = [predictor.estimate([crop])[0] for crop in framing.crops(half)]
     manual = resize_depth(framing.compose(crops), (48, 80))
     np.testing.assert_allclose(out, manual, rtol=1e-5)
