@@ -21,6 +21,7 @@ they are never part of a sparse target (a LiDAR gets no return from the sky).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import dataclass, field
@@ -44,6 +45,8 @@ KITTI_CAMERAS = ("image_02", "image_03")
 VKITTI1_RGB, VKITTI1_DEPTH = "vkitti_1.3.1_rgb", "vkitti_1.3.1_depthgt"
 VKITTI2_INTRINSIC = "intrinsic.txt"  #: per variation: frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]
 RGB_SUFFIXES = (".png", ".jpg")
+#: real scans' masks kept per process for eq. 2 (H x W bool each, ~0.5 MB at KITTI's size)
+MASK_CACHE_FRAMES = 64
 
 # ----------------------------------------------------------------------------- roots
 
@@ -430,15 +433,21 @@ def read_frame(sample: DepthSample, max_depth_m: float) -> Frame:
     return frame if sample.camera is None else canonical_frame(frame, *sample.camera, sample.rgb)
 
 
+@functools.lru_cache(maxsize=MASK_CACHE_FRAMES)
 def read_lidar_mask(sample: DepthSample) -> np.ndarray:
-    """``H x W bool``: where a real frame's scan has a return (the eq. 2 pattern).
+    """``H x W bool``, read-only: where a real frame's scan has a return (the eq. 2 pattern).
 
-    A velodyne_raw PNG, or (``kitti_raw``) the projected scan, in the image's size.
+    A velodyne_raw PNG, or (``kitti_raw``) the projected scan, in the image's size. Every
+    synthetic training sample draws one, so the latest :data:`MASK_CACHE_FRAMES` are kept per
+    process (a raw scan is ~2 MB to read and 120k points to project).
     """
     try:
         if sample.kind == "kitti_raw":
             camera = int(sample.rgb.parents[1].name[-1])
-            return read_scan_depth(sample.sparse, sample.calib, camera, sample.rgb) > 0
-        return read_kitti_depth(sample.sparse) > 0
+            mask = read_scan_depth(sample.sparse, sample.calib, camera, sample.rgb) > 0
+        else:
+            mask = read_kitti_depth(sample.sparse) > 0
     except InputError as exc:
         raise DataError(str(exc)) from None
+    mask.flags.writeable = False  # shared by the cache
+    return mask

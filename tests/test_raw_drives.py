@@ -116,3 +116,15 @@ def test_cli_trains_on_raw_drives_and_virtual_kitti(tmp_path):
         "--device", "cpu", "-q"])
     assert result.exit_code != 0 and "Traceback" not in result.output
     assert "calib_velo_to_cam.txt: needs 'R: ' with 9 numbers, found 3" in result.output
+
+
+def test_a_real_scans_mask_is_read_once_and_cannot_be_changed(tmp_path, monkeypatch):
+    make_raw_drive(tmp_path / "raw", frames=((1, 5),))
+    sample = data.index_kitti_raw(tmp_path / "raw")[0][0]
+    reads = []
+    real = data.read_scan_depth
+    monkeypatch.setattr(data, "read_scan_depth", lambda *args, **kwargs: reads.append(args) or real(*args, **kwargs))
+    first, again = data.read_lidar_mask(sample), data.read_lidar_mask(sample)
+    assert first is again and len(reads) == 1 and first.any()
+    with pytest.raises(ValueError):
+        first[0, 0] = True
