@@ -1,18 +1,17 @@
 """The fills as they were before their passes were fused (commit e9f808a): the reference of test_same_outputs.py.
 
-Only the functions that changed are here; ``scan_top`` and ``carry_up`` did not, and come from
-``depthcli.fills`` itself.
+Only the functions that changed, and those calling them, are here; ``scan_top``, ``carry_up`` and
+``LineNeighbours`` did not change and come from ``depthcli.fills`` itself.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import torch
 from torch import nn
 
-from depthcli.fills import carry_up, scan_top  # noqa: F401  (unchanged since e9f808a)
+from depthcli.fills import LineNeighbours, carry_up, scan_top  # noqa: F401  (unchanged since e9f808a)
 
 
 def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -83,17 +82,6 @@ def _neighbour_returns(valid: torch.Tensor, index: torch.Tensor, dim: int):
     before = torch.gather(table, dim, count)
     after = torch.gather(table, dim, count + (~valid).to(torch.int64))
     return before, after, size
-
-
-class LineNeighbours(NamedTuple):
-    """The measurements on either side of every pixel along one image axis (see :func:`line_neighbours`)."""
-
-    valid: torch.Tensor  #: the pixel itself is a measurement
-    inside: torch.Tensor  #: a measurement lies on both sides (or the pixel is one)
-    low: torch.Tensor  #: depth of the last measurement at or before the pixel
-    high: torch.Tensor  #: depth of the first measurement at or after it
-    weight: torch.Tensor  #: the pixel's position between them, 0 (at ``low``) .. 1 (at ``high``)
-    span: torch.Tensor  #: pixels from ``low`` to ``high`` (1 at a measurement)
 
 
 def line_neighbours(depth: torch.Tensor, dim: int) -> LineNeighbours:
