@@ -18,6 +18,7 @@ import numpy as np
 from depthcli.eigen import index_eigen, read_eigen_gt, read_eigen_list
 from depthcli.inference import load_model
 from depthcli.io import read_rgb
+from depthcli.sensors import CAMERA_HEIGHT_M
 from depthcli.metrics import EIGEN_MAX_DEPTH_M, EIGEN_MIN_DEPTH_M, crop_mask
 
 BINS_M = ((0, 8), (8, 15), (15, 25), (25, 40), (40, 80))
@@ -27,6 +28,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sets", type=Path)
     parser.add_argument("--weights", default=None)
+    parser.add_argument("--no-road-ceiling", action="store_true", help="the networks' answer, without the road ceiling")
     args = parser.parse_args()
     raw = args.sets / "estimation" / "kitti_raw"
     items, _ = index_eigen(read_eigen_list(args.sets / "estimation" / "split.txt"), raw)
@@ -34,11 +36,12 @@ def main() -> None:
     pairs = []
     for item in items:
         gt = read_eigen_gt(item, raw)
-        pred = predictor.estimate([read_rgb(item.rgb)])[0]
+        pred = predictor.estimate([read_rgb(item.rgb)], camera_height=None if args.no_road_ceiling else CAMERA_HEIGHT_M)[0]
         valid = (gt > EIGEN_MIN_DEPTH_M) & (gt < EIGEN_MAX_DEPTH_M) & crop_mask(gt.shape, "garg")
         pairs.append(np.stack([np.clip(pred[valid], EIGEN_MIN_DEPTH_M, EIGEN_MAX_DEPTH_M), gt[valid]], 1))
     pred, gt = np.concatenate(pairs).T
-    print(f"{args.weights or 'default weights'}: predicted / true depth by true depth, {len(items)} frames\n")
+    label = f"{args.weights or 'default weights'}{', no road ceiling' if args.no_road_ceiling else ''}"
+    print(f"{label}: predicted / true depth by true depth, {len(items)} frames\n")
     print("| true depth | pixels | median | p10 | p90 | Abs Rel |")
     print("|---|---|---|---|---|---|")
     for low, high in BINS_M:

@@ -17,6 +17,7 @@ measurements it was given (``depthmt complete`` keeps them in its output by defa
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import subprocess
 import sys
@@ -84,9 +85,11 @@ def main() -> None:
         if not args.no_baselines:
             for name, fill in BASELINES.items():
                 methods[name] = (lambda sparses, fill=fill: [fill(s) for s in sparses], None)
+        uncapped = {}  # the networks' answer without the road ceiling, estimation only
         for name in weights:
             predictor = load_model(name, "cpu", "fp32")
             methods[str(name or "default")] = (predictor, predictor.estimate)
+            uncapped[f"{name or 'default'}, no road ceiling"] = functools.partial(predictor.estimate, camera_height=None)
         results: dict[str, dict] = {}
         for method, (complete, estimate) in methods.items():
             row = results.setdefault(method, {})
@@ -100,6 +103,8 @@ def main() -> None:
                     row[protocol]["kept_mm"] = float(np.median(np.concatenate(errors)) * 1000.0)
             if estimate is not None:
                 row["estimation"] = evaluate_estimation(estimate, items, sets / "estimation" / "kitti_raw").metrics
+        for method, estimate in uncapped.items():
+            results[method] = {"estimation": evaluate_estimation(estimate, items, sets / "estimation" / "kitti_raw").metrics}
         constant = evaluate_estimation(mean_depth_estimator(MEAN_DEPTH_M), items, sets / "estimation" / "kitti_raw")
         results[f"constant {MEAN_DEPTH_M} m"] = {"estimation": constant.metrics}
         road = evaluate_estimation(ground_plane_estimator(MEAN_DEPTH_M), items, sets / "estimation" / "kitti_raw")

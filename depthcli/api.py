@@ -20,6 +20,8 @@ import numpy as np
 from . import io
 from .errors import InputError
 from .inference import DepthPredictor, load_model
+from .road import check_camera_height
+from .sensors import CAMERA_HEIGHT_M
 from .transforms import check_rgb, check_sparse
 
 __all__ = ["estimate", "complete", "load_model", "DepthPredictor"]
@@ -68,8 +70,8 @@ def as_sparse(item: Any, name: str = "<input>", max_pixels: int | None = None) -
 
 
 def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto",
-             fx=None, cy=None):
-    """Monocular metric depth from RGB: SG then DG.
+             fx=None, cy=None, camera_height=CAMERA_HEIGHT_M):
+    """Monocular metric depth from RGB: SG then DG, capped by the road below the horizon.
 
     Args:
         inputs: ``H x W x 3 uint8`` RGB array (or float in [0, 1]), a PIL image, an image path,
@@ -86,6 +88,9 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
             focal length f gets depths about ``721.5 / f`` times the truth.
         cy: with ``fx``, the principal point's row in pixels (one for all or a list; None: the
             image centre). It places the horizon of a level camera, which the framing uses.
+        camera_height: the camera's height above the road in metres (KITTI's 1.65): below the
+            horizon, depth is capped at 1.1 x where a flat road would be seen
+            (:mod:`depthcli.road`). None: no cap, the networks' answer as it is.
 
     Returns:
         ``H x W float32`` metres in (0, max_depth_m] (a list for a list input).
@@ -96,8 +101,10 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
     """
     single = not isinstance(inputs, (list, tuple))
     items = [inputs] if single else list(inputs)
+    if camera_height is not None:
+        camera_height = check_camera_height(camera_height, "camera_height")
     arrays = [as_rgb(item, f"input {i}") for i, item in enumerate(items)]
-    out = _predictor(weights, device, precision).estimate(arrays, batch_size, fx, cy)
+    out = _predictor(weights, device, precision).estimate(arrays, batch_size, fx, cy, camera_height)
     return out[0] if single else out
 
 

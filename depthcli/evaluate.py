@@ -23,6 +23,7 @@ from .eigen import EigenItem, read_eigen_gt
 from .errors import DataError, InputError
 from .io import read_kitti_depth, read_rgb
 from .projection import read_calib_camera
+from .road import road_depth
 from .metrics import (COMPLETION_METRICS, ESTIMATION_METRICS, ESTIMATION_PROTOCOLS, MetricAverager,
                       completion_metrics, crop_mask, estimation_metrics)
 from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY, KITTI_HEIGHT
@@ -63,10 +64,7 @@ def ground_plane_depth(height: int, width: int, cap_m: float) -> np.ndarray:
     anything farther than ``cap_m``, get ``cap_m``. It depends on the row alone.
     """
     scale = height / KITTI_HEIGHT
-    below = np.arange(height, dtype=np.float64) - KITTI_CY * scale
-    with np.errstate(divide="ignore"):
-        road = np.where(below > 0, KITTI_FY * scale * CAMERA_HEIGHT_M / np.where(below > 0, below, 1.0), np.inf)
-    column = np.minimum(road, cap_m).astype(np.float32)
+    column = np.minimum(road_depth(height, KITTI_FY * scale, KITTI_CY * scale, CAMERA_HEIGHT_M), cap_m).astype(np.float32)
     return np.repeat(column[:, None], width, axis=1)
 
 

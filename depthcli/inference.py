@@ -24,6 +24,8 @@ from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
 from .models import ConvBNAct, DepthModel
+from .road import road_ceiling
+from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY
 from .transforms import crop_to, depth_to_tensor, pad_to_stride, rgb_to_tensor, tensor_to_depth
 from .weights import ProgressFn, ResolvedWeights, load_resolved
 
@@ -150,7 +152,8 @@ class DepthPredictor:
 
     def estimate(self, rgbs: Sequence[np.ndarray], batch_size: int = 4,
                  fx: float | Sequence[float | None] | None = None,
-                 cy: float | Sequence[float | None] | None = None) -> list[np.ndarray]:
+                 cy: float | Sequence[float | None] | None = None,
+                 camera_height: float | None = CAMERA_HEIGHT_M) -> list[np.ndarray]:
         """Monocular depth. ``rgbs``: validated ``H x W x 3 uint8`` RGB arrays (sizes may differ).
 
         Args:
@@ -160,6 +163,10 @@ class DepthPredictor:
                 as KITTI's camera frames a scene (:mod:`depthcli.framing`).
             cy: the principal point's row in pixels, for images with ``fx`` (one for all, or
                 one per image; None = the image centre, ``(H - 1) / 2``).
+            camera_height: the camera's height above the road in metres (KITTI's: 1.65): the
+                depth below the horizon is capped just beyond where a flat road would be
+                (:mod:`depthcli.road`), with ``fx`` and ``cy`` (KITTI's camera for images
+                without ``fx``). None: no cap, the networks' answer as it is.
 
         Returns:
             One ``H x W float32`` metre map per input, each in (0, max_depth_m].
@@ -183,9 +190,13 @@ class DepthPredictor:
             crops += parts
         outs = self._batched(crops, batch_size, rgb_to_tensor, self._estimate, "replicate")
         results = []
-        for rgb, (framing, first, count) in zip(rgbs, plans):
+        for rgb, focal, row, (framing, first, count) in zip(rgbs, focals, rows, plans):
             out = framing.compose(outs[first:first + count]) if framing is not None else outs[first]
-            results.append(out if out.shape == rgb.shape[:2] else resize_depth(out, rgb.shape[:2]))
+            out = out if out.shape == rgb.shape[:2] else resize_depth(out, rgb.shape[:2])
+            if camera_height is not None:
+                fy, cy_px = _camera(rgb.shape[0], focal, row)
+                out = road_ceiling(out, fy, cy_px, camera_height)
+            results.append(out)
         return results
 
     def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4, keep_input: bool = True) -> list[np.ndarray]:
@@ -202,6 +213,14 @@ class DepthPredictor:
         if keep_input:
             outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
         return outs
+
+
+def _camera(height: int, fx: float | None, cy: float | None) -> tuple[float, float]:
+    """Focal length and principal point row of an image as :meth:`DepthPredictor.estimate` takes it:
+    KITTI's camera without ``fx``; with it, square pixels and ``cy`` (None: the image centre)."""
+    if fx is None:
+        return KITTI_FY, KITTI_CY
+    return float(fx), (height - 1) / 2 if cy is None else float(cy)
 
 
 def _per_image(value, count: int, what: str) -> list:

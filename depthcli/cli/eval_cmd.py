@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -14,6 +15,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..atomic import atomic_write
+from ..sensors import CAMERA_HEIGHT_M
 from .common import EXIT_USAGE, check_output_file, console, fail, handle_errors
 
 #: wide enough for the 10-column completion table when stdout is a file or a pipe (rich would use 80)
@@ -102,20 +104,27 @@ def eval_group() -> None:
 @click.option("--calib-fx", is_flag=True,
               help="Give the model each frame's calibrated focal length (P_rect_0c of its date), as "
                    "'depthmt estimate --fx' does: for cameras other than KITTI's.")
+@click.option("--camera-height", type=float, default=CAMERA_HEIGHT_M, show_default=True, metavar="M",
+              help="The camera's height above the road, for the model's road ceiling (as 'depthmt estimate').")
+@click.option("--road-ceiling/--no-road-ceiling", default=True, show_default=True,
+              help="Score the model with its depth capped at 1.1 x a flat road's below the horizon, as "
+                   "'depthmt estimate' answers (--no-road-ceiling: the networks' answer).")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="fp32", show_default=True)
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the result as JSON.")
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
 def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source, kitti_raw_root, kitti_root,
-                 data_config, pred_dir, gt_dir, crop, median_scaling, limit, calib_fx, device, precision, json_path,
-                 quiet) -> None:
+                 data_config, pred_dir, gt_dir, crop, median_scaling, limit, calib_fx, camera_height, road_ceiling,
+                 device, precision, json_path, quiet) -> None:
     """Monocular depth: the 7 metrics of the paper's Table 1, on the Eigen split or on folders of PNGs."""
     from ..evaluate import (evaluate_estimation, ground_plane_estimator, mean_depth_estimator, require_scored,
                             score_estimation_folders)
     from ..metrics import ESTIMATION_PROTOCOLS
+    from ..road import check_camera_height
 
     title = "Monocular depth estimation"
+    height_m = check_camera_height(camera_height) if road_ceiling else None
     if json_path is not None:
         check_output_file(json_path, "--json")
     if gt_dir is not None and str(gt_dir) in ("velodyne", "annotated") and not gt_dir.exists():
@@ -154,8 +163,8 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
         from ..inference import load_model
 
         predictor = load_model(weights, device, precision)
-        method = str(weights or "default weights")
-        estimate = predictor.estimate
+        method = str(weights or "default weights") + ("" if road_ceiling else ", no road ceiling")
+        estimate = functools.partial(predictor.estimate, camera_height=height_m)
     with _progress(quiet) as progress:
         task = progress.add_task("eval", total=len(items))
         result = evaluate_estimation(estimate, items, roots.kitti_raw_root, crop, median_scaling, protocol,

@@ -12,6 +12,7 @@ from rich.text import Text
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from ..errors import InputError
+from ..sensors import CAMERA_HEIGHT_M
 from .common import EXIT_OK, EXIT_SOME_FAILED, console, error_line, handle_errors, warnings_as_lines
 
 DEFAULT_OUTPUT = "depthmt-out"
@@ -54,7 +55,7 @@ def _options(fn):
 
 def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
          overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None, keep_input=True,
-         fx=None, intrinsics=None, stride=1) -> int:
+         fx=None, intrinsics=None, stride=1, camera_height=None, road_ceiling=False) -> int:
     # Decode / encode threads share the cores with torch's OpenMP threads; spinning OpenMP
     # workers would starve them (measured: small bf16 end to end 1.6x slower on 2 busy cores).
     # Read by libgomp when torch is first imported (below); an explicit setting wins.
@@ -64,9 +65,11 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     from .. import batch, io, video
     from ..inference import all_cores
+    from ..road import check_camera_height
 
     formats = list(dict.fromkeys(formats or ("png16",)))
     camera_of = _cameras(fx, intrinsics, resizes=task == "estimate")  # options first: a bad --fx before any work
+    height_m = check_camera_height(camera_height) if road_ceiling else None
     the_plan = _plan(task, inputs, output, formats, recursive, shard)
     probes = {job.src: video.probe(job, output, formats, stride, overwrite) for job in the_plan.videos}
     pending = [j for j in the_plan.jobs if overwrite or not all(p.exists() for p in the_plan.outputs[j.src].values())]
@@ -88,7 +91,7 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
         model()
 
     read, predict, predict_frames = _predictors(task, model, camera_of, batch_size, keep_input, max_pixels,
-                                                "ply" in formats)
+                                                "ply" in formats, height_m)
     max_depth_m = predictor.config.max_depth_m if predictor else 80.0
     ply = batch.ply_encoder(lambda src: camera_of(src) or _kitti_camera(), colour=task == "estimate")
     encoders = batch.make_encoders(formats, max_depth_m, png_compression, ply)
@@ -144,10 +147,12 @@ def _plan(task: str, inputs, output: Path, formats, recursive: bool, shard: str 
     return the_plan
 
 
-def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, max_pixels: int, ply: bool):
+def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, max_pixels: int, ply: bool,
+                camera_height: float | None = None):
     """``(read, predict, predict_frames)`` for :func:`depthcli.batch.run` and :func:`depthcli.video.run_video`.
 
     ``model()`` returns the :class:`~depthcli.inference.DepthPredictor`, loading it on first use.
+    ``camera_height``: metres, for estimate's road ceiling (None: none).
 
     ``read`` looks up each input's camera first, so a missing or bad intrinsics file fails
     that input alone.
@@ -172,10 +177,11 @@ def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, 
             return camera.cy if camera is not None else None
 
         def predict(arrays, sources):
-            return model().estimate(arrays, batch_size, [focal(s) for s in sources], [row(s) for s in sources])
+            return model().estimate(arrays, batch_size, [focal(s) for s in sources], [row(s) for s in sources],
+                                    camera_height)
 
         def predict_frames(src):
-            return lambda frames: model().estimate(frames, batch_size, focal(src), row(src))
+            return lambda frames: model().estimate(frames, batch_size, focal(src), row(src), camera_height)
         return read, predict, predict_frames
 
     def read(path):
@@ -268,6 +274,11 @@ def _cameras(fx: float | None, intrinsics: Path | None, resizes: bool = True):
               help="Focal length (and, for ply, the principal point) from a file (3x3 K as 9 numbers, or a KITTI "
                    "calib file with P_rect_02 / P2) or a folder holding one such <input stem>.txt per image or video "
                    "(like val_selection's intrinsics/).")
+@click.option("--camera-height", type=float, default=CAMERA_HEIGHT_M, show_default=True, metavar="M",
+              help="The camera's height above the road in metres. Below the horizon (from --fx / --intrinsics, else "
+                   "KITTI's camera), depth is capped just beyond a flat road's: nothing on a pixel lies past the road.")
+@click.option("--road-ceiling/--no-road-ceiling", default=True, show_default=True,
+              help="Cap the depth below the horizon at 1.1 x a flat road's (--no-road-ceiling: the networks' answer).")
 @click.option("--stride", type=click.IntRange(min=1), default=1, show_default=True, metavar="N",
               help="Videos: predict every N-th frame (0, N, 2N, ...; outputs keep the frame's number).")
 @handle_errors

@@ -1,0 +1,62 @@
+"""The road ceiling: below the horizon, nothing the camera sees lies beyond the road.
+
+A pinhole camera ``h`` metres above a flat road, looking level, sees the road on image row ``v``
+(below the principal point's row ``cy``) at depth ``fy * h / (v - cy)``. Anything on that pixel
+stands on or above the road, so its depth is at most that: a car's lower half, a hedge or a kerb
+is nearer than the road behind it. :func:`road_ceiling` caps an estimate there, ``ROAD_MARGIN``
+above the flat road's depth, because real roads slope and cars pitch: on the 11 realval frames
+13 % of the velodyne returns below the horizon lie more than 1.1 x beyond the flat road (p99
+1.38 x), and on the synthetic test 26 % (its roads have hills).
+
+Measured with small-snap (docs/evaluation.md § "The road ceiling"): realval Abs Rel 0.284 ->
+0.263, the synthetic other-camera test (fx given) 0.292 -> 0.108, the synthetic KITTI-camera test
+0.144 -> 0.150. Rows at or above the horizon are left as they are.
+
+numpy only: the last step of :meth:`depthcli.inference.DepthPredictor.estimate`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import InputError
+
+#: the cap, as a multiple of the flat road's depth (1.0: 0.263 on realval, 1.05: 0.261, 1.1: 0.263,
+#: 1.2: 0.272; the synthetic KITTI-camera test 0.169, 0.156, 0.150, 0.145)
+ROAD_MARGIN = 1.1
+#: heights accepted for a car's camera above the road, metres (KITTI's: 1.65)
+CAMERA_HEIGHT_RANGE_M = (0.2, 10.0)
+
+
+def check_camera_height(metres: float, option: str = "--camera-height") -> float:
+    """``metres`` if it is a height a car's camera could have (:data:`CAMERA_HEIGHT_RANGE_M`).
+
+    Raises:
+        InputError: naming ``option``, the value, the range and the way out.
+    """
+    low, high = CAMERA_HEIGHT_RANGE_M
+    if isinstance(metres, bool) or not isinstance(metres, (int, float)) or not (math.isfinite(metres) and low <= metres <= high):
+        raise InputError(f"{option} {metres!r}: expected the camera's height above the road, {low:g}-{high:g} m "
+                         "(KITTI's: 1.65); or no road ceiling (--no-road-ceiling, camera_height=None)")
+    return float(metres)
+
+
+def road_depth(height: int, fy: float, cy: float, camera_height_m: float) -> np.ndarray:
+    """Depth of a flat road per image row, ``(height,)`` float64 metres; ``inf`` at and above the horizon.
+
+    Args:
+        height: image rows. fy: focal length in pixels (rows). cy: the principal point's row.
+        camera_height_m: the camera's height above the road.
+    """
+    below = np.arange(height, dtype=np.float64) - cy
+    with np.errstate(divide="ignore"):
+        return np.where(below > 0, fy * camera_height_m / np.where(below > 0, below, 1.0), np.inf)
+
+
+def road_ceiling(depth: np.ndarray, fy: float, cy: float, camera_height_m: float,
+                 margin: float = ROAD_MARGIN) -> np.ndarray:
+    """``depth`` (``H x W`` metres) capped at ``margin`` x the flat road's depth of each row below the horizon."""
+    cap = margin * road_depth(depth.shape[0], fy, cy, camera_height_m)
+    return np.minimum(depth, cap[:, None]).astype(depth.dtype, copy=False)
