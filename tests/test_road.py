@@ -78,3 +78,11 @@ def test_api_and_cli_take_the_camera_height(tiny_weights, tmp_path):
                                   "--weights", str(tiny_weights), "--camera-height", "0"])
     assert result.exit_code == 2 and "--camera-height 0.0: expected the camera's height" in result.output
     assert "Traceback" not in result.output and not (tmp_path / "never").exists()
+
+
+def test_eval_refuses_a_bad_camera_height_before_any_work(tmp_path):
+    from depthcli.cli import main
+
+    result = CliRunner().invoke(main, ["eval", "estimate", "--camera-height", "-1", "--split-file",
+                                       str(tmp_path / "none.txt"), "--kitti-raw-root", str(tmp_path)])
+    assert result.exit_code == 2 and "--camera-height -1.0: expected the camera's height" in result.output
