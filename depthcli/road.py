@@ -26,8 +26,8 @@ from .errors import InputError
 #: the cap, as a multiple of the flat road's depth (1.0: 0.263 on realval, 1.05: 0.261, 1.1: 0.263,
 #: 1.2: 0.272; the synthetic KITTI-camera test 0.169, 0.156, 0.150, 0.145)
 ROAD_MARGIN = 1.1
-#: heights accepted for a car's camera above the road, metres (KITTI's: 1.65)
-CAMERA_HEIGHT_RANGE_M = (0.2, 10.0)
+#: heights accepted for a car's camera above the road, metres (KITTI's: 1.65; a bumper to a truck roof)
+CAMERA_HEIGHT_RANGE_M = (0.2, 5.0)
 
 
 def check_camera_height(metres: float, option: str = "--camera-height") -> float:

@@ -8,7 +8,7 @@ import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ..sensors import DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M, LIDARS
+from ..sensors import CAMERA_HEIGHT_M, DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M, LIDARS
 from .common import EXIT_USAGE, console, fail, handle_errors
 
 #: what the statistics mean, and the ranges real KITTI data shows (see docs/synthetic-data.md)
@@ -48,9 +48,12 @@ def _size(ctx, param, value: str) -> tuple:
 @click.option("--lidar", default=DEFAULT_LIDAR, show_default=True, metavar="NAME",
               help=f"The simulated LiDAR: {', '.join(LIDARS)} (docs/synthetic-data.md); shapes velodyne_raw, the "
                    "scans and the annotated ground truth accumulated from them.")
-@click.option("--lidar-height", type=float, default=LIDAR_HEIGHT_M, show_default=True, metavar="M",
-              help="The LiDAR's height above the road in metres (the camera stays at KITTI's); written into "
-                   "calib_velo_to_cam.txt.")
+@click.option("--lidar-height", type=float, default=None, metavar="M",
+              help="The LiDAR's height above the road in metres [default: KITTI's place, 0.08 m above the camera: "
+                   f"{LIDAR_HEIGHT_M:g}]; written into calib_velo_to_cam.txt.")
+@click.option("--camera-height", type=float, default=CAMERA_HEIGHT_M, show_default=True, metavar="M",
+              help="The camera's height above the road in metres (the car's body raised or lowered; both layouts). "
+                   "Score it with 'depthmt eval estimate --camera-height M'.")
 @click.option("--variations", default="clone,morning,sunset,overcast,fog,rain", show_default=True,
               help="Comma-separated Virtual KITTI variations to render.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
@@ -59,8 +62,8 @@ def _size(ctx, param, value: str) -> tuple:
               help="Write OUT/preview.png: RGB, LiDAR overlay and dense depth of one frame.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar or summary table.")
 @handle_errors
-def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, variations, workers, preview,
-              quiet) -> None:
+def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, camera_height, variations, workers,
+              preview, quiet) -> None:
     """Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR into OUT.
 
     \b
@@ -75,12 +78,14 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
     from ..synth import generate
 
     from ..sensors import check_lidar_height, lidar_spec
-    from ..synth.pipeline import check_fx
+    from ..synth.rig import check_camera_height, check_fx
 
     try:
         check_fx(fx, size[0])
+        check_camera_height(camera_height)
         lidar_spec(lidar)
-        check_lidar_height(lidar_height)
+        if lidar_height is not None:
+            check_lidar_height(lidar_height)
     except ValueError as exc:
         fail(str(exc), EXIT_USAGE)
     check_output_dir(Path(out))  # a file, a path under a file or an unwritable place: one line, before any work
@@ -96,7 +101,7 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
         try:
             stats = generate(out, scenes, frames, seed=seed, layout=layout, size=size, workers=workers,
                              variations=names, progress=report, preview=preview, fx=fx, lidar=lidar,
-                             lidar_height_m=lidar_height)
+                             lidar_height_m=lidar_height, camera_height_m=camera_height)
         except ValueError as exc:
             fail(str(exc), EXIT_USAGE)
     if quiet:
@@ -111,5 +116,6 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
         table.add_row(label, "n/a" if value is None else str(value), target)
     console.print(table)
     lidar_note = f"; LiDAR {stats['lidar']} at {stats['lidar_height_m']:g} m" if stats["kitti_frames"] else ""
+    lidar_note = f"; camera {stats['camera_height_m']:g} m above the road{lidar_note}"
     console.print(f"crop {stats['crop'][0]}x{stats['crop'][1]}{lidar_note}; statistics -> {Path(out) / 'stats.json'}",
                   markup=False)

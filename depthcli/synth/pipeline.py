@@ -23,7 +23,8 @@ import numpy as np
 
 from .. import io
 from ..atomic import atomic_write
-from ..sensors import DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M, check_lidar_height, lidar_spec
+from ..sensors import (CAMERA_HEIGHT_M, DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M, check_lidar_height,
+                       lidar_spec)
 from . import lidar as lidar_mod
 from . import raycast, render, rig, texture, writer
 from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL
@@ -63,15 +64,17 @@ class Settings:
     fx: float | None = None
     lidar: str = DEFAULT_LIDAR  #: a ``depthcli.sensors.LIDARS`` name
     lidar_height_m: float = LIDAR_HEIGHT_M
+    camera_height_m: float = CAMERA_HEIGHT_M
 
     @property
     def camera(self) -> rig.Camera:
         """The KITTI-layout camera, with the LiDAR at ``lidar_height_m``."""
-        return rig.Camera(self.width, self.height, self.fx, self.lidar_height_m)
+        return self.camera_of(KITTI)
 
-    def height_of(self, domain: int) -> float:
-        """The rig's LiDAR height in ``domain``: Virtual KITTI has no LiDAR, so its rig stays KITTI's."""
-        return self.lidar_height_m if domain == KITTI else LIDAR_HEIGHT_M
+    def camera_of(self, domain: int) -> rig.Camera:
+        """The camera of ``domain``; Virtual KITTI has no LiDAR, so its rig's sits at KITTI's place above the camera."""
+        lidar_m = self.lidar_height_m if domain == KITTI else self.camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M
+        return rig.Camera(self.width, self.height, self.fx, lidar_m, self.camera_height_m)
 
     def split(self, scene_index: int) -> str:
         """``train`` or ``val`` for a KITTI-style drive (the last ~20 %, at least one, are val)."""
@@ -120,7 +123,7 @@ class _Frame:
 
     def __init__(self, settings: Settings, domain: int, index: int, frame: int):
         self.scene = get_scene(settings, domain, index)
-        self.camera = rig.Camera(settings.width, settings.height, settings.fx, settings.height_of(domain))
+        self.camera = settings.camera_of(domain)
         self.pose = rig.rig_pose(self.scene, frame, self.camera.lidar_height_m)
         self.geometry = self.scene.geometry_at(frame)
         self.origin, self.world_to_cam, self.dirs = rig.camera_world(self.camera, self.pose)
@@ -308,8 +311,9 @@ def _write_scene_files(settings: Settings) -> None:
             scene = get_scene(settings, VKITTI, index)
             extrinsics = []
             for frame in range(settings.n_frames):
-                pose = rig.rig_pose(scene, frame)
-                origin, world_to_cam, _ = rig.camera_world(rig.Camera(2, 2), pose)
+                vkitti_camera = settings.camera_of(VKITTI)
+                pose = rig.rig_pose(scene, frame, vkitti_camera.lidar_height_m)
+                origin, world_to_cam, _ = rig.camera_world(vkitti_camera, pose)
                 m = np.eye(4)
                 m[:3, :3] = world_to_cam
                 m[:3, 3] = -world_to_cam @ origin
@@ -325,21 +329,11 @@ def _write_scene_files(settings: Settings) -> None:
         writer.write(vc, velo_to_cam.encode())
 
 
-def check_fx(fx: float | None, width: int) -> None:
-    """Refuse a camera focal length (pixels) that is not one for an image ``width`` wide.
-
-    Raises:
-        ValueError: not finite, or outside 0.1 .. 10 x the width.
-    """
-    if fx is not None and not (np.isfinite(fx) and 0.1 * width <= fx <= 10 * width):
-        raise ValueError(f"--fx must be a focal length in pixels between 0.1 and 10 x the width ({width}), got {fx:g}")
-
-
 def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
              size: tuple = (KITTI_WIDTH, KITTI_HEIGHT),
              workers: int = 2, variations: tuple = render.VARIATIONS, progress: Optional[Callable] = None,
              preview: bool = True, fx: float | None = None, lidar: str = DEFAULT_LIDAR,
-             lidar_height_m: float = LIDAR_HEIGHT_M) -> dict:
+             lidar_height_m: float | None = None, camera_height_m: float = CAMERA_HEIGHT_M) -> dict:
     """Write a synthetic KITTI / Virtual KITTI 2 dataset under ``out`` and return its statistics.
 
     Args:
@@ -355,7 +349,8 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
         progress: called as ``progress(done, total)`` after each frame job.
         preview: also write ``out/preview.png`` (RGB, LiDAR overlay, dense depth of one frame).
         lidar: the simulated LiDAR, a ``depthcli.sensors.LIDARS`` name; lidar_height_m: its height
-            above the road, metres (the camera stays at KITTI's). Both shape the KITTI layout only.
+            above the road, metres (None: KITTI's place, 0.08 m above the camera). Both shape the
+            KITTI layout only. camera_height_m: the camera's height above the road (both layouts).
 
     Returns:
         The statistics dict also written to ``out/stats.json`` (LiDAR / ground-truth numbers are
@@ -374,13 +369,15 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     width, height = size
     if width < 16 or height < 16:
         raise ValueError(f"size must be at least 16x16 pixels, got {width}x{height}")
-    check_fx(fx, width)
+    rig.check_fx(fx, width)
+    rig.check_camera_height(camera_height_m)
+    lidar_height_m = camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M if lidar_height_m is None else lidar_height_m
     lidar_spec(lidar)
     check_lidar_height(lidar_height_m)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx, lidar,
-                        float(lidar_height_m))
+                        float(lidar_height_m), float(camera_height_m))
     start = time.perf_counter()
 
     pass1, pass2 = [], []
@@ -435,7 +432,7 @@ def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
     return {
         "seed": settings.seed, "scenes": settings.n_scenes, "frames_per_scene": settings.n_frames,
         "layout": settings.layout, "size": [settings.width, settings.height], "crop": [crop[3], crop[2]],
-        "lidar": settings.lidar, "lidar_height_m": settings.lidar_height_m,
+        "lidar": settings.lidar, "lidar_height_m": settings.lidar_height_m, "camera_height_m": settings.camera_height_m,
         "variations": list(settings.variations) if settings.layout != "kitti" else [],
         "kitti_frames": len(kitti), "vkitti_frames": n_vkitti, "gt_frames": len(gts),
         "images_written": int(sum(r.get("images", 0) for r in results)),

@@ -6,8 +6,9 @@ Frames:
 * camera (rectified image_02): x right, y down, z forward.
 
 A LiDAR mounted at another height (``depthmt synth --lidar-height``) sits on the body's up axis
-``lidar_height_m - 1.73`` m above KITTI's place; the camera stays where KITTI's is, so only the
-translation of the velodyne -> camera chain changes (and with it ``calib_velo_to_cam.txt``).
+``lidar_height_m - 1.73`` m above KITTI's place; the camera stays where KITTI's is (1.65 m above
+the road), or where ``--camera-height`` puts it on the same axis, so only the translation of the
+velodyne -> camera chain changes (and with it ``calib_velo_to_cam.txt``).
 
 The velodyne -> camera chain is KITTI's own (2011_09_26 calibration):
 ``p_cam = P_rect_02 @ R_rect_00 @ [R | T] @ p_velo`` (homogeneous), which puts the camera
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sensors import (CROP_HEIGHT, CROP_WIDTH, KITTI_CX, KITTI_CY, KITTI_FX, KITTI_FY,
+from ..sensors import (CAMERA_HEIGHT_M, CROP_HEIGHT, CROP_WIDTH, KITTI_CX, KITTI_CY, KITTI_FX, KITTI_FY,
                        KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M)
 
 # KITTI 2011_09_26 calibration (public calib files of the raw dataset)
@@ -54,8 +55,8 @@ class Camera:
     ``fx`` (pixels, square pixels) gives another camera: its focal length, with the principal
     point at KITTI's relative place in the image (``KITTI_CX / 1242`` of the width,
     ``KITTI_CY / 375`` of the height). None: KITTI's fx and fy scaled to the size.
-    ``lidar_height_m``: the LiDAR's height above the road, metres (module docstring); the
-    camera's own place on the body is KITTI's whatever the LiDAR's.
+    ``lidar_height_m``, ``camera_height_m``: the LiDAR's and the camera's heights above the road,
+    metres (module docstring): the calibration between them is KITTI's but for the difference.
 
     Pixel (r, c) looks along the ray that projects to ``u = c, v = r`` (0-based pixel centres).
     """
@@ -64,6 +65,7 @@ class Camera:
     height: int
     fx: float | None = None
     lidar_height_m: float = LIDAR_HEIGHT_M
+    camera_height_m: float = CAMERA_HEIGHT_M
 
     @property
     def sx(self) -> float:
@@ -99,8 +101,10 @@ class Camera:
     @property
     def velo_to_cam_t_m(self) -> np.ndarray:
         """``(3,)`` translation ``T`` of ``p_cam0 = R @ p_velo + T`` (metres, unrectified camera 0) for
-        this LiDAR height: KITTI's ``T`` plus the LiDAR's offset along the body's up axis."""
-        return VELO_TO_CAM_T + VELO_TO_CAM_R[:, 2] * (self.lidar_height_m - LIDAR_HEIGHT_M)
+        these heights: KITTI's ``T`` plus the LiDAR's offset from KITTI's place above the camera,
+        along the body's up axis."""
+        offset = (self.lidar_height_m - self.camera_height_m) - (LIDAR_HEIGHT_M - CAMERA_HEIGHT_M)
+        return VELO_TO_CAM_T + VELO_TO_CAM_R[:, 2] * offset
 
     def velo_to_cam_of(self, col: np.ndarray = P_RECT_02_COL) -> tuple:
         """``(A 3x3, b 3)`` with ``p_cam = A @ p_velo + b`` in metres for the camera whose
@@ -129,6 +133,30 @@ class Camera:
         d[..., 1] = rows[:, None]
         d[..., 2] = 1.0
         return d
+
+
+def check_fx(fx: float | None, width: int) -> None:
+    """Refuse a camera focal length (pixels) that is not one for an image ``width`` wide.
+
+    Raises:
+        ValueError: not finite, or outside 0.1 .. 10 x the width.
+    """
+    if fx is not None and not (np.isfinite(fx) and 0.1 * width <= fx <= 10 * width):
+        raise ValueError(f"--fx must be a focal length in pixels between 0.1 and 10 x the width ({width}), got {fx:g}")
+
+
+def check_camera_height(height_m: float) -> None:
+    """Refuse a camera height above the road (metres) outside ``depthcli.road.CAMERA_HEIGHT_RANGE_M``.
+
+    Raises:
+        ValueError: not finite or out of range.
+    """
+    from ..road import CAMERA_HEIGHT_RANGE_M
+
+    low, high = CAMERA_HEIGHT_RANGE_M
+    if not (np.isfinite(height_m) and low <= height_m <= high):
+        raise ValueError(f"--camera-height must be the camera's height above the road in metres, {low:g} to "
+                         f"{high:g} (KITTI's: {CAMERA_HEIGHT_M:g}), got {height_m:g}")
 
 
 @dataclass(frozen=True)
