@@ -371,7 +371,7 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
         raise ValueError(f"size must be at least 16x16 pixels, got {width}x{height}")
     rig.check_fx(fx, width)
     rig.check_camera_height(camera_height_m)
-    lidar_height_m = camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M if lidar_height_m is None else lidar_height_m
+    lidar_height_m = round(camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M, 6) if lidar_height_m is None else lidar_height_m
     lidar_spec(lidar)
     check_lidar_height(lidar_height_m)
     out = Path(out)
