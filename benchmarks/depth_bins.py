@@ -18,7 +18,6 @@ import numpy as np
 from depthcli.eigen import index_eigen, read_eigen_gt, read_eigen_list
 from depthcli.inference import load_model
 from depthcli.io import read_rgb
-from depthcli.sensors import CAMERA_HEIGHT_M
 from depthcli.metrics import EIGEN_MAX_DEPTH_M, EIGEN_MIN_DEPTH_M, crop_mask
 
 BINS_M = ((0, 8), (8, 15), (15, 25), (25, 40), (40, 80))
@@ -36,7 +35,7 @@ def main() -> None:
     pairs = []
     for item in items:
         gt = read_eigen_gt(item, raw)
-        pred = predictor.estimate([read_rgb(item.rgb)], camera_height=None if args.no_road_ceiling else CAMERA_HEIGHT_M)[0]
+        pred = predictor.estimate([read_rgb(item.rgb)], road_ceiling=not args.no_road_ceiling)[0]
         valid = (gt > EIGEN_MIN_DEPTH_M) & (gt < EIGEN_MAX_DEPTH_M) & crop_mask(gt.shape, "garg")
         pairs.append(np.stack([np.clip(pred[valid], EIGEN_MIN_DEPTH_M, EIGEN_MAX_DEPTH_M), gt[valid]], 1))
     pred, gt = np.concatenate(pairs).T

@@ -89,7 +89,7 @@ def main() -> None:
         for name in weights:
             predictor = load_model(name, "cpu", "fp32")
             methods[str(name or "default")] = (predictor, predictor.estimate)
-            uncapped[f"{name or 'default'}, no road ceiling"] = functools.partial(predictor.estimate, camera_height=None)
+            uncapped[f"{name or 'default'}, no road ceiling"] = functools.partial(predictor.estimate, road_ceiling=False)
         results: dict[str, dict] = {}
         for method, (complete, estimate) in methods.items():
             row = results.setdefault(method, {})

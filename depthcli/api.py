@@ -70,7 +70,7 @@ def as_sparse(item: Any, name: str = "<input>", max_pixels: int | None = None) -
 
 
 def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto",
-             fx=None, cy=None, camera_height=CAMERA_HEIGHT_M):
+             fx=None, cy=None, camera_height=CAMERA_HEIGHT_M, road_ceiling=True):
     """Monocular metric depth from RGB: SG then DG, capped by the road below the horizon.
 
     Args:
@@ -88,9 +88,10 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
             focal length f gets depths about ``721.5 / f`` times the truth.
         cy: with ``fx``, the principal point's row in pixels (one for all or a list; None: the
             image centre). It places the horizon of a level camera, which the framing uses.
-        camera_height: the camera's height above the road in metres (KITTI's 1.65): below the
-            horizon, depth is capped at 1.1 x where a flat road would be seen
-            (:mod:`depthcli.road`). None: no cap, the networks' answer as it is.
+        camera_height: the camera's height above the road in metres (KITTI's 1.65): the
+            networks learned KITTI's, and their depths are scaled by ``camera_height / 1.65``.
+        road_ceiling: below the horizon, cap the depth at 1.1 x where a flat road would be seen
+            from that height (:mod:`depthcli.road`). False: no cap.
 
     Returns:
         ``H x W float32`` metres in (0, max_depth_m] (a list for a list input).
@@ -101,10 +102,9 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
     """
     single = not isinstance(inputs, (list, tuple))
     items = [inputs] if single else list(inputs)
-    if camera_height is not None:
-        camera_height = check_camera_height(camera_height, "camera_height")
+    camera_height = check_camera_height(camera_height, "camera_height")  # before reading any input
     arrays = [as_rgb(item, f"input {i}") for i, item in enumerate(items)]
-    out = _predictor(weights, device, precision).estimate(arrays, batch_size, fx, cy, camera_height)
+    out = _predictor(weights, device, precision).estimate(arrays, batch_size, fx, cy, camera_height, road_ceiling)
     return out[0] if single else out
 
 

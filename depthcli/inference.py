@@ -24,7 +24,8 @@ from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
 from .models import ConvBNAct, DepthModel
-from .road import road_ceiling
+from .road import at_height, check_camera_height
+from .road import road_ceiling as cap_by_road
 from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY
 from .transforms import crop_to, depth_to_tensor, pad_to_stride, rgb_to_tensor, tensor_to_depth
 from .weights import ProgressFn, ResolvedWeights, load_resolved
@@ -153,7 +154,7 @@ class DepthPredictor:
     def estimate(self, rgbs: Sequence[np.ndarray], batch_size: int = 4,
                  fx: float | Sequence[float | None] | None = None,
                  cy: float | Sequence[float | None] | None = None,
-                 camera_height: float | None = CAMERA_HEIGHT_M) -> list[np.ndarray]:
+                 camera_height: float = CAMERA_HEIGHT_M, road_ceiling: bool = True) -> list[np.ndarray]:
         """Monocular depth. ``rgbs``: validated ``H x W x 3 uint8`` RGB arrays (sizes may differ).
 
         Args:
@@ -164,17 +165,21 @@ class DepthPredictor:
             cy: the principal point's row in pixels, for images with ``fx`` (one for all, or
                 one per image; None = the image centre, ``(H - 1) / 2``).
             camera_height: the camera's height above the road in metres (KITTI's: 1.65): the
-                depth below the horizon is capped just beyond where a flat road would be
-                (:mod:`depthcli.road`), with ``fx`` and ``cy`` (KITTI's camera for images
-                without ``fx``). None: no cap, the networks' answer as it is.
+                networks' depths are scaled by ``camera_height / 1.65`` (:func:`depthcli.road.at_height`).
+            road_ceiling: cap the depth below the horizon at 1.1 x a flat road's for that
+                height (:func:`depthcli.road.road_ceiling`), with ``fx`` and ``cy`` (KITTI's
+                camera for images without ``fx``). KITTI's height without the ceiling gives
+                the networks' answer as it is.
 
         Returns:
             One ``H x W float32`` metre map per input, each in (0, max_depth_m].
 
         Raises:
-            InputError: a focal length that is not positive or maps to an unusable size.
+            InputError: a focal length that is not positive or maps to an unusable size, or a
+                camera height no car has.
         """
         focals, rows = _per_image(fx, len(rgbs), "focal lengths"), _per_image(cy, len(rgbs), "principal points")
+        camera_height = check_camera_height(camera_height, "camera_height")
         crops: list[np.ndarray] = []
         plans: list[tuple[Framing | None, int, int]] = []  # per image: framing, first crop, crop count
         for rgb, focal, row in zip(rgbs, focals, rows):
@@ -193,9 +198,10 @@ class DepthPredictor:
         for rgb, focal, row, (framing, first, count) in zip(rgbs, focals, rows, plans):
             out = framing.compose(outs[first:first + count]) if framing is not None else outs[first]
             out = out if out.shape == rgb.shape[:2] else resize_depth(out, rgb.shape[:2])
-            if camera_height is not None:
+            out = at_height(out, camera_height, self.config.max_depth_m)
+            if road_ceiling:
                 fy, cy_px = _camera(rgb.shape[0], focal, row)
-                out = road_ceiling(out, fy, cy_px, camera_height)
+                out = cap_by_road(out, fy, cy_px, camera_height)
             results.append(out)
         return results
 

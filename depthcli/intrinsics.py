@@ -5,8 +5,8 @@ says how far away it is. A camera with another focal length shows the same objec
 size, so its depth would come out scaled by ``KITTI_FX / fx``. As in Metric3D's canonical
 camera, the image is resized by ``KITTI_FX / fx`` before the network sees it (so it looks as
 if taken with KITTI's focal length) and the depth map is resized back: depth values need no
-rescaling. The networks do not correct the camera's height above the road or its pitch; the
-road ceiling after them (:mod:`depthcli.road`) uses the height.
+rescaling. The camera's height above the road is :mod:`depthcli.road`'s (a scale of the depths
+and the road ceiling); its pitch is not corrected.
 """
 
 from __future__ import annotations

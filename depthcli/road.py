@@ -1,4 +1,12 @@
-"""The road ceiling: below the horizon, nothing the camera sees lies beyond the road.
+"""The camera's height above the road: the networks' depths scaled to it, and capped by the road.
+
+The networks learned KITTI's camera, 1.65 m above the road, and read distance mostly from where
+a row lies below the horizon: a camera ``h`` metres high sees the road on each row at ``h / 1.65``
+times KITTI's depth there. :func:`at_height` scales their answer by that (the identity at
+KITTI's height). On the synthetic test seen from 2.0 m and 1.3 m (docs/evaluation.md
+§ "The road ceiling") Abs Rel 0.212 -> 0.181 and 0.298 -> 0.212, with the ceiling below.
+
+The road ceiling: below the horizon, nothing the camera sees lies beyond the road.
 
 A pinhole camera ``h`` metres above a flat road, looking level, sees the road on image row ``v``
 (below the principal point's row ``cy``) at depth ``fy * h / (v - cy)``. Anything on that pixel
@@ -12,7 +20,7 @@ Measured with small-snap (docs/evaluation.md § "The road ceiling"): realval Abs
 0.263, the synthetic other-camera test (fx given) 0.292 -> 0.108, the synthetic KITTI-camera test
 0.144 -> 0.150. Rows at or above the horizon are left as they are.
 
-numpy only: the last step of :meth:`depthcli.inference.DepthPredictor.estimate`.
+numpy only: the last steps of :meth:`depthcli.inference.DepthPredictor.estimate`.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ import math
 import numpy as np
 
 from .errors import InputError
+from .sensors import CAMERA_HEIGHT_M
 
 #: the cap, as a multiple of the flat road's depth (1.0: 0.263 on realval, 1.05: 0.261, 1.1: 0.263,
 #: 1.2: 0.272; the synthetic KITTI-camera test 0.169, 0.156, 0.150, 0.145)
@@ -39,8 +48,16 @@ def check_camera_height(metres: float, option: str = "--camera-height") -> float
     low, high = CAMERA_HEIGHT_RANGE_M
     if isinstance(metres, bool) or not isinstance(metres, (int, float)) or not (math.isfinite(metres) and low <= metres <= high):
         raise InputError(f"{option} {metres!r}: expected the camera's height above the road, {low:g}-{high:g} m "
-                         "(KITTI's: 1.65); or no road ceiling (--no-road-ceiling, camera_height=None)")
+                         "(KITTI's: 1.65)")
     return float(metres)
+
+
+def at_height(depth: np.ndarray, camera_height_m: float, max_depth_m: float) -> np.ndarray:
+    """The networks' ``depth`` (metres, for KITTI's 1.65 m camera) for a camera ``camera_height_m`` high,
+    at most ``max_depth_m``."""
+    if camera_height_m == CAMERA_HEIGHT_M:
+        return depth
+    return np.minimum(depth * (camera_height_m / CAMERA_HEIGHT_M), max_depth_m).astype(depth.dtype, copy=False)
 
 
 def road_depth(height: int, fy: float, cy: float, camera_height_m: float) -> np.ndarray:

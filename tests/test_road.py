@@ -1,4 +1,4 @@
-"""The road ceiling: below the horizon, ``estimate`` answers no farther than 1.1 x a flat road."""
+"""The camera's height: ``estimate`` scales the networks' answer to it and caps it at 1.1 x a flat road."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def test_ceiling_caps_below_the_horizon_only():
     np.testing.assert_array_equal(road_ceiling(near, 500.0, 40.0, 2.0), near)
 
 
-@pytest.mark.parametrize("bad", [0.0, -1.65, 0.1, 50.0, float("nan"), float("inf"), "1.65", True])
+@pytest.mark.parametrize("bad", [0.0, -1.65, 0.1, 5.5, 50.0, float("nan"), float("inf"), "1.65", True])
 def test_camera_heights_no_car_has_are_refused(bad):
     from depthcli.errors import InputError
 
@@ -35,24 +35,28 @@ def test_camera_heights_no_car_has_are_refused(bad):
         check_camera_height(bad)
 
 
-def test_estimate_is_the_networks_answer_capped_by_the_road(tiny_weights):
-    """Same networks, same input: the ceiling is min(answer, 1.1 x road) on the camera's rows."""
+def test_estimate_is_the_networks_answer_at_the_cameras_height_capped_by_the_road(tiny_weights):
+    """Same networks, same input: the answer is min(raw x h / 1.65, 1.1 x road) on the camera's rows."""
     from depthcli.inference import load_model
     from depthcli.sensors import KITTI_CY, KITTI_FY
 
     predictor = load_model(str(tiny_weights), "cpu", "fp32")
     rgb = np.random.default_rng(0).integers(0, 256, (375, 160, 3), dtype=np.uint8)
-    raw = predictor.estimate([rgb], camera_height=None)[0]
+    raw = predictor.estimate([rgb], road_ceiling=False)[0]
     capped = predictor.estimate([rgb])[0]  # default: KITTI's camera, 1.65 m
     expected = np.minimum(raw, ROAD_MARGIN * road_depth(375, KITTI_FY, KITTI_CY, 1.65)[:, None]).astype(np.float32)
     np.testing.assert_array_equal(capped, expected)
     assert (capped[300:] < raw[300:]).any(), "the tiny model answers beyond the road near the bottom"
-    # another camera: its focal length and principal point place the horizon; a higher camera sees the road farther
+    # another camera: its focal length and principal point place the horizon; its height scales the answer
     fx, cy = 500.0, 100.0
-    raw = predictor.estimate([rgb], fx=fx, cy=cy, camera_height=None)[0]
+    raw = predictor.estimate([rgb], fx=fx, cy=cy, road_ceiling=False)[0]
+    scaled = predictor.estimate([rgb], fx=fx, cy=cy, camera_height=3.0, road_ceiling=False)[0]
+    np.testing.assert_allclose(scaled, np.minimum(raw * 3.0 / 1.65, predictor.config.max_depth_m), rtol=1e-6)
     high = predictor.estimate([rgb], fx=fx, cy=cy, camera_height=3.0)[0]
-    np.testing.assert_array_equal(high, np.minimum(raw, ROAD_MARGIN * road_depth(375, fx, cy, 3.0)[:, None]).astype(np.float32))
-    np.testing.assert_array_equal(high[:101], raw[:101])
+    np.testing.assert_array_equal(high, np.minimum(scaled, ROAD_MARGIN * road_depth(375, fx, cy, 3.0)[:, None])
+                                  .astype(np.float32))
+    np.testing.assert_array_equal(high[:101], scaled[:101])  # at and above the horizon: no cap
+    assert high.max() <= predictor.config.max_depth_m
 
 
 def test_api_and_cli_take_the_camera_height(tiny_weights, tmp_path):
@@ -64,13 +68,18 @@ def test_api_and_cli_take_the_camera_height(tiny_weights, tmp_path):
     rgb = np.random.default_rng(1).integers(0, 256, (375, 96, 3), dtype=np.uint8)
     write_rgb(tmp_path / "a.png", rgb)
     runner = CliRunner()
-    for flags, height in (([], 1.65), (["--camera-height", "2.2"], 2.2), (["--no-road-ceiling"], None)):
-        out = tmp_path / f"out{height}"
+    cases = (([], {}), (["--camera-height", "2.2"], {"camera_height": 2.2}),
+             (["--no-road-ceiling"], {"road_ceiling": False}),
+             (["--camera-height", "1.3", "--no-road-ceiling"], {"camera_height": 1.3, "road_ceiling": False}))
+    outputs = []
+    for i, (flags, kwargs) in enumerate(cases):
+        out = tmp_path / f"out{i}"
         result = runner.invoke(main, ["estimate", str(tmp_path / "a.png"), "-o", str(out), "--weights",
                                       str(tiny_weights), "--format", "npy", "-q"] + flags)
         assert result.exit_code == 0, result.output
-        api = depthcli.estimate(rgb, weights=str(tiny_weights), camera_height=height)
-        np.testing.assert_array_equal(np.load(out / "a.npy"), api)
+        outputs.append(np.load(out / "a.npy"))
+        np.testing.assert_array_equal(outputs[-1], depthcli.estimate(rgb, weights=str(tiny_weights), **kwargs))
+    assert all(not np.array_equal(outputs[0], other) for other in outputs[1:])  # each option changes the answer
     with pytest.raises(InputError, match="camera_height"):
         depthcli.estimate(rgb, weights=str(tiny_weights), camera_height=-2)
     # a bad height is refused in one line before any work: no output folder appears

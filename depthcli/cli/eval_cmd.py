@@ -105,7 +105,8 @@ def eval_group() -> None:
               help="Give the model each frame's calibrated focal length (P_rect_0c of its date), as "
                    "'depthmt estimate --fx' does: for cameras other than KITTI's.")
 @click.option("--camera-height", type=float, default=CAMERA_HEIGHT_M, show_default=True, metavar="M",
-              help="The camera's height above the road, for the model's road ceiling (as 'depthmt estimate').")
+              help="The camera's height above the road, metres: the model's depths scaled by M / 1.65 and its "
+                   "road ceiling (as 'depthmt estimate').")
 @click.option("--road-ceiling/--no-road-ceiling", default=True, show_default=True,
               help="Score the model with its depth capped at 1.1 x a flat road's below the horizon, as "
                    "'depthmt estimate' answers (--no-road-ceiling: the networks' answer).")
@@ -124,7 +125,7 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
     from ..road import check_camera_height
 
     title = "Monocular depth estimation"
-    height_m = check_camera_height(camera_height) if road_ceiling else None
+    check_camera_height(camera_height)
     if json_path is not None:
         check_output_file(json_path, "--json")
     if gt_dir is not None and str(gt_dir) in ("velodyne", "annotated") and not gt_dir.exists():
@@ -164,7 +165,8 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
 
         predictor = load_model(weights, device, precision)
         method = str(weights or "default weights") + ("" if road_ceiling else ", no road ceiling")
-        estimate = functools.partial(predictor.estimate, camera_height=height_m)
+        method += "" if camera_height == CAMERA_HEIGHT_M else f", camera {camera_height:g} m high"
+        estimate = functools.partial(predictor.estimate, camera_height=camera_height, road_ceiling=road_ceiling)
     with _progress(quiet) as progress:
         task = progress.add_task("eval", total=len(items))
         result = evaluate_estimation(estimate, items, roots.kitti_raw_root, crop, median_scaling, protocol,

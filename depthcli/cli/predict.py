@@ -55,7 +55,7 @@ def _options(fn):
 
 def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
          overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None, keep_input=True,
-         fx=None, intrinsics=None, stride=1, camera_height=None, road_ceiling=False) -> int:
+         fx=None, intrinsics=None, stride=1, camera_height=CAMERA_HEIGHT_M, road_ceiling=True) -> int:
     # Decode / encode threads share the cores with torch's OpenMP threads; spinning OpenMP
     # workers would starve them (measured: small bf16 end to end 1.6x slower on 2 busy cores).
     # Read by libgomp when torch is first imported (below); an explicit setting wins.
@@ -69,7 +69,7 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
 
     formats = list(dict.fromkeys(formats or ("png16",)))
     camera_of = _cameras(fx, intrinsics, resizes=task == "estimate")  # options first: a bad --fx before any work
-    height_m = check_camera_height(camera_height) if road_ceiling else None
+    check_camera_height(camera_height)
     the_plan = _plan(task, inputs, output, formats, recursive, shard)
     probes = {job.src: video.probe(job, output, formats, stride, overwrite) for job in the_plan.videos}
     pending = [j for j in the_plan.jobs if overwrite or not all(p.exists() for p in the_plan.outputs[j.src].values())]
@@ -91,7 +91,7 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
         model()
 
     read, predict, predict_frames = _predictors(task, model, camera_of, batch_size, keep_input, max_pixels,
-                                                "ply" in formats, height_m)
+                                                "ply" in formats, (camera_height, road_ceiling))
     max_depth_m = predictor.config.max_depth_m if predictor else 80.0
     ply = batch.ply_encoder(lambda src: camera_of(src) or _kitti_camera(), colour=task == "estimate")
     encoders = batch.make_encoders(formats, max_depth_m, png_compression, ply)
@@ -148,11 +148,11 @@ def _plan(task: str, inputs, output: Path, formats, recursive: bool, shard: str 
 
 
 def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, max_pixels: int, ply: bool,
-                camera_height: float | None = None):
+                mounting: tuple[float, bool] = (CAMERA_HEIGHT_M, True)):
     """``(read, predict, predict_frames)`` for :func:`depthcli.batch.run` and :func:`depthcli.video.run_video`.
 
     ``model()`` returns the :class:`~depthcli.inference.DepthPredictor`, loading it on first use.
-    ``camera_height``: metres, for estimate's road ceiling (None: none).
+    ``mounting``: estimate's ``(camera_height, road_ceiling)``.
 
     ``read`` looks up each input's camera first, so a missing or bad intrinsics file fails
     that input alone.
@@ -178,10 +178,10 @@ def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, 
 
         def predict(arrays, sources):
             return model().estimate(arrays, batch_size, [focal(s) for s in sources], [row(s) for s in sources],
-                                    camera_height)
+                                    *mounting)
 
         def predict_frames(src):
-            return lambda frames: model().estimate(frames, batch_size, focal(src), row(src), camera_height)
+            return lambda frames: model().estimate(frames, batch_size, focal(src), row(src), *mounting)
         return read, predict, predict_frames
 
     def read(path):
@@ -275,8 +275,9 @@ def _cameras(fx: float | None, intrinsics: Path | None, resizes: bool = True):
                    "calib file with P_rect_02 / P2) or a folder holding one such <input stem>.txt per image or video "
                    "(like val_selection's intrinsics/).")
 @click.option("--camera-height", type=float, default=CAMERA_HEIGHT_M, show_default=True, metavar="M",
-              help="The camera's height above the road in metres. Below the horizon (from --fx / --intrinsics, else "
-                   "KITTI's camera), depth is capped just beyond a flat road's: nothing on a pixel lies past the road.")
+              help="The camera's height above the road in metres: the model learned KITTI's, and its depths are "
+                   "scaled by M / 1.65; below the horizon (from --fx / --intrinsics, else KITTI's camera) they are "
+                   "capped just beyond a flat road's.")
 @click.option("--road-ceiling/--no-road-ceiling", default=True, show_default=True,
               help="Cap the depth below the horizon at 1.1 x a flat road's (--no-road-ceiling: the networks' answer).")
 @click.option("--stride", type=click.IntRange(min=1), default=1, show_default=True, metavar="N",
