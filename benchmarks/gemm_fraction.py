@@ -7,10 +7,14 @@
 its date's calibration one level up), e.g. one of ``python /work/shared/realval/build.py OUT``'s
 ``OUT/estimation/kitti_raw/DATE/DRIVE``. ``estimate`` runs on the 375 x 1242 RGB frame,
 ``complete`` on its scan projected into the same image. FLOPs: ``FlopCounterMode`` over one call
-of the network (multiply + add = 2); time: the best of ``--repeats`` calls of the
+of the network (multiply + add = 2); time: the best (``--stat median``: the median) of ``--repeats`` calls of the
 ``DepthPredictor`` (fp32, all cores), against the best of ten 2048^3 fp32 ``torch.mm`` timed right
 before and after, in the same process. Each code tree runs in its own child process (``PYTHONPATH``), the
 trees alternating ``--rounds`` times, so that a drifting load on shared cores hits them alike.
+
+``--malloc default,reuse`` runs each tree with glibc as it comes and with freed memory kept for the
+next tensors, as ``depthmt estimate / complete`` run (``depthcli.inference.reuse_freed_memory``;
+here through glibc's ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_``, which any tree obeys).
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from pathlib import Path
 GEMM_N = 2048
 
 
-def measure(frame_dir: Path, repeats: int) -> dict:
+def measure(frame_dir: Path, repeats: int, stat: str = "best") -> dict:
     """In the child: ``{task: {gflop, ms, gemm_gflops, fraction}}`` for the code on ``sys.path``."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
@@ -52,7 +56,7 @@ def measure(frame_dir: Path, repeats: int) -> dict:
             getattr(predictor.model, task)(x.contiguous(memory_format=torch.channels_last))
         run = getattr(predictor, task)
         mm_before = best_of(lambda: torch.mm(a, b), 5)
-        seconds = best_of(lambda: run([item], 1), repeats)
+        seconds = best_of(lambda: run([item], 1), repeats, stat)
         gemm = 2 * GEMM_N**3 / min(mm_before, best_of(lambda: torch.mm(a, b), 5))
         flops = counter.get_total_flops()
         out[task] = {"gflop": flops / 1e9, "ms": 1000 * seconds, "gemm_gflops": gemm / 1e9,
@@ -60,20 +64,25 @@ def measure(frame_dir: Path, repeats: int) -> dict:
     return out
 
 
-def best_of(fn, repeats: int) -> float:
+def best_of(fn, repeats: int, stat: str = "best") -> float:
     fn()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
         times.append(time.perf_counter() - start)
-    return min(times)
+    return min(times) if stat == "best" else statistics.median(times)
 
 
-def child(code: Path, frame_dir: Path, repeats: int) -> dict:
+#: glibc's environment names for the values ``reuse_freed_memory`` sets with mallopt
+REUSE_ENV = {"MALLOC_MMAP_THRESHOLD_": str(32 * 1024 * 1024), "MALLOC_TRIM_THRESHOLD_": str(1 << 30)}
+
+
+def child(code: Path, frame_dir: Path, repeats: int, malloc: str = "default", stat: str = "best") -> dict:
     env = {**os.environ, "PYTHONPATH": str(code), "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
+    env.update(REUSE_ENV if malloc == "reuse" else {})
     done = subprocess.run([sys.executable, __file__, "--child", "--frame-dir", str(frame_dir),
-                           "--repeats", str(repeats)], env=env, capture_output=True, text=True, cwd=code)
+                           "--repeats", str(repeats), "--stat", stat], env=env, capture_output=True, text=True, cwd=code)
     if done.returncode != 0:
         raise RuntimeError(f"{code}: {done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -84,20 +93,31 @@ def main() -> None:
     parser.add_argument("--frame-dir", type=Path, required=True, help="a KITTI raw drive folder")
     parser.add_argument("--against", type=Path, help="another code tree (a folder holding depthcli/) to compare with")
     parser.add_argument("--rounds", type=int, default=2, help="alternations of the trees [2]")
-    parser.add_argument("--repeats", type=int, default=5, help="timed calls per task, best taken [5]")
+    parser.add_argument("--repeats", type=int, default=5, help="timed calls per task [5]")
+    parser.add_argument("--stat", choices=("best", "median"), default="best",
+                        help="of the timed calls: the best (the machine at its quietest) or the median (a typical call)")
+    parser.add_argument("--malloc", default="reuse", help="comma-separated: default (glibc as it comes) and / or "
+                        "reuse (freed memory kept, as the CLI runs) [reuse]")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        print(json.dumps(measure(args.frame_dir.resolve(), args.repeats)))
+        print(json.dumps(measure(args.frame_dir.resolve(), args.repeats, args.stat)))
         return
     here = Path(__file__).resolve().parents[1]
     trees = {"this tree": here} | ({"--against": args.against.resolve()} if args.against else {})
-    results: dict[str, list[dict]] = {name: [] for name in trees}
+    modes = [m.strip() for m in args.malloc.split(",") if m.strip()]
+    if not modes or set(modes) - {"default", "reuse"}:
+        parser.error(f"--malloc: expected default and / or reuse, got {args.malloc!r}")
+    runs_of = {(name, mode): (code, mode) for name, code in trees.items() for mode in modes}
+    results: dict[str, list[dict]] = {}
     for _ in range(args.rounds):
-        for name, code in trees.items():
-            results[name].append(child(code, args.frame_dir.resolve(), args.repeats))
-    size = results["this tree"][0]["size"]
-    print(f"fp32, {size[0]} x {size[1]}, {results['this tree'][0]['threads']} threads, load average {os.getloadavg()[0]:.1f}")
+        for (name, mode), (code, _) in runs_of.items():
+            label = name if len(modes) == 1 else f"{name}, malloc {mode}"
+            results.setdefault(label, []).append(child(code, args.frame_dir.resolve(), args.repeats, mode, args.stat))
+    first = next(iter(results.values()))[0]
+    size = first["size"]
+    print(f"fp32, {size[0]} x {size[1]}, {first['threads']} threads, malloc {args.malloc}, {args.stat} of {args.repeats} calls, "
+          f"load average {os.getloadavg()[0]:.1f}")
     print("| code | task | GFLOP | ms (median of rounds) | fp32 GEMM GFLOP/s | fraction of GEMM rate, per round |")
     print("|---|---|---:|---:|---:|---|")
     for name, runs in results.items():

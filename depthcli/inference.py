@@ -259,6 +259,39 @@ def use_all_cores() -> int:
     return torch.get_num_threads()
 
 
+#: glibc's mallopt parameters, and the values :func:`reuse_freed_memory` sets
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD_MAX = 32 * 1024 * 1024  # glibc's ceiling for M_MMAP_THRESHOLD on 64-bit
+_TRIM_THRESHOLD = 1 << 30
+
+
+def reuse_freed_memory() -> bool:
+    """Keep the memory torch frees for its next tensors instead of giving it back to the system.
+
+    glibc serves blocks above an adaptive threshold (at most 32 MiB) with fresh ``mmap`` pages and
+    unmaps them on free, so each call of the networks page-faults its feature maps in anew
+    (measured: ~20000 faults, ~80 MiB, per 375 x 1242 call, 12-17 % of its time). This makes
+    glibc serve blocks up to 32 MiB from its heap and keep up to 1 GiB of freed heap memory: from
+    the second call of a size on, no page faults. Process-wide and not undone, so only for
+    programs that own the process (the CLI, benchmarks, your own batch script); importing or
+    calling depthcli never does it on its own. The process keeps its peak memory until it exits.
+
+    Returns:
+        True if applied (glibc), False elsewhere (no change).
+    """
+    import ctypes
+    import platform
+
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX) and mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD))
+
+
 @contextlib.contextmanager
 def all_cores():
     """Within the block, :func:`use_all_cores`; torch's previous thread count is restored on exit."""

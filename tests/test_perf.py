@@ -4,6 +4,9 @@ fallback, bf16 accuracy and the CLI flags."""
 from __future__ import annotations
 
 import os
+import platform
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -164,3 +167,34 @@ def test_cli_precision_default_is_auto_and_compile_flag_reaches_the_predictor(mo
     assert result.exit_code == 0, result.output
     assert compiled == ["estimate", "complete"]
     assert (tmp_path / "out" / "a.png").exists()
+
+
+_FAULTS_SCRIPT = """
+import resource, sys, torch
+from depthcli.inference import reuse_freed_memory
+applied = reuse_freed_memory() if sys.argv[1] == "reuse" else None
+faults = []
+for size in (7_000_000, 6_000_000, 7_000_000, 6_000_000, 7_000_000):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    maps = [torch.ones(size) for _ in range(4)]  # 24-28 MB each, as the networks' full-resolution maps
+    del maps
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(applied, *faults)
+"""
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc only")
+def test_reuse_freed_memory_stops_the_page_faults_of_each_new_feature_map():
+    """glibc gives freed feature maps back to the system (unmapped, or trimmed off its heap), so the
+    next call's maps page-fault in anew (~24000 faults for four 24 MB maps); once
+    :func:`reuse_freed_memory` ran, the freed memory is served again with none."""
+    def faults(mode):
+        done = subprocess.run([sys.executable, "-c", _FAULTS_SCRIPT, mode], capture_output=True, text=True, check=True)
+        applied, *counts = done.stdout.split()
+        return applied, [int(c) for c in counts]
+
+    _, plain = faults("default")
+    applied, reused = faults("reuse")
+    assert applied == "True"
+    assert min(plain[1:]) > 5000, plain  # each round maps fresh pages
+    assert max(reused[3:]) < 500, reused  # sizes seen before: the heap keeps their memory

@@ -64,10 +64,11 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     # Read when OpenCV opens its first video; an explicit setting wins.
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     from .. import batch, io, video
-    from ..inference import all_cores
+    from ..inference import all_cores, reuse_freed_memory
     from ..road import check_camera_height
 
     formats = list(dict.fromkeys(formats or ("png16",)))
+    reuse_freed_memory()  # this command owns the process: no page faults for each call's feature maps
     camera_of = _cameras(fx, intrinsics, resizes=task == "estimate")  # options first: a bad --fx before any work
     check_camera_height(camera_height)
     the_plan = _plan(task, inputs, output, formats, recursive, shard)
