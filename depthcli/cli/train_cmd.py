@@ -175,6 +175,9 @@ def train_cmd(out, config_file, roots_file, kitti_root, kitti_raw_root, vkitti_r
             elif payload["final"]:
                 console.print(f"done: {payload['final']} (+ .sha256), manifest entry {out / 'manifest_entry.json'}")
 
+    from ..inference import reuse_freed_memory
+
+    reuse_freed_memory()  # this command owns the process: each step's tensors reuse the last one's memory
     # skipped dataset files (--on-bad-file skip) are reported as one line each, also from loader workers
     with progress, warnings_as_lines(lambda message: print(f"warning: {message}", file=sys.stderr)):
         result = train(cfg, model_cfg, roots, resume, on_event,

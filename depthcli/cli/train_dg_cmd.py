@@ -125,6 +125,9 @@ def train_dg_cmd(raw_roots, annotated, out, config_file, weights, val_dirs, devi
         elif kind == "done":
             console.print(f"done: {payload['final']} (+ .sha256)")
 
+    from ..inference import reuse_freed_memory
+
+    reuse_freed_memory()  # this command owns the process: each step's tensors reuse the last one's memory
     with progress:
         train_dg_on_scans(cfg, raw_roots, weights, tuple(val_dirs), device, on_event, tuple(annotated), resume,
                           overwrite)
