@@ -56,21 +56,22 @@ def mean_depth_estimator(mean_depth_m: float) -> EstimateFn:
     return lambda rgbs: [np.full(rgb.shape[:2], mean_depth_m, dtype=np.float32) for rgb in rgbs]
 
 
-def ground_plane_depth(height: int, width: int, cap_m: float) -> np.ndarray:
+def ground_plane_depth(height: int, width: int, cap_m: float, camera_height_m: float = CAMERA_HEIGHT_M) -> np.ndarray:
     """Depth of a flat road seen by KITTI's colour camera, ``height x width`` float32 metres.
 
-    Row ``v`` below the horizon sees the road at ``fy * CAMERA_HEIGHT_M / (v - cy)`` (KITTI's
-    focal length and principal point scaled to ``height``); rows at or above the horizon, and
-    anything farther than ``cap_m``, get ``cap_m``. It depends on the row alone.
+    Row ``v`` below the horizon sees the road at ``fy * camera_height_m / (v - cy)`` (KITTI's
+    focal length and principal point scaled to ``height``; KITTI's camera is 1.65 m high); rows
+    at or above the horizon, and anything farther than ``cap_m``, get ``cap_m``. It depends on
+    the row alone.
     """
     scale = height / KITTI_HEIGHT
-    column = np.minimum(road_depth(height, KITTI_FY * scale, KITTI_CY * scale, CAMERA_HEIGHT_M), cap_m).astype(np.float32)
+    column = np.minimum(road_depth(height, KITTI_FY * scale, KITTI_CY * scale, camera_height_m), cap_m).astype(np.float32)
     return np.repeat(column[:, None], width, axis=1)
 
 
-def ground_plane_estimator(cap_m: float) -> EstimateFn:
+def ground_plane_estimator(cap_m: float, camera_height_m: float = CAMERA_HEIGHT_M) -> EstimateFn:
     """The 'flat road' baseline (:func:`ground_plane_depth`): geometry of the camera, no image content."""
-    return lambda rgbs: [ground_plane_depth(rgb.shape[0], rgb.shape[1], cap_m) for rgb in rgbs]
+    return lambda rgbs: [ground_plane_depth(rgb.shape[0], rgb.shape[1], cap_m, camera_height_m) for rgb in rgbs]
 
 
 # ----------------------------------------------------------------------------- estimation

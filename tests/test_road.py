@@ -95,3 +95,13 @@ def test_eval_refuses_a_bad_camera_height_before_any_work(tmp_path):
     result = CliRunner().invoke(main, ["eval", "estimate", "--camera-height", "-1", "--split-file",
                                        str(tmp_path / "none.txt"), "--kitti-raw-root", str(tmp_path)])
     assert result.exit_code == 2 and "--camera-height -1.0: expected the camera's height" in result.output
+
+
+def test_the_flat_road_baseline_takes_the_camera_height():
+    from depthcli.evaluate import ground_plane_depth
+
+    kitti = ground_plane_depth(375, 40, 1e9)
+    high = ground_plane_depth(375, 40, 1e9, camera_height_m=2.2)
+    below = kitti[200:, 0]
+    np.testing.assert_allclose(high[200:, 0] / below, 2.2 / 1.65, rtol=1e-6)
+    np.testing.assert_array_equal(np.minimum(high, 30.0), ground_plane_depth(375, 40, 30.0, camera_height_m=2.2))

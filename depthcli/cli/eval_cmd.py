@@ -80,7 +80,7 @@ def eval_group() -> None:
 @click.option("--weights", default=None, metavar="NAME|PATH", help="Model to score [default: the manifest's default].")
 @click.option("--baseline", type=click.Choice(["mean", "ground"]), default=None,
               help="Score a baseline instead: mean = every pixel at --mean-depth; ground = a flat road seen by "
-                   "KITTI's camera (1.65 m high), capped at --mean-depth (image content unused).")
+                   "KITTI's camera (--camera-height high), capped at --mean-depth (image content unused).")
 @click.option("--mean-depth", type=float, default=None, metavar="M",
               help="Depth in metres for --baseline mean, the cap of --baseline ground.")
 @click.option("--protocol", type=click.Choice(["eigen", "eigen_benchmark"]), default="eigen", show_default=True,
@@ -159,7 +159,9 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
     if baseline == "mean":
         method, estimate = f"Train set mean ({mean_depth:g} m)", mean_depth_estimator(mean_depth)
     elif baseline == "ground":
-        method, estimate = f"Flat road, capped at {mean_depth:g} m", ground_plane_estimator(mean_depth)
+        method = f"Flat road, capped at {mean_depth:g} m" + ("" if camera_height == CAMERA_HEIGHT_M else
+                                                               f", camera {camera_height:g} m high")
+        estimate = ground_plane_estimator(mean_depth, camera_height)
     else:
         from ..inference import load_model
 
