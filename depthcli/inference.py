@@ -167,9 +167,10 @@ class DepthPredictor:
             camera_height: the camera's height above the road in metres (KITTI's: 1.65): the
                 networks' depths are scaled by ``camera_height / 1.65`` (:func:`depthcli.road.at_height`).
             road_ceiling: cap the depth below the horizon at 1.1 x a flat road's for that
-                height (:func:`depthcli.road.road_ceiling`), with ``fx`` and ``cy`` (KITTI's
-                camera for images without ``fx``). KITTI's height without the ceiling gives
-                the networks' answer as it is.
+                height (:func:`depthcli.road.road_ceiling`), with ``fx`` and ``cy``; without
+                ``fx``, for images of KITTI's height (370-376 rows) with KITTI's camera, and
+                not at all for others (their horizon is unknown). KITTI's height without the
+                ceiling gives the networks' answer as it is.
 
         Returns:
             One ``H x W float32`` metre map per input, each in (0, max_depth_m].
@@ -199,9 +200,9 @@ class DepthPredictor:
             out = framing.compose(outs[first:first + count]) if framing is not None else outs[first]
             out = out if out.shape == rgb.shape[:2] else resize_depth(out, rgb.shape[:2])
             out = at_height(out, camera_height, self.config.max_depth_m)
-            if road_ceiling:
-                fy, cy_px = _camera(rgb.shape[0], focal, row)
-                out = cap_by_road(out, fy, cy_px, camera_height)
+            camera = _camera(rgb.shape[0], focal, row) if road_ceiling else None
+            if camera is not None:
+                out = cap_by_road(out, *camera, camera_height)
             results.append(out)
         return results
 
@@ -221,11 +222,16 @@ class DepthPredictor:
         return outs
 
 
-def _camera(height: int, fx: float | None, cy: float | None) -> tuple[float, float]:
+#: rows of KITTI's colour images (its raw drives' 370-376): without ``fx`` an image this tall is taken as KITTI's
+KITTI_ROWS = range(370, 377)
+
+
+def _camera(height: int, fx: float | None, cy: float | None) -> tuple[float, float] | None:
     """Focal length and principal point row of an image as :meth:`DepthPredictor.estimate` takes it:
-    KITTI's camera without ``fx``; with it, square pixels and ``cy`` (None: the image centre)."""
+    with ``fx``, square pixels and ``cy`` (None: the image centre); without, KITTI's camera for
+    an image of KITTI's height, else None (the horizon is unknown)."""
     if fx is None:
-        return KITTI_FY, KITTI_CY
+        return (KITTI_FY, KITTI_CY) if height in KITTI_ROWS else None
     return float(fx), (height - 1) / 2 if cy is None else float(cy)
 
 

@@ -57,6 +57,9 @@ def test_estimate_is_the_networks_answer_at_the_cameras_height_capped_by_the_roa
                                   .astype(np.float32))
     np.testing.assert_array_equal(high[:101], scaled[:101])  # at and above the horizon: no cap
     assert high.max() <= predictor.config.max_depth_m
+    # without fx, an image of another height has no known horizon: no cap
+    tall = np.random.default_rng(2).integers(0, 256, (500, 160, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(predictor.estimate([tall])[0], predictor.estimate([tall], road_ceiling=False)[0])
 
 
 def test_api_and_cli_take_the_camera_height(tiny_weights, tmp_path):

@@ -277,8 +277,8 @@ def _cameras(fx: float | None, intrinsics: Path | None, resizes: bool = True):
                    "(like val_selection's intrinsics/).")
 @click.option("--camera-height", type=float, default=CAMERA_HEIGHT_M, show_default=True, metavar="M",
               help="The camera's height above the road in metres: the model learned KITTI's, and its depths are "
-                   "scaled by M / 1.65; below the horizon (from --fx / --intrinsics, else KITTI's camera) they are "
-                   "capped just beyond a flat road's.")
+                   "scaled by M / 1.65; below the horizon (from --fx / --intrinsics, else KITTI's camera for "
+                   "KITTI-sized images) they are capped just beyond a flat road's.")
 @click.option("--road-ceiling/--no-road-ceiling", default=True, show_default=True,
               help="Cap the depth below the horizon at 1.1 x a flat road's (--no-road-ceiling: the networks' answer).")
 @click.option("--stride", type=click.IntRange(min=1), default=1, show_default=True, metavar="N",
