@@ -277,8 +277,8 @@ def reuse_freed_memory() -> bool:
     glibc serves blocks above an adaptive threshold (at most 32 MiB) with fresh ``mmap`` pages and
     unmaps them on free, so each call of the networks page-faults its feature maps in anew
     (measured: ~20000 faults, ~80 MiB, per 375 x 1242 call, 12-17 % of its time). This makes
-    glibc serve blocks up to 32 MiB from its heap and keep up to 1 GiB of freed heap memory: from
-    the second call of a size on, no page faults. Process-wide and not undone, so only for
+    glibc serve blocks up to 32 MiB from its heap and keep up to 1 GiB of freed heap memory: after
+    the first calls of a size (one to three), no page faults. Process-wide and not undone, so only for
     programs that own the process (the CLI, benchmarks, your own batch script); importing or
     calling depthcli never does it on its own. The process keeps its peak memory until it exits.
 

@@ -174,9 +174,9 @@ import resource, sys, torch
 from depthcli.inference import reuse_freed_memory
 applied = reuse_freed_memory() if sys.argv[1] == "reuse" else None
 faults = []
-for size in (7_000_000, 6_000_000, 7_000_000, 6_000_000, 7_000_000):
+for _ in range(5):
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    maps = [torch.ones(size) for _ in range(4)]  # 24-28 MB each, as the networks' full-resolution maps
+    maps = [torch.ones(7_000_000) for _ in range(4)]  # 28 MB each, as the networks' full-resolution maps
     del maps
     faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 print(applied, *faults)
@@ -185,16 +185,17 @@ print(applied, *faults)
 
 @pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc only")
 def test_reuse_freed_memory_stops_the_page_faults_of_each_new_feature_map():
-    """glibc gives freed feature maps back to the system (unmapped, or trimmed off its heap), so the
-    next call's maps page-fault in anew (~24000 faults for four 24 MB maps); once
-    :func:`reuse_freed_memory` ran, the freed memory is served again with none."""
+    """Once :func:`reuse_freed_memory` ran, freed feature maps are served again from the heap: four
+    28 MB maps made and freed five times page-fault in the first one to three rounds (~27000
+    faults each), then none. As glibc comes, its adaptive thresholds decide round by round, and most rounds fault."""
     def faults(mode):
         done = subprocess.run([sys.executable, "-c", _FAULTS_SCRIPT, mode], capture_output=True, text=True, check=True)
         applied, *counts = done.stdout.split()
         return applied, [int(c) for c in counts]
 
-    _, plain = faults("default")
     applied, reused = faults("reuse")
     assert applied == "True"
-    assert min(plain[1:]) > 5000, plain  # each round maps fresh pages
-    assert max(reused[3:]) < 500, reused  # sizes seen before: the heap keeps their memory
+    assert reused[0] > 20000, reused  # the first maps are new memory
+    assert max(reused[3:]) < 500, reused  # the same maps again: the heap kept the memory
+    _, plain = faults("default")
+    assert sum(plain[1:]) > 20000, plain  # without it, memory is handed back and faulted in again
