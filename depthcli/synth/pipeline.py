@@ -73,7 +73,7 @@ class Settings:
 
     def camera_of(self, domain: int) -> rig.Camera:
         """The camera of ``domain``; Virtual KITTI has no LiDAR, so its rig's sits at KITTI's place above the camera."""
-        lidar_m = self.lidar_height_m if domain == KITTI else self.camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M
+        lidar_m = self.lidar_height_m if domain == KITTI else round(self.camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M, 6)
         return rig.Camera(self.width, self.height, self.fx, lidar_m, self.camera_height_m)
 
     def split(self, scene_index: int) -> str:
