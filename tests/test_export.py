@@ -37,7 +37,9 @@ def _as_tensor(task: str, arrays: list[np.ndarray]) -> torch.Tensor:
 
 def _reference(model: DepthModel, task: str, arrays: list[np.ndarray]) -> np.ndarray:
     predictor = DepthPredictor(model, device="cpu", precision="fp32")
-    return np.stack(getattr(predictor, task)(arrays))[:, None]
+    if task == "estimate":  # the graph is the networks' answer; the road ceiling comes after it, in numpy
+        return np.stack(predictor.estimate(arrays, road_ceiling=False))[:, None]
+    return np.stack(predictor.complete(arrays))[:, None]
 
 
 def _export(tmp_path, weights, task: str, fmt: str):
