@@ -26,6 +26,7 @@ numpy only: the last steps of :meth:`depthcli.inference.DepthPredictor.estimate`
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
@@ -46,7 +47,7 @@ def check_camera_height(metres: float, option: str = "--camera-height") -> float
         InputError: naming ``option``, the value, the range and the way out.
     """
     low, high = CAMERA_HEIGHT_RANGE_M
-    if isinstance(metres, bool) or not isinstance(metres, (int, float)) or not (math.isfinite(metres) and low <= metres <= high):
+    if isinstance(metres, bool) or not isinstance(metres, numbers.Real) or not (math.isfinite(metres) and low <= metres <= high):
         raise InputError(f"{option} {metres!r}: expected the camera's height above the road, {low:g}-{high:g} m "
                          "(KITTI's: 1.65)")
     return float(metres)

@@ -35,6 +35,10 @@ def test_camera_heights_no_car_has_are_refused(bad):
         check_camera_height(bad)
 
 
+def test_camera_heights_of_any_real_number_type_are_taken():
+    assert check_camera_height(2) == 2.0 and check_camera_height(np.float32(1.8)) == pytest.approx(1.8)
+
+
 def test_estimate_is_the_networks_answer_at_the_cameras_height_capped_by_the_road(tiny_weights):
     """Same networks, same input: the answer is min(raw x h / 1.65, 1.1 x road) on the camera's rows."""
     from depthcli.inference import load_model
