@@ -74,5 +74,6 @@ def test_cli_camera_height(tmp_path):
     for bad in ("0", "-1", "nan", "9"):
         refused = tmp_path / f"r{bad}"
         result = CliRunner().invoke(main, ["synth", str(refused), "--size", "64x32", "--camera-height", bad])
-        assert result.exit_code == 2 and "--camera-height must be the camera's height above the road" in result.output
+        assert result.exit_code == 2 and f"--camera-height {float(bad)!r}: expected the camera's height above the road" \
+            in result.output
         assert len(result.output.strip().splitlines()) == 1 and not refused.exists()

@@ -78,7 +78,8 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
     from ..synth import generate
 
     from ..sensors import check_lidar_height, lidar_spec
-    from ..synth.rig import check_camera_height, check_fx
+    from ..road import check_camera_height
+    from ..synth.rig import check_fx
 
     try:
         check_fx(fx, size[0])
@@ -86,7 +87,7 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
         lidar_spec(lidar)
         if lidar_height is not None:
             check_lidar_height(lidar_height)
-    except ValueError as exc:
+    except ValueError as exc:  # InputError (the camera height) is one too
         fail(str(exc), EXIT_USAGE)
     check_output_dir(Path(out))  # a file, a path under a file or an unwritable place: one line, before any work
     names = tuple(v.strip() for v in variations.split(",") if v.strip())

@@ -23,6 +23,7 @@ import numpy as np
 
 from .. import io
 from ..atomic import atomic_write
+from ..road import check_camera_height
 from ..sensors import (CAMERA_HEIGHT_M, DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M, check_lidar_height,
                        lidar_spec)
 from . import lidar as lidar_mod
@@ -370,7 +371,7 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     if width < 16 or height < 16:
         raise ValueError(f"size must be at least 16x16 pixels, got {width}x{height}")
     rig.check_fx(fx, width)
-    rig.check_camera_height(camera_height_m)
+    check_camera_height(camera_height_m)
     lidar_height_m = round(camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M, 6) if lidar_height_m is None else lidar_height_m
     lidar_spec(lidar)
     check_lidar_height(lidar_height_m)

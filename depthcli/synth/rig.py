@@ -145,20 +145,6 @@ def check_fx(fx: float | None, width: int) -> None:
         raise ValueError(f"--fx must be a focal length in pixels between 0.1 and 10 x the width ({width}), got {fx:g}")
 
 
-def check_camera_height(height_m: float) -> None:
-    """Refuse a camera height above the road (metres) outside ``depthcli.road.CAMERA_HEIGHT_RANGE_M``.
-
-    Raises:
-        ValueError: not finite or out of range.
-    """
-    from ..road import CAMERA_HEIGHT_RANGE_M
-
-    low, high = CAMERA_HEIGHT_RANGE_M
-    if not (np.isfinite(height_m) and low <= height_m <= high):
-        raise ValueError(f"--camera-height must be the camera's height above the road in metres, {low:g} to "
-                         f"{high:g} (KITTI's: {CAMERA_HEIGHT_M:g}), got {height_m:g}")
-
-
 @dataclass(frozen=True)
 class RigPose:
     """The rig (velodyne frame) in the world at one frame: ``p_world = R @ p_velo + origin``."""
