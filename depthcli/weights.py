@@ -10,6 +10,11 @@ A checkpoint is a plain dict saved with ``torch.save`` and loaded with
      "model": {name: tensor},                    # DepthModel state dict
      "step": int, "optimizers": {...}, "meta": {...}}   # training state, optional
 
+A file may leave out a network that another manifest entry's file holds bit for bit (format 2):
+``"shared": {"sg": {"weights": "small-snap", "sha256": ...}}`` names that entry and the sha256
+of the file it was split from; :func:`load_resolved` puts the network back from there (verified
+like any file). So no weights are stored twice; :func:`split_checkpoint` writes such files.
+
 Resolving ``weights`` (a manifest name or a path), in order:
 
 1. an explicit path to a file;
@@ -27,41 +32,52 @@ from __future__ import annotations
 
 import hashlib
 import io as _io
-import json
 import os
 import pickle
-import re
 import tempfile
 import urllib.request
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from .config import ModelConfig
-from .errors import ManifestError, WeightsError
+from . import manifest as _manifest
 from .atomic import atomic_write, new_file_mode
-from .legacy import LegacyError, filter_checkpoint, filter_model_config
+from .config import ModelConfig
+from .errors import WeightsError
+from .legacy import LegacyError, filter_checkpoint
+from .manifest import (
+    _SHA256_RE,
+    MANIFEST_NAME,
+    PACKAGE_DIR,
+    Manifest,
+    WeightsEntry,
+    home_dir,
+)
+
+__all__ = [
+    "MANIFEST_NAME",
+    "Manifest",
+    "WeightsEntry",
+    "home_dir",
+    "load_resolved",
+    "read_checkpoint",
+    "resolve",
+    "save_checkpoint",
+    "sha256_file",
+    "split_checkpoint",
+    "verify_file",
+]
 
 CHECKPOINT_FORMAT = "depthmt-checkpoint"
 CHECKPOINT_VERSION = 1
-MANIFEST_VERSION = 1
-MANIFEST_NAME = "weights_manifest.json"
-PACKAGE_DIR = Path(__file__).resolve().parent
-PACKAGE_MANIFEST = PACKAGE_DIR / MANIFEST_NAME
+#: files that take a network from another entry's file (``"shared"``); an older depthmt refuses them in one line
+SHARED_CHECKPOINT_VERSION = 2
 PACKAGE_CHECKPOINTS = PACKAGE_DIR / "checkpoints"
-_SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
+#: the networks a checkpoint may take from another manifest entry's file instead of holding them
+NETWORKS = ("sg", "dg")
 _CHUNK = 1 << 20
 
 ProgressFn = Callable[[int, int | None], None]
-
-
-def home_dir() -> Path:
-    """``$DEPTHMT_HOME``, else the user cache dir (``$XDG_CACHE_HOME/depthmt``)."""
-    env = os.environ.get("DEPTHMT_HOME")
-    if env:
-        return Path(env).expanduser()
-    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(cache) / "depthmt"
 
 
 # ----------------------------------------------------------------------------- hashing
@@ -129,138 +145,6 @@ def write_sidecar(path: Path, sha256: str, *also: str) -> None:
     """Write ``<path>.sha256`` for ``sha256`` (and, while a file is replaced, the hashes in ``also``)."""
     lines = "".join(f"{digest}  {path.name}\n" for digest in dict.fromkeys((sha256, *also)))
     atomic_write(sidecar_path(path), lines.encode(), overwrite=True)
-
-
-# ----------------------------------------------------------------------------- manifest
-
-
-@dataclass(frozen=True)
-class WeightsEntry:
-    """One named entry of ``weights_manifest.json``.
-
-    ``file`` is None for an architecture-only entry (documents a config, no weights exist).
-    """
-
-    name: str
-    file: str | None
-    sha256: str | None
-    size: int | None
-    urls: tuple[str, ...]
-    config: ModelConfig
-    trained_on: str
-    metrics: dict[str, Any]
-    license: str
-    extra: dict[str, Any] = field(default_factory=dict)
-
-
-_REQUIRED_FIELDS = ("file", "sha256", "size", "urls", "config", "trained_on", "metrics", "license")
-
-
-def _parse_entry(name: str, raw: Any, where: str) -> WeightsEntry:
-    def bad(what: str) -> ManifestError:
-        return ManifestError(f"{where}: entry '{name}': {what}")
-
-    if not isinstance(raw, dict):
-        raise bad("must be a JSON object")
-    for key in _REQUIRED_FIELDS:
-        if key not in raw:
-            raise bad(f"missing field '{key}'")
-    file = raw["file"]
-    if file is not None:
-        if not isinstance(file, str) or not file or file != os.path.basename(file) or file in (".", ".."):
-            raise bad(f"field 'file' must be a plain file name inside the weights folder, got {file!r}")
-        if not isinstance(raw["sha256"], str) or not _SHA256_RE.match(raw["sha256"]):
-            raise bad("field 'sha256' must be the full 64-character lowercase hex sha256 of the file")
-        if not isinstance(raw["size"], int) or raw["size"] <= 0:
-            raise bad("field 'size' must be the file size in bytes")
-    if not isinstance(raw["urls"], list) or not all(isinstance(u, str) for u in raw["urls"]):
-        raise bad("field 'urls' must be a list of strings (may be empty)")
-    if not isinstance(raw["config"], dict):
-        raise bad("field 'config' must be an object of model config fields")
-    try:
-        config = ModelConfig.from_dict(filter_model_config(raw["config"]))
-    except (TypeError, ValueError) as exc:
-        raise bad(f"field 'config': {exc}") from None
-    if not isinstance(raw["metrics"], dict):
-        raise bad("field 'metrics' must be an object")
-    for key in ("trained_on", "license"):
-        if not isinstance(raw[key], str):
-            raise bad(f"field '{key}' must be a string")
-    extra = {k: v for k, v in raw.items() if k not in _REQUIRED_FIELDS}
-    return WeightsEntry(
-        name=name,
-        file=file,
-        sha256=raw["sha256"] if file is not None else None,
-        size=raw["size"] if file is not None else None,
-        urls=tuple(raw["urls"]),
-        config=config,
-        trained_on=raw["trained_on"],
-        metrics=raw["metrics"],
-        license=raw["license"],
-        extra=extra,
-    )
-
-
-@dataclass(frozen=True)
-class Manifest:
-    """Parsed manifest: named entries and the ``default`` alias."""
-
-    default: str | None
-    entries: dict[str, WeightsEntry]
-    sources: tuple[Path, ...]
-
-    @classmethod
-    def parse(cls, text: str, where: str = MANIFEST_NAME) -> "Manifest":
-        """Parse and validate manifest JSON text. Raises :class:`ManifestError` naming the field."""
-        try:
-            raw = json.loads(text)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ManifestError(f"{where}: not valid JSON ({exc})") from None
-        if not isinstance(raw, dict):
-            raise ManifestError(f"{where}: must be a JSON object")
-        for key in ("format_version", "default", "weights"):
-            if key not in raw:
-                raise ManifestError(f"{where}: missing field '{key}'")
-        if raw["format_version"] != MANIFEST_VERSION:
-            raise ManifestError(
-                f"{where}: format_version {raw['format_version']!r} is not supported (this depthmt reads "
-                f"{MANIFEST_VERSION}); upgrade depthmt"
-            )
-        if not isinstance(raw["weights"], dict):
-            raise ManifestError(f"{where}: field 'weights' must be an object of named entries")
-        entries = {name: _parse_entry(name, value, where) for name, value in raw["weights"].items()}
-        default = raw["default"]
-        if default is not None and (not isinstance(default, str) or default not in entries):
-            raise ManifestError(f"{where}: field 'default' names {default!r}, which is not an entry")
-        return cls(default=default, entries=entries, sources=(Path(where),))
-
-    @classmethod
-    def load(cls, path: str | os.PathLike | None = None) -> "Manifest":
-        """The package manifest, merged with ``$DEPTHMT_HOME/weights_manifest.json`` if present.
-
-        Entries of the user manifest (e.g. weights a user trained and registered) are added
-        to, and override, the package's; its ``default``, when set, wins.
-        """
-        if path is not None:
-            return cls._read(Path(path))
-        manifest = cls._read(PACKAGE_MANIFEST)
-        user = home_dir() / MANIFEST_NAME
-        if user.is_file():
-            extra = cls._read(user)
-            manifest = Manifest(
-                default=extra.default or manifest.default,
-                entries={**manifest.entries, **extra.entries},
-                sources=manifest.sources + extra.sources,
-            )
-        return manifest
-
-    @classmethod
-    def _read(cls, path: Path) -> "Manifest":
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ManifestError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-        return cls.parse(text, str(path))
 
 
 # ----------------------------------------------------------------------------- resolving
@@ -343,7 +227,7 @@ def how_to_get(entry: WeightsEntry) -> str:
     wheel ships the default's file only) copy it from a clone or rebuild it by its model card; else train it."""
     if entry.urls:
         return f"download it from {' or '.join(entry.urls)} and place it in {home_dir()}"
-    if entry.file in {e.file for e in Manifest._read(PACKAGE_MANIFEST).entries.values()}:
+    if entry.file in {e.file for e in Manifest._read(_manifest.PACKAGE_MANIFEST).entries.values()}:
         return (f"the installed package ships the default weights only: copy depthcli/checkpoints/{entry.file} "
                 f"from the depthmt repository into {home_dir()}, or rebuild it with the recipe in its model card "
                 f"(docs/model-card-{entry.name}.md)")
@@ -478,23 +362,105 @@ def read_checkpoint(path: str | os.PathLike, sha256: str | None) -> dict[str, An
         raise WeightsError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc)[:120]})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise WeightsError(f"{path}: not a depthmt checkpoint (no 'format': '{CHECKPOINT_FORMAT}' key)")
-    if payload.get("format_version") != CHECKPOINT_VERSION:
+    if payload.get("format_version") not in (CHECKPOINT_VERSION, SHARED_CHECKPOINT_VERSION):
         raise WeightsError(f"{path}: checkpoint format_version {payload.get('format_version')!r} is not supported")
     if not isinstance(payload.get("config"), dict) or not isinstance(payload.get("model"), dict):
         raise WeightsError(f"{path}: checkpoint lacks its 'config' or 'model' section")
+    _check_shared(path, payload)
     try:
         return filter_checkpoint(payload)  # an older depthmt's checkpoint, as this one builds it
     except LegacyError as exc:
         raise WeightsError(f"{path}: {exc}") from None
 
 
+def _check_shared(path: Path, payload: dict[str, Any]) -> None:
+    """A ``"shared"`` section names, per network it leaves out, an entry and a sha256, and only then."""
+    shared = payload.get("shared", {})
+    version = SHARED_CHECKPOINT_VERSION if shared else CHECKPOINT_VERSION
+    ok = payload["format_version"] == version and isinstance(shared, dict) and all(
+        network in NETWORKS and isinstance(source, dict) and isinstance(source.get("weights"), str)
+        and isinstance(source.get("sha256"), str) and _SHA256_RE.match(source["sha256"])
+        and not any(key.startswith(network + ".") for key in payload["model"])
+        for network, source in shared.items())
+    if not ok:
+        raise WeightsError(f"{path}: bad 'shared' section: each network it leaves out ({', '.join(NETWORKS)}) needs "
+                           "the 'weights' entry and 'sha256' it is taken from, in a format_version 2 file")
+
+
+def with_shared_networks(path: Path, payload: dict[str, Any], manifest: Manifest | None = None,
+                         progress: ProgressFn | None = None) -> dict[str, Any]:
+    """``payload``'s model state with each network it takes from another entry's file put back.
+
+    Raises:
+        WeightsError: that entry is unknown or missing, its file is not the one this was split
+            from (another sha256), or it does not hold the network itself.
+    """
+    state = dict(payload["model"])
+    for network, source in payload.get("shared", {}).items():
+        name, sha256 = source["weights"], source["sha256"]
+        try:
+            origin = resolve(name, manifest, progress)
+        except WeightsError as exc:
+            raise WeightsError(f"{path}: takes its {network.upper()} from weights '{name}': {exc}") from None
+        if origin.sha256 != sha256:
+            raise WeightsError(
+                f"{path}: takes its {network.upper()} from weights '{name}' of sha256 {sha256}, but '{name}' is now "
+                f"{origin.sha256}; use the depthmt release this file came with, or a full checkpoint")
+        held = read_checkpoint(origin.path, origin.sha256)
+        if network in held.get("shared", {}):
+            raise WeightsError(f"{path}: weights '{name}' take their {network.upper()} from another file too; "
+                               "a file shares only what its source holds itself")
+        state.update({k: v for k, v in held["model"].items() if k.startswith(network + ".")})
+    return state
+
+
+def split_checkpoint(path: str | os.PathLike, out: str | os.PathLike, shared: dict[str, str],
+                     manifest: Manifest | None = None) -> str:
+    """Write ``path``'s checkpoint to ``out`` without the networks that ``shared`` (network -> entry
+    name) says another entry's file holds; refused unless that file holds them bit for bit.
+
+    Returns:
+        ``out``'s sha256 (its side file is written too).
+    """
+    import torch
+
+    path, manifest = Path(path), manifest or Manifest.load()
+    payload = read_checkpoint(path, _resolve_path(path, manifest).sha256)
+    if payload.get("shared"):
+        raise WeightsError(f"{path}: already shares {', '.join(payload['shared'])}; split a full checkpoint")
+    model, sources = dict(payload["model"]), {}
+    for network, name in shared.items():
+        if network not in NETWORKS:
+            raise WeightsError(f"network '{network}': not one of {', '.join(NETWORKS)}")
+        origin = resolve(name, manifest)
+        held = read_checkpoint(origin.path, origin.sha256)
+        if network in held.get("shared", {}):
+            raise WeightsError(f"weights '{name}' take their {network.upper()} from another file; share from that one")
+        theirs = held["model"]
+        mine = {k: v for k, v in model.items() if k.startswith(network + ".")}
+        same = bool(mine) and mine.keys() == {k for k in theirs if k.startswith(network + ".")} and all(
+            v.dtype == theirs[k].dtype and v.shape == theirs[k].shape and torch.equal(v, theirs[k])
+            for k, v in mine.items())
+        if not same:
+            raise WeightsError(f"{path}: its {network.upper()} is not the one of weights '{name}' bit for bit; "
+                               "nothing to share")
+        model = {k: v for k, v in model.items() if k not in mine}
+        sources[network] = {"weights": name, "sha256": origin.sha256}
+    extra = {k: v for k, v in payload.items() if k not in ("format", "format_version", "config", "model")}
+    config = ModelConfig.from_dict(payload["config"])
+    return save_checkpoint(out, config, model, format_version=SHARED_CHECKPOINT_VERSION,
+                           **{**extra, "shared": sources})
+
+
 def load_resolved(weights: str | os.PathLike | None = None, progress: ProgressFn | None = None
                   ) -> tuple[ModelConfig, dict, ResolvedWeights]:
-    """Resolve, verify and read weights: ``(config, model state dict, where from)``."""
-    resolved = resolve(weights, progress=progress)
+    """Resolve, verify and read weights: ``(config, model state dict, where from)``; a network the
+    file takes from another entry's file is read from there (:func:`with_shared_networks`)."""
+    manifest = Manifest.load()
+    resolved = resolve(weights, manifest, progress=progress)
     payload = read_checkpoint(resolved.path, resolved.sha256)
     try:
         config = ModelConfig.from_dict(payload["config"])
     except (TypeError, ValueError) as exc:
         raise WeightsError(f"{resolved.path}: bad model config in checkpoint: {exc}") from None
-    return config, payload["model"], resolved
+    return config, with_shared_networks(resolved.path, payload, manifest, progress), resolved

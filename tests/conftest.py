@@ -63,11 +63,11 @@ def no_default_manifest(tmp_path, monkeypatch):
     """A package manifest without a default entry, as before any weights were shipped."""
     import json
 
-    from depthcli import weights
+    from depthcli import manifest as package
 
-    manifest = json.loads(weights.PACKAGE_MANIFEST.read_text())
+    manifest = json.loads(package.PACKAGE_MANIFEST.read_text())
     manifest["default"] = None
     path = tmp_path / "weights_manifest.json"
     path.write_text(json.dumps(manifest))
-    monkeypatch.setattr(weights, "PACKAGE_MANIFEST", path)
+    monkeypatch.setattr(package, "PACKAGE_MANIFEST", path)
     return path

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from depthcli import manifest as M
 from depthcli import weights as W
 
 PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
@@ -22,7 +23,7 @@ def shipped_weights(patterns: list[str], manifest: W.Manifest) -> set[str]:
 @pytest.mark.skipif(not PYPROJECT.is_file(), reason="pyproject.toml is not part of an installed package")
 def test_the_package_data_holds_the_default_checkpoint_and_no_other():
     patterns = tomllib.loads(PYPROJECT.read_text())["tool"]["setuptools"]["package-data"]["depthcli"]
-    manifest = W.Manifest.parse(W.PACKAGE_MANIFEST.read_text(), "package")
+    manifest = W.Manifest.parse(M.PACKAGE_MANIFEST.read_text(), "package")
     default = manifest.entries[manifest.default].file
     assert shipped_weights(patterns, manifest) == {default}
     assert "weights_manifest.json" in patterns
@@ -35,7 +36,7 @@ def test_a_missing_entry_says_how_to_get_it(monkeypatch, tmp_path):
     from depthcli.errors import WeightsError
 
     monkeypatch.setattr(W, "PACKAGE_CHECKPOINTS", tmp_path / "installed")  # a wheel's folder: no such file
-    manifest = W.Manifest.parse(W.PACKAGE_MANIFEST.read_text(), "package")
+    manifest = W.Manifest.parse(M.PACKAGE_MANIFEST.read_text(), "package")
     other = next(name for name, entry in manifest.entries.items() if entry.file and name != manifest.default)
     with pytest.raises(WeightsError) as info:
         W.resolve(other, manifest)

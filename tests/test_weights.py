@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from depthcli import manifest as M
 from depthcli import weights as W
 from depthcli.errors import ManifestError, WeightsError
 from depthcli.inference import load_model
@@ -28,10 +29,10 @@ def _manifest(entries: dict, default=None) -> str:
 
 
 def test_package_manifest_is_valid_and_shipped_at_top_level():
-    manifest = W.Manifest.parse(W.PACKAGE_MANIFEST.read_text(), "package")
+    manifest = W.Manifest.parse(M.PACKAGE_MANIFEST.read_text(), "package")
     assert "paper" in manifest.entries and manifest.entries["paper"].file is None
     top = Path(__file__).resolve().parents[1] / "weights_manifest.json"
-    assert json.loads(top.read_text()) == json.loads(W.PACKAGE_MANIFEST.read_text())
+    assert json.loads(top.read_text()) == json.loads(M.PACKAGE_MANIFEST.read_text())
 
 
 @pytest.mark.parametrize("mutate, message", [

@@ -106,3 +106,30 @@ def trust_cmd(path: Path) -> None:
     digest = sha256_file(path)
     write_sidecar(path, digest)
     click.echo(f"{path}: sha256 {digest} recorded in {path.name}.sha256")
+
+
+@weights_group.command("share")
+@click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--from", "sources", multiple=True, required=True, metavar="NETWORK=NAME",
+              help="a network (sg or dg) that manifest entry NAME's file holds bit for bit; repeatable")
+@click.option("-o", "--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="the new, smaller checkpoint (and its .sha256 side file)")
+@handle_errors
+def share_cmd(path: Path, sources: tuple[str, ...], out: Path) -> None:
+    """Write PATH without the networks another entry's file holds bit for bit (e.g. a DG trained with
+    `depthmt train-dg` on the default's SG: --from sg=small-snap). Loading it reads them from there."""
+    from ..errors import WeightsError
+    from ..weights import NETWORKS, split_checkpoint
+
+    shared = {}
+    for text in sources:
+        network, _, name = text.partition("=")
+        if network not in NETWORKS or not name:
+            raise click.BadParameter(f"{text!r}: expected NETWORK=NAME with NETWORK one of {', '.join(NETWORKS)}",
+                                     param_hint="--from")
+        shared[network] = name
+    if out.exists() or out.resolve() == path.resolve():
+        raise WeightsError(f"{out}: already exists; choose another --out (nothing was written)")
+    digest = split_checkpoint(path, out, shared)
+    click.echo(f"{out}: {out.stat().st_size / 1e6:.1f} MB (from {path.stat().st_size / 1e6:.1f} MB), sha256 {digest}; "
+               f"takes {', '.join(f'{n.upper()} from {v}' for n, v in shared.items())}")
