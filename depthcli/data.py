@@ -35,6 +35,8 @@ from .imgproc import move_returns, resize_nearest, resize_rgb
 from .intrinsics import canonical_scale
 from .io import read_kitti_depth, read_rgb, read_text_lines, read_vkitti_depth
 from .projection import CAM_TO_CAM, VELO_TO_CAM, read_calib_camera, read_scan_depth
+from .road import ground_height
+from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FX, KITTI_HEIGHT, KITTI_WIDTH
 
 ENV_ROOTS = {
     "kitti_root": "DEPTHMT_KITTI_ROOT",
@@ -105,7 +107,8 @@ class DepthSample:
     (``dense`` = ``sparse`` = a velodyne ``.bin`` scan, projected on read with the calibration
     files in ``calib``, the drive's date folder). ``camera`` is the frame's focal length and
     principal point row where its files give them: :func:`read_frame` then shows the frame as
-    ``depthmt estimate --fx`` shows an image to the networks (:func:`canonical_frame`).
+    ``depthmt estimate --fx`` shows an image to the networks (:func:`canonical_frame`). ``level``:
+    its depths are scaled to KITTI's camera height, its own fitted to its road (:func:`level_camera`).
     """
 
     rgb: Path
@@ -115,6 +118,7 @@ class DepthSample:
     sequence: str = ""
     calib: Path | None = None
     camera: tuple[float, float] | None = None  # (fx, cy) pixels when known; None: KITTI's camera
+    level: bool = False
 
 
 @dataclass
@@ -430,7 +434,29 @@ def read_frame(sample: DepthSample, max_depth_m: float) -> Frame:
             raise DataError(f"{sample.rgb}: RGB is {rgb.shape[1]}x{rgb.shape[0]} but its {name} is "
                             f"{array.shape[1]}x{array.shape[0]}; the files do not belong together")
     frame = Frame(rgb, dense.astype(np.float32), valid, sparse, sky)
+    if sample.level:
+        frame = level_camera(frame, sample.camera, max_depth_m)
     return frame if sample.camera is None else canonical_frame(frame, *sample.camera, sample.rgb)
+
+
+def level_camera(frame: Frame, camera: tuple[float, float] | None, max_depth_m: float) -> Frame:
+    """The frame as a camera at KITTI's height would see it: every depth times ``1.65 / h``, ``h`` the
+    camera's height fitted to the frame's road (:func:`depthcli.road.ground_height`; ``camera`` is
+    ``(fx, cy)``, None: KITTI's). Scaling the world about the camera leaves the image as it is, so
+    this is what ``depthmt estimate --camera-height h`` undoes. Unchanged where no road is found.
+    """
+    fx, cy = camera if camera is not None else (KITTI_FX * frame.rgb.shape[1] / KITTI_WIDTH,
+                                                  KITTI_CY * frame.rgb.shape[0] / KITTI_HEIGHT)
+    seen = frame.dense_m * (frame.dense_valid & (True if frame.sky is None else ~frame.sky))
+    height = ground_height(seen, fx, frame.rgb.shape[1] / 2, cy)
+    if height is None:
+        return frame
+    scale = CAMERA_HEIGHT_M / height
+    dense = np.minimum(frame.dense_m * scale, max_depth_m)
+    if frame.sky is not None:
+        dense[frame.sky] = max_depth_m
+    sparse = None if frame.sparse_m is None else np.minimum(frame.sparse_m * scale, max_depth_m)
+    return Frame(frame.rgb, dense.astype(np.float32), frame.dense_valid, sparse, frame.sky)
 
 
 @functools.lru_cache(maxsize=MASK_CACHE_FRAMES)

@@ -78,3 +78,55 @@ def road_ceiling(depth: np.ndarray, fy: float, cy: float, camera_height_m: float
     """``depth`` (``H x W`` metres) capped at ``margin`` x the flat road's depth of each row below the horizon."""
     cap = margin * road_depth(depth.shape[0], fy, cy, camera_height_m)
     return np.minimum(depth, cap[:, None]).astype(depth.dtype, copy=False)
+
+
+#: :func:`ground_height`: the road is sought in the image's lowest ``GROUND_ROWS`` and middle ``GROUND_COLS`` (fractions)
+GROUND_ROWS = 0.3
+GROUND_COLS = 0.6
+GROUND_MIN_POINTS = 40
+
+
+def ground_height(depth: np.ndarray, fx: float, cx: float, cy: float, fy: float | None = None) -> float | None:
+    """The camera's height above the road (metres), fitted to the depth map's road points; None if unsure.
+
+    ``depth`` is a z-depth map (metres, 0 = none), dense or as sparse as a LiDAR scan. Its pixels
+    in the bottom-centre of the image are lifted into the camera frame (x right, y down) and a
+    plane ``y = a x + b z + c`` is fitted to them by least squares, three times, each time on the
+    points within a tighter band (0.5, 0.2, 0.08 m) of the last fit, starting from the lowest level
+    that holds a fifth as many points as the fullest one (:func:`_lowest_level`), so cars, trucks
+    and kerbs fall away. The answer is the camera's distance to that plane. None when fewer than
+    ``GROUND_MIN_POINTS`` points stay or the plane is tilted more than ~11 degrees (no road there).
+    """
+    fy = fx if fy is None else fy
+    h, w = depth.shape
+    top, left, right = int(h * (1 - GROUND_ROWS)), int(w * (1 - GROUND_COLS) / 2), int(w * (1 + GROUND_COLS) / 2)
+    window = depth[top:, left:right].astype(np.float64)
+    rows, cols = np.nonzero(window > 0)
+    z = window[rows, cols]
+    x = (cols + left - cx) * z / fx
+    y = (rows + top - cy) * z / fy
+    plane = _lowest_level(y)
+    for band in (0.5, 0.2, 0.08):
+        if plane is None:
+            return None
+        keep = np.abs(y - (plane[0] * x + plane[1] * z + plane[2])) < band
+        if keep.sum() < GROUND_MIN_POINTS:
+            return None
+        design = np.stack([x[keep], z[keep], np.ones(int(keep.sum()))], axis=1)
+        plane = np.linalg.lstsq(design, y[keep], rcond=None)[0]
+    a, b, c = plane
+    if np.hypot(a, b) > 0.2:
+        return None
+    return float(c / np.sqrt(1 + a * a + b * b))
+
+
+def _lowest_level(y: np.ndarray) -> np.ndarray | None:
+    """A level plane ``(0, 0, c)`` at the lowest 10 cm band of heights ``y`` (metres below the camera, from 0.3 m)
+    that holds at least a fifth of the fullest band's points and ``GROUND_MIN_POINTS``: the road, not a
+    truck's bumper in front of it; None if no band does."""
+    counts, edges = np.histogram(y, bins=np.arange(0.3, 5.0, 0.1))
+    full = np.nonzero((counts >= GROUND_MIN_POINTS) & (counts >= 0.2 * counts.max(initial=0)))[0]
+    if not len(full):
+        return None
+    low = full[-1]
+    return np.array([0.0, 0.0, float((edges[low] + edges[low + 1]) / 2)])

@@ -54,6 +54,9 @@ def _size(ctx, param, value: str) -> tuple:
 @click.option("--camera-height", type=float, default=CAMERA_HEIGHT_M, show_default=True, metavar="M",
               help="The camera's height above the road in metres (the car's body raised or lowered; both layouts). "
                    "Score it with 'depthmt eval estimate --camera-height M'.")
+@click.option("--camera-variety", is_flag=True,
+              help="Each Virtual KITTI scene gets another car's camera: height 1.2-2.2 m, focal length 0.7-1.4 x "
+                   "KITTI's, mounting pitch +-2 and roll +-1.5 degrees (recorded in stats.json; KITTI's layout keeps its camera).")
 @click.option("--variations", default="clone,morning,sunset,overcast,fog,rain", show_default=True,
               help="Comma-separated Virtual KITTI variations to render.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
@@ -62,8 +65,8 @@ def _size(ctx, param, value: str) -> tuple:
               help="Write OUT/preview.png: RGB, LiDAR overlay and dense depth of one frame.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar or summary table.")
 @handle_errors
-def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, camera_height, variations, workers,
-              preview, quiet) -> None:
+def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, camera_height, camera_variety,
+              variations, workers, preview, quiet) -> None:
     """Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR into OUT.
 
     \b
@@ -79,11 +82,12 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
 
     from ..sensors import check_lidar_height, lidar_spec
     from ..road import check_camera_height
-    from ..synth.rig import check_fx
+    from ..synth.rig import check_camera_variety, check_fx
 
     try:
         check_fx(fx, size[0])
         check_camera_height(camera_height)
+        check_camera_variety(camera_variety, layout, fx, camera_height)
         lidar_spec(lidar)
         if lidar_height is not None:
             check_lidar_height(lidar_height)
@@ -102,7 +106,8 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
         try:
             stats = generate(out, scenes, frames, seed=seed, layout=layout, size=size, workers=workers,
                              variations=names, progress=report, preview=preview, fx=fx, lidar=lidar,
-                             lidar_height_m=lidar_height, camera_height_m=camera_height)
+                             lidar_height_m=lidar_height, camera_height_m=camera_height,
+                             camera_variety=camera_variety)
         except ValueError as exc:
             fail(str(exc), EXIT_USAGE)
     if quiet:

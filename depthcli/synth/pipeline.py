@@ -66,14 +66,18 @@ class Settings:
     lidar: str = DEFAULT_LIDAR  #: a ``depthcli.sensors.LIDARS`` name
     lidar_height_m: float = LIDAR_HEIGHT_M
     camera_height_m: float = CAMERA_HEIGHT_M
+    camera_variety: bool = False  #: each Virtual KITTI scene its own camera (``rig.varied_camera``)
 
     @property
     def camera(self) -> rig.Camera:
         """The KITTI-layout camera, with the LiDAR at ``lidar_height_m``."""
         return self.camera_of(KITTI)
 
-    def camera_of(self, domain: int) -> rig.Camera:
-        """The camera of ``domain``; Virtual KITTI has no LiDAR, so its rig's sits at KITTI's place above the camera."""
+    def camera_of(self, domain: int, index: int = 0) -> rig.Camera:
+        """The camera of ``domain`` (scene ``index``); Virtual KITTI has no LiDAR, so its rig's sits at KITTI's
+        place above the camera."""
+        if self.camera_variety and domain == VKITTI:
+            return rig.varied_camera(_rng(self, VKITTI, index, 0, 7), self.width, self.height)
         lidar_m = self.lidar_height_m if domain == KITTI else round(self.camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M, 6)
         return rig.Camera(self.width, self.height, self.fx, lidar_m, self.camera_height_m)
 
@@ -124,7 +128,7 @@ class _Frame:
 
     def __init__(self, settings: Settings, domain: int, index: int, frame: int):
         self.scene = get_scene(settings, domain, index)
-        self.camera = settings.camera_of(domain)
+        self.camera = settings.camera_of(domain, index)
         self.pose = rig.rig_pose(self.scene, frame, self.camera.lidar_height_m)
         self.geometry = self.scene.geometry_at(frame)
         self.origin, self.world_to_cam, self.dirs = rig.camera_world(self.camera, self.pose)
@@ -311,8 +315,8 @@ def _write_scene_files(settings: Settings) -> None:
         for index in range(settings.n_scenes):
             scene = get_scene(settings, VKITTI, index)
             extrinsics = []
+            vkitti_camera = settings.camera_of(VKITTI, index)
             for frame in range(settings.n_frames):
-                vkitti_camera = settings.camera_of(VKITTI)
                 pose = rig.rig_pose(scene, frame, vkitti_camera.lidar_height_m)
                 origin, world_to_cam, _ = rig.camera_world(vkitti_camera, pose)
                 m = np.eye(4)
@@ -321,7 +325,7 @@ def _write_scene_files(settings: Settings) -> None:
                 extrinsics.append(m)
             paths = writer.VkittiPaths(out, index)
             for variation in settings.variations:
-                writer.write(paths.intrinsic(variation), writer.vkitti_intrinsic_text(settings.n_frames, camera.K).encode())
+                writer.write(paths.intrinsic(variation), writer.vkitti_intrinsic_text(settings.n_frames, vkitti_camera.K).encode())
                 writer.write(paths.extrinsic(variation), writer.vkitti_extrinsic_text(extrinsics).encode())
     if settings.layout in ("kitti", "both"):
         cam_to_cam, velo_to_cam = rig.kitti_calib_texts(camera)
@@ -334,7 +338,8 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
              size: tuple = (KITTI_WIDTH, KITTI_HEIGHT),
              workers: int = 2, variations: tuple = render.VARIATIONS, progress: Optional[Callable] = None,
              preview: bool = True, fx: float | None = None, lidar: str = DEFAULT_LIDAR,
-             lidar_height_m: float | None = None, camera_height_m: float = CAMERA_HEIGHT_M) -> dict:
+             lidar_height_m: float | None = None, camera_height_m: float = CAMERA_HEIGHT_M,
+             camera_variety: bool = False) -> dict:
     """Write a synthetic KITTI / Virtual KITTI 2 dataset under ``out`` and return its statistics.
 
     Args:
@@ -352,6 +357,8 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
         lidar: the simulated LiDAR, a ``depthcli.sensors.LIDARS`` name; lidar_height_m: its height
             above the road, metres (None: KITTI's place, 0.08 m above the camera). Both shape the
             KITTI layout only. camera_height_m: the camera's height above the road (both layouts).
+        camera_variety: each Virtual KITTI scene gets another car's camera (``rig.varied_camera``:
+            height, focal length, mounting pitch and roll); the KITTI layout keeps its one camera.
 
     Returns:
         The statistics dict also written to ``out/stats.json`` (LiDAR / ground-truth numbers are
@@ -372,13 +379,14 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
         raise ValueError(f"size must be at least 16x16 pixels, got {width}x{height}")
     rig.check_fx(fx, width)
     check_camera_height(camera_height_m)
+    rig.check_camera_variety(camera_variety, layout, fx, camera_height_m)
     lidar_height_m = round(camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M, 6) if lidar_height_m is None else lidar_height_m
     lidar_spec(lidar)
     check_lidar_height(lidar_height_m)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx, lidar,
-                        float(lidar_height_m), float(camera_height_m))
+                        float(lidar_height_m), float(camera_height_m), bool(camera_variety))
     start = time.perf_counter()
 
     pass1, pass2 = [], []
@@ -435,6 +443,8 @@ def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
         "layout": settings.layout, "size": [settings.width, settings.height], "crop": [crop[3], crop[2]],
         "lidar": settings.lidar, "lidar_height_m": settings.lidar_height_m, "camera_height_m": settings.camera_height_m,
         "variations": list(settings.variations) if settings.layout != "kitti" else [],
+        "vkitti_cameras": [settings.camera_of(VKITTI, i).facts() for i in range(settings.n_scenes)]
+        if settings.camera_variety else None,
         "kitti_frames": len(kitti), "vkitti_frames": n_vkitti, "gt_frames": len(gts),
         "images_written": int(sum(r.get("images", 0) for r in results)),
         "velodyne_coverage_pct": mean("coverage", kitti, 100),
@@ -476,17 +486,7 @@ def write_preview(settings: Settings, path: Path) -> Optional[Path]:
         sparse = None
     panels = [rgb]
     if sparse is not None:
-        colours = io.colorize_depth(sparse)
-        grown = sparse.copy()  # draw each point 2 px wide so it survives downscaling
-        grown_c = colours.copy()
-        for dr, dc in ((0, 1), (1, 0), (1, 1)):
-            shifted = np.roll(np.roll(sparse, dr, axis=0), dc, axis=1)
-            fill = (grown == 0) & (shifted > 0)
-            grown[fill] = shifted[fill]
-            grown_c[fill] = np.roll(np.roll(colours, dr, axis=0), dc, axis=1)[fill]
-        overlay = (rgb * 0.45).astype(np.uint8)
-        overlay[grown > 0] = grown_c[grown > 0]
-        panels.append(overlay)
+        panels.append(writer.lidar_overlay(rgb, sparse))
     panels.append(io.colorize_depth(dense))
     picture = np.concatenate(panels, axis=0).astype(np.float32)
     if camera.width > PREVIEW_MAX_WIDTH:  # 2 x 2 box downscale keeps the picture small enough for a README

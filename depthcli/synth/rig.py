@@ -66,6 +66,14 @@ class Camera:
     fx: float | None = None
     lidar_height_m: float = LIDAR_HEIGHT_M
     camera_height_m: float = CAMERA_HEIGHT_M
+    mount_pitch_rad: float = 0.0  #: the camera tilted on the body, up positive (``depthmt synth --camera-variety``)
+    mount_roll_rad: float = 0.0
+
+    def facts(self) -> dict:
+        """Height (m), focal length (px) and mounting tilt (degrees), as ``stats.json`` records them."""
+        return {"camera_height_m": round(self.camera_height_m, 4), "fx": round(float(self.K[0, 0]), 3),
+                "pitch_deg": round(float(np.rad2deg(self.mount_pitch_rad)), 3),
+                "roll_deg": round(float(np.rad2deg(self.mount_roll_rad)), 3)}
 
     @property
     def sx(self) -> float:
@@ -135,6 +143,35 @@ class Camera:
         return d
 
 
+#: ``depthmt synth --camera-variety``: per scene, the camera's height above the road (m), its focal length
+#: as a factor of KITTI's (log-uniform), and its mounting pitch and roll (degrees), each drawn uniformly
+VARIETY_HEIGHT_M = (1.2, 2.2)
+VARIETY_FX_FACTOR = (0.7, 1.4)
+VARIETY_PITCH_DEG = 2.0
+VARIETY_ROLL_DEG = 1.5
+
+
+def varied_camera(rng: np.random.Generator, width: int, height: int) -> Camera:
+    """A camera of another car: height, focal length and mounting tilt drawn from ``rng``; the LiDAR
+    rides at KITTI's place above it (Virtual KITTI has none)."""
+    camera_m = float(rng.uniform(*VARIETY_HEIGHT_M))
+    fx = float(KITTI_FX * width / KITTI_WIDTH * np.exp(rng.uniform(*np.log(VARIETY_FX_FACTOR))))
+    pitch, roll = np.deg2rad(rng.uniform(-1, 1, 2) * (VARIETY_PITCH_DEG, VARIETY_ROLL_DEG))
+    return Camera(width, height, fx, round(camera_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M, 6), camera_m,
+                  float(pitch), float(roll))
+
+
+def check_camera_variety(camera_variety: bool, layout: str, fx: float | None, camera_height_m: float) -> None:
+    """``--camera-variety`` draws each Virtual KITTI scene's camera, so it needs that layout and no fixed camera.
+
+    Raises:
+        ValueError: with the KITTI layout alone, ``--fx`` or ``--camera-height``.
+    """
+    if camera_variety and (layout == "kitti" or fx is not None or camera_height_m != CAMERA_HEIGHT_M):
+        raise ValueError("--camera-variety draws each Virtual KITTI scene's camera: it needs --layout vkitti or both, "
+                         "and no --fx or --camera-height")
+
+
 def check_fx(fx: float | None, width: int) -> None:
     """Refuse a camera focal length (pixels) that is not one for an image ``width`` wide.
 
@@ -173,7 +210,10 @@ def camera_world(camera: Camera, pose: RigPose, col: np.ndarray = P_RECT_02_COL)
     """``(origin (3,), world_to_cam 3x3, dirs H x W x 3 float32)`` of the camera at ``pose``
     (image_02 by default; pass ``P_RECT_03_COL`` for the right camera image_03)."""
     a, b = camera.velo_to_cam_of(col)
-    cam_to_world = pose.R @ np.linalg.inv(a)  # rotation part; a is a rotation up to rounding
+    # rotation part (a is a rotation up to rounding); a mounting tilt turns the camera about its centre
+    # (body axes x forward, y left: up is a negative turn about y)
+    mount = rotation_xyz(camera.mount_roll_rad, -camera.mount_pitch_rad, 0.0)
+    cam_to_world = pose.R @ mount @ np.linalg.inv(a)
     origin = pose.velo_to_world(np.linalg.solve(a, -b))
     dirs = (camera.pixel_dirs_cam() @ cam_to_world.T).astype(np.float32)
     return origin, np.linalg.inv(cam_to_world), dirs

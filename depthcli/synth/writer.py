@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import io
 from ..atomic import atomic_write
 
 SYNTH_DATE = "2000_01_01"  #: recording "date" of the synthetic KITTI-style drives (not a real KITTI date)
@@ -107,3 +108,17 @@ def vkitti_extrinsic_text(world_to_cam: list) -> str:
 def intrinsics_text(K: np.ndarray) -> str:
     """val_selection_cropped ``intrinsics/*.txt``: 9 floats, row-major 3 x 3."""
     return " ".join(f"{v:.6e}" for v in np.asarray(K, dtype=np.float64).ravel()) + "\n"
+
+
+def lidar_overlay(rgb: np.ndarray, sparse: np.ndarray) -> np.ndarray:
+    """The LiDAR returns coloured by depth over a darkened ``rgb``, each drawn 2 px wide so it survives downscaling."""
+    colours = io.colorize_depth(sparse)
+    grown, grown_c = sparse.copy(), colours.copy()
+    for dr, dc in ((0, 1), (1, 0), (1, 1)):
+        shifted = np.roll(np.roll(sparse, dr, axis=0), dc, axis=1)
+        fill = (grown == 0) & (shifted > 0)
+        grown[fill] = shifted[fill]
+        grown_c[fill] = np.roll(np.roll(colours, dr, axis=0), dc, axis=1)[fill]
+    overlay = (rgb * 0.45).astype(np.uint8)
+    overlay[grown > 0] = grown_c[grown > 0]
+    return overlay

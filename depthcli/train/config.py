@@ -66,7 +66,9 @@ class TrainConfig(RunConfig):
     ``depthmt complete`` stays exactly as it was; ``style_photos`` a folder of real photographs
     whose low-frequency Fourier amplitude replaces the training image's with probability
     ``style_prob`` (:func:`depthcli.augment.real_style`), and their fine detail is laid over it
-    with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`).
+    with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`). ``level_vkitti_cameras``
+    scales each Virtual KITTI frame's depths to KITTI's 1.65 m camera height, its own fitted to its
+    road (:func:`depthcli.data.level_camera`), for cameras mounted at other heights.
     """
 
     out: str
@@ -108,6 +110,7 @@ class TrainConfig(RunConfig):
     style_photos: str | None = None
     style_prob: float = 0.5
     detail_prob: float = 0.0
+    level_vkitti_cameras: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self, RANGES, DataError)  # types first: "steps": "two" or "flip": "no" end here

@@ -13,6 +13,7 @@ HDL-64E scan would (:func:`simulated_scan_mask`, the same beam geometry as the s
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import warnings
 from dataclasses import dataclass, field
@@ -273,6 +274,9 @@ def build_splits(cfg: TrainConfig, roots: datasets.DataRoots) -> Splits:
         synthetic, report = datasets.index_vkitti(roots.vkitti_root)
         reports.append(report)
         synthetic, val["vkitti"] = datasets.split_holdout(synthetic, HOLDOUT_FRACTION)
+        if cfg.level_vkitti_cameras:  # training and validation frames alike: the networks answer for 1.65 m
+            synthetic = [dataclasses.replace(s, level=True) for s in synthetic]
+            val["vkitti"] = [dataclasses.replace(s, level=True) for s in val["vkitti"]]
     for domain, pool in (("kitti", real), ("vkitti", synthetic)):
         if domain in cfg.data and not pool:
             raise DataError(f"no {domain} training frames left after holding out validation frames; "
