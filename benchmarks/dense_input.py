@@ -1,11 +1,12 @@
 """Completion of inputs denser than a scan: a share of each frame's annotated depth in, the rest scored.
 
-    python benchmarks/dense_input.py VAL_DIR [--share 0.25] [--weights NAME|PATH ...]
+    python benchmarks/dense_input.py VAL_DIR [--share 0.25] [--weights NAME|PATH ...] [--bracket]
 
 VAL_DIR is a folder in the val_selection_cropped layout (e.g. a `depthmt synth` test tree's
 ``kitti/depth_selection/val_selection_cropped``); its ``groundtruth_depth`` PNGs are split
 per pixel (seed 0) into input and target. Prints RMSE / MAE mm (devkit protocol) for every
-classical baseline and each model (default: the default weights).
+classical baseline and each model (default: the default weights); with ``--bracket`` also each
+model with ``complete(..., bracket=True)``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ def main() -> None:
     parser.add_argument("val_dir", type=Path)
     parser.add_argument("--share", type=float, default=0.25)
     parser.add_argument("--weights", action="append", default=None)
+    parser.add_argument("--bracket", action="store_true", help="also score each model with bracket=True")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     pairs = []
@@ -37,6 +39,8 @@ def main() -> None:
     for name in args.weights or [None]:
         predictor = load_model(name, "cpu", "fp32")
         methods[str(name or "default")] = lambda sparse, p=predictor: p.complete([sparse])[0]
+        if args.bracket:
+            methods[f"{name or 'default'} + bracket"] = lambda sparse, p=predictor: p.complete([sparse], bracket=True)[0]
     print(f"{len(pairs)} frames, {args.share:.0%} of the annotated depth in\n\n| method | RMSE [mm] | MAE [mm] |\n|---|---|---|")
     for name, fill in methods.items():
         average = MetricAverager(("rmse_mm", "mae_mm"))

@@ -109,7 +109,7 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
 
 
 def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto",
-             keep_input: bool = True):
+             keep_input: bool = True, bracket: bool = False):
     """Dense depth from sparse LiDAR depth: DG alone (no RGB needed).
 
     Args:
@@ -118,6 +118,10 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
         weights, device, batch_size, precision: as for :func:`estimate`.
         keep_input: keep the measured depth at the input's returns (default); False gives
             DG's own output there too.
+        bracket: between two returns of a row at most 12 px apart that agree within 10 %,
+            their linear fill instead of DG's answer (:func:`depthcli.fills.row_bracket`). Better
+            where the input is a random subset of denser depth, worse on raw LiDAR scans
+            (docs/evaluation.md); off by default.
 
     Returns:
         ``H x W float32`` metres in (0, max_depth_m] (a list for a list input); near returns
@@ -130,5 +134,5 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
     single = not isinstance(inputs, (list, tuple))
     items = [inputs] if single else list(inputs)
     arrays = [as_sparse(item, f"input {i}") for i, item in enumerate(items)]
-    out = _predictor(weights, device, precision).complete(arrays, batch_size, keep_input)
+    out = _predictor(weights, device, precision).complete(arrays, batch_size, keep_input, bracket)
     return out[0] if single else out

@@ -228,3 +228,30 @@ def _span(lines: LineNeighbours) -> torch.Tensor:
     """``log1p(span) / log1p(SPAN_SCALE_PX)`` between two measurements, 0 at one and outside them."""
     span = torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX)
     return torch.where(lines.inside & ~lines.valid, span, 0.0)
+
+
+#: :func:`row_bracket`'s defaults: the widest gap (pixels between the two returns) and the largest
+#: relative disagreement of the two returns across which a row's linear fill replaces DG's answer
+BRACKET_SPAN_PX = 12
+BRACKET_DISAGREEMENT = 0.1
+
+
+def row_bracket(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
+                max_disagreement: float = BRACKET_DISAGREEMENT) -> torch.Tensor:
+    """``dense`` with the row's linear fill wherever a pixel lies close between two returns that agree.
+
+    A pixel without a return whose row has a return on either side at most ``max_span_px``
+    pixels apart, the two within ``max_disagreement`` of each other (``|a - b| / min(a, b)``),
+    is almost surely on the surface the two lie on: there the linear blend of the two is nearer
+    the truth than a network's answer (measured in docs/evaluation.md). Every other pixel, and
+    every return, keeps ``dense``'s value.
+
+    Args:
+        sparse: ``B x 1 x H x W`` metres, 0 = none (the input of the completion).
+        dense: the completion of ``sparse``, same shape.
+    """
+    rows = line_neighbours(sparse, -1)
+    near = torch.minimum(rows.low, rows.high).clamp(min=1e-6)
+    agree = (rows.high - rows.low).abs() <= max_disagreement * near
+    close = rows.inside & ~rows.valid & (rows.span <= max_span_px) & agree
+    return torch.where(close, rows.low + (rows.high - rows.low) * rows.weight, dense)

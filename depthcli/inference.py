@@ -8,6 +8,7 @@ and runs it under ``torch.inference_mode``.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import warnings
 from collections import defaultdict
@@ -20,6 +21,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
+from .fills import row_bracket
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
@@ -206,17 +208,24 @@ class DepthPredictor:
             results.append(out)
         return results
 
-    def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4, keep_input: bool = True) -> list[np.ndarray]:
+    def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4, keep_input: bool = True,
+                 bracket: bool = False) -> list[np.ndarray]:
         """Depth completion. ``sparses``: validated ``H x W float32`` metres, 0 = no measurement.
 
         Args:
             keep_input: the output holds the measured depth wherever the input has a return
                 (a return is a measurement; DG's answer there is an estimate of it). False
                 returns DG's own output everywhere.
+            bracket: between two returns of a row at most 12 px apart that agree within 10 %,
+                the row's linear fill of the two instead of DG's answer
+                (:func:`depthcli.fills.row_bracket`). Better where the input is a random subset
+                of denser depth, worse on raw LiDAR scans (docs/evaluation.md).
         """
         if not self.can_complete:
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
         outs = self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
+        if bracket:
+            outs = [_bracketed(sparse, out) for sparse, out in zip(sparses, outs)]
         if keep_input:
             outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
         return outs
@@ -224,6 +233,12 @@ class DepthPredictor:
 
 #: rows of KITTI's colour images (its raw drives' 370-376): without ``fx`` an image this tall is taken as KITTI's
 KITTI_ROWS = range(370, 377)
+
+
+def _bracketed(sparse: np.ndarray, dense: np.ndarray) -> np.ndarray:
+    """:func:`depthcli.fills.row_bracket` on one ``H x W`` map (copies: the caller's arrays stay untouched)."""
+    sparse_t, dense_t = (torch.tensor(a, dtype=torch.float32)[None, None] for a in (sparse, dense))
+    return row_bracket(sparse_t, dense_t)[0, 0].numpy()
 
 
 def _camera(height: int, fx: float | None, cy: float | None) -> tuple[float, float] | None:

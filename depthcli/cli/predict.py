@@ -55,7 +55,7 @@ def _options(fn):
 
 def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
          overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None, keep_input=True,
-         fx=None, intrinsics=None, stride=1, camera_height=CAMERA_HEIGHT_M, road_ceiling=True) -> int:
+         bracket=False, fx=None, intrinsics=None, stride=1, camera_height=CAMERA_HEIGHT_M, road_ceiling=True) -> int:
     # Decode / encode threads share the cores with torch's OpenMP threads; spinning OpenMP
     # workers would starve them (measured: small bf16 end to end 1.6x slower on 2 busy cores).
     # Read by libgomp when torch is first imported (below); an explicit setting wins.
@@ -91,7 +91,7 @@ def _run(task: str, inputs, output: Path, formats, recursive, weights, device, p
     if pending or any(left for _, left in probes.values()):
         model()
 
-    read, predict, predict_frames = _predictors(task, model, camera_of, batch_size, keep_input, max_pixels,
+    read, predict, predict_frames = _predictors(task, model, camera_of, batch_size, (keep_input, bracket), max_pixels,
                                                 "ply" in formats, (camera_height, road_ceiling))
     max_depth_m = predictor.config.max_depth_m if predictor else 80.0
     ply = batch.ply_encoder(lambda src: camera_of(src) or _kitti_camera(), colour=task == "estimate")
@@ -148,12 +148,12 @@ def _plan(task: str, inputs, output: Path, formats, recursive: bool, shard: str 
     return the_plan
 
 
-def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, max_pixels: int, ply: bool,
+def _predictors(task: str, model, camera_of, batch_size: int, completion: tuple[bool, bool], max_pixels: int, ply: bool,
                 mounting: tuple[float, bool] = (CAMERA_HEIGHT_M, True)):
     """``(read, predict, predict_frames)`` for :func:`depthcli.batch.run` and :func:`depthcli.video.run_video`.
 
     ``model()`` returns the :class:`~depthcli.inference.DepthPredictor`, loading it on first use.
-    ``mounting``: estimate's ``(camera_height, road_ceiling)``.
+    ``completion``: complete's ``(keep_input, bracket)``; ``mounting``: estimate's ``(camera_height, road_ceiling)``.
 
     ``read`` looks up each input's camera first, so a missing or bad intrinsics file fails
     that input alone.
@@ -191,7 +191,7 @@ def _predictors(task: str, model, camera_of, batch_size: int, keep_input: bool, 
         return as_sparse(path, max_pixels=max_pixels)
 
     def predict(arrays, sources):
-        return model().complete(arrays, batch_size, keep_input)
+        return model().complete(arrays, batch_size, *completion)
     return read, predict, None
 
 
@@ -304,6 +304,9 @@ def estimate_cmd(**kwargs) -> None:
                    "P_rect_02 / P2) or a folder holding one such <input stem>.txt per input.")
 @click.option("--keep-input/--no-keep-input", default=True, show_default=True,
               help="Keep the measured depth at the input's returns in the output (--no-keep-input: DG's answer there too).")
+@click.option("--bracket/--no-bracket", default=False, show_default=True,
+              help="Between two returns of a row <= 12 px apart that agree within 10 %, their linear fill instead of "
+                   "DG's answer. For inputs that are a random subset of denser depth; worse on raw scans (docs/evaluation.md).")
 @handle_errors
 def complete_cmd(**kwargs) -> None:
     """Complete sparse LiDAR depth (KITTI 16-bit PNGs, value / 256 = metres, 0 = none).
