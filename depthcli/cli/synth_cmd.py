@@ -57,6 +57,9 @@ def _size(ctx, param, value: str) -> tuple:
 @click.option("--camera-variety", is_flag=True,
               help="Each Virtual KITTI scene gets another car's camera: height 1.2-2.2 m, focal length 0.7-1.4 x "
                    "KITTI's, mounting pitch +-2 and roll +-1.5 degrees (recorded in stats.json; KITTI's layout keeps its camera).")
+@click.option("--geometry", type=click.Choice(["analytic", "mesh"]), default="analytic", show_default=True,
+              help="analytic: boxes, cylinders and ellipsoids; mesh: triangle meshes on Embree (cars with glass and "
+                   "wheels, vans, trucks, leaf-cluster trees, people, cyclists, signs; needs: pip install 'depthmt[mesh]').")
 @click.option("--variations", default="clone,morning,sunset,overcast,fog,rain", show_default=True,
               help="Comma-separated Virtual KITTI variations to render.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
@@ -66,7 +69,7 @@ def _size(ctx, param, value: str) -> tuple:
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar or summary table.")
 @handle_errors
 def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, camera_height, camera_variety,
-              variations, workers, preview, quiet) -> None:
+              geometry, variations, workers, preview, quiet) -> None:
     """Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR into OUT.
 
     \b
@@ -82,6 +85,7 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
 
     from ..sensors import check_lidar_height, lidar_spec
     from ..road import check_camera_height
+    from ..synth.pipeline import check_geometry
     from ..synth.rig import check_camera_variety, check_fx
 
     try:
@@ -93,6 +97,7 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
             check_lidar_height(lidar_height)
     except ValueError as exc:  # InputError (the camera height) is one too
         fail(str(exc), EXIT_USAGE)
+    check_geometry(geometry)  # mesh without embreex: one line naming the install (DepthmtError), before any work
     check_output_dir(Path(out))  # a file, a path under a file or an unwritable place: one line, before any work
     names = tuple(v.strip() for v in variations.split(",") if v.strip())
     progress = Progress(TextColumn("[bold]synth[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
@@ -107,7 +112,7 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
             stats = generate(out, scenes, frames, seed=seed, layout=layout, size=size, workers=workers,
                              variations=names, progress=report, preview=preview, fx=fx, lidar=lidar,
                              lidar_height_m=lidar_height, camera_height_m=camera_height,
-                             camera_variety=camera_variety)
+                             camera_variety=camera_variety, geometry=geometry)
         except ValueError as exc:
             fail(str(exc), EXIT_USAGE)
     if quiet:

@@ -97,20 +97,25 @@ def mixed_pixels(range_m: np.ndarray, rng: np.random.Generator, probability: flo
     return mixed
 
 
-def scan(lidar: Lidar, pose: RigPose, geometry, material_of, dropout_of, rng: np.random.Generator) -> Scan:
+def scan(lidar: Lidar, pose: RigPose, geometry, material_of, dropout_of, rng: np.random.Generator, world=None) -> Scan:
     """Cast all beams from the LiDAR at ``pose``; add mixed returns at depth edges, range noise and dropouts
     (the sensor's: ``lidar.spec``).
 
     Args:
         material_of: ``prim (N,) -> reflectance (N,)`` in [0, 1].
         dropout_of: ``prim (N,) -> dropout probability (N,)``.
+        world: the mesh engine's :class:`~.embree_cast.FrameWorld` of this frame, or None to cast
+            ``geometry`` analytically (:func:`.raycast.cast`).
     """
     spec = lidar.spec
     dirs_v = lidar.dirs_velo()
     dirs_w = (dirs_v @ pose.R.T).astype(np.float32)
     bounds = raycast.spherical_bounds(pose.origin, pose.R.T, lidar.elevations_rad, float(lidar.azimuths_rad[0]),
                                       lidar.azimuth_step_rad, len(lidar.azimuths_rad), spec.max_range_m)
-    hits = raycast.cast(pose.origin, dirs_w, geometry, bounds, max_ground_t=spec.max_range_m)
+    if world is None:
+        hits = raycast.cast(pose.origin, dirs_w, geometry, bounds, max_ground_t=spec.max_range_m)
+    else:
+        hits = world.cast(pose.origin, dirs_w, bounds, max_ground_t=spec.max_range_m)
     range_m = mixed_pixels(hits.t, rng)
     beam = np.broadcast_to(np.arange(len(lidar.elevations_rad))[:, None], range_m.shape)
     ok = np.isfinite(range_m) & (range_m > spec.min_range_m) & (range_m < spec.max_range_m)

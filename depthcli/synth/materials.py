@@ -9,8 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 FACADE, SIDEWALK, CAR_BODY, CAR_CABIN, POLE, SIGN, TRUNK, FOLIAGE, HEDGE, WALL, FENCE = range(11)
+GLASS, TYRE, PERSON = range(11, 14)  #: the mesh engine's shapes only (:mod:`.shapes`)
 MATERIAL_NAMES = ("facade", "sidewalk", "car_body", "car_cabin", "pole", "sign", "trunk", "foliage", "hedge", "wall",
-                  "fence")
+                  "fence", "glass", "tyre", "person")
 
 CAR_PAINTS = np.array([[0.85, 0.85, 0.85], [0.60, 0.62, 0.65], [0.08, 0.08, 0.09], [0.55, 0.08, 0.07],
                        [0.10, 0.18, 0.45], [0.25, 0.30, 0.28], [0.75, 0.70, 0.55], [0.35, 0.05, 0.10]])

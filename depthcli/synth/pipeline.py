@@ -28,12 +28,14 @@ from ..sensors import (CAMERA_HEIGHT_M, DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH
                        lidar_spec)
 from . import lidar as lidar_mod
 from . import raycast, render, rig, texture, writer
-from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL
+from .materials import (CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, GLASS, HEDGE, PERSON, POLE, SIDEWALK, SIGN, TRUNK,
+                        TYRE, WALL)
 from .scene import Scene, make_scene
 from .surface import Surface
 
 VKITTI, KITTI = 0, 1  #: domain codes (part of every seed)
 LAYOUTS = ("kitti", "vkitti", "both")
+GEOMETRIES = ("analytic", "mesh")  #: the ray engines: raycast (boxes, cylinders, ellipsoids) or embree_cast (meshes)
 GT_NEIGHBOURS = 5  #: annotated ground truth accumulates frames i-5 .. i+5 (11 sweeps), as KITTI did
 GT_TOLERANCE_M = 0.3  #: an accumulated point is kept when |d - dense| < max(0.3 m, 3 % of dense)
 GT_TOLERANCE_REL = 0.03
@@ -46,8 +48,8 @@ PREVIEW_MAX_WIDTH = 800  #: wider previews are halved
 
 #: LiDAR return strength per material (ground = asphalt) and the chance a return is lost
 REFLECTANCE = {-1: 0.22, FACADE: 0.45, SIDEWALK: 0.35, CAR_BODY: 0.55, CAR_CABIN: 0.08, POLE: 0.5, SIGN: 0.95,
-               TRUNK: 0.3, FOLIAGE: 0.3, HEDGE: 0.3, WALL: 0.4, FENCE: 0.35}
-DROPOUT = {CAR_CABIN: 0.45, FOLIAGE: 0.2, HEDGE: 0.08}
+               TRUNK: 0.3, FOLIAGE: 0.3, HEDGE: 0.3, WALL: 0.4, FENCE: 0.35, GLASS: 0.08, TYRE: 0.1, PERSON: 0.35}
+DROPOUT = {CAR_CABIN: 0.45, FOLIAGE: 0.2, HEDGE: 0.08, GLASS: 0.45}
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,7 @@ class Settings:
     lidar_height_m: float = LIDAR_HEIGHT_M
     camera_height_m: float = CAMERA_HEIGHT_M
     camera_variety: bool = False  #: each Virtual KITTI scene its own camera (``rig.varied_camera``)
+    geometry: str = "analytic"  #: one of GEOMETRIES
 
     @property
     def camera(self) -> rig.Camera:
@@ -102,12 +105,30 @@ _SCENES: dict = {}
 
 def get_scene(settings: Settings, domain: int, index: int) -> Scene:
     """The scene (cached per process); depends only on the seed, domain, index and frame count."""
-    key = (settings.seed, domain, index, settings.n_frames)
+    key = (settings.seed, domain, index, settings.n_frames, settings.geometry)
     if key not in _SCENES:
         if len(_SCENES) > 8:
             _SCENES.clear()
-        _SCENES[key] = make_scene(_rng(settings, domain, index, 0, 0), settings.n_frames)
+        _SCENES[key] = make_scene(_rng(settings, domain, index, 0, 0), settings.n_frames, mesh=settings.geometry == "mesh")
     return _SCENES[key]
+
+
+_WORLDS: dict = {}
+
+
+def get_world(settings: Settings, domain: int, index: int):
+    """The scene's :class:`~.embree_cast.MeshWorld` (cached per process, static BVH built once), or None
+    for the analytic engine."""
+    if settings.geometry != "mesh":
+        return None
+    key = (settings.seed, domain, index, settings.n_frames)
+    if key not in _WORLDS:
+        from . import embree_cast  # embreex is optional: imported only when the mesh engine is used
+
+        _WORLDS.clear()  # one scene's BVH at a time: jobs run scene by scene
+        scene = get_scene(settings, domain, index)
+        _WORLDS[key] = embree_cast.MeshWorld(scene.geometry, scene.speed_mpf)
+    return _WORLDS[key]
 
 
 def _sun_azimuth(settings: Settings, domain: int, index: int) -> float:
@@ -131,20 +152,31 @@ class _Frame:
         self.camera = settings.camera_of(domain, index)
         self.pose = rig.rig_pose(self.scene, frame, self.camera.lidar_height_m)
         self.geometry = self.scene.geometry_at(frame)
+        world = get_world(settings, domain, index)
+        self.world = None if world is None else world.frame(self.geometry)  #: the mesh engine's, or None
         self.origin, self.world_to_cam, self.dirs = rig.camera_world(self.camera, self.pose)
         k = self.camera.K
         self.bounds = raycast.pinhole_bounds(self.origin, self.world_to_cam, k[0, 0], k[1, 1], k[0, 2], k[1, 2],
                                              self.camera.width, self.camera.height)
-        self.hits = raycast.cast(self.origin, self.dirs, self.geometry, self.bounds)
+        self.hits = self.cast(self.origin, self.dirs, self.bounds)
         self.surface = Surface(self.scene, self.geometry, self.hits, self.origin, self.dirs)
         self.albedo = texture.albedo(self.scene, self.surface)
         self.sky = self.hits.prim == raycast.SKY_ID
         self.depth_m = np.where(self.sky, 0.0, self.hits.t).astype(np.float32)  # camera z-depth
 
+    def cast(self, origin: np.ndarray, dirs: np.ndarray, bounds) -> raycast.Hits:
+        """Camera rays into this frame, on its engine (:func:`.raycast.cast` or the mesh world's)."""
+        if self.world is None:
+            return raycast.cast(origin, dirs, self.geometry, bounds)
+        return self.world.cast(origin, dirs, bounds)
+
     def image(self, lighting: render.Lighting, sun_azimuth: float, rng) -> np.ndarray:
         """``H x W x 3`` float32 linear RGB under ``lighting``."""
         sun = render.sun_direction(lighting.sun_elevation_deg, sun_azimuth)
-        if max(lighting.sun_colour) > 0:
+        if max(lighting.sun_colour) > 0 and self.world is not None:
+            shadow = render.mesh_shadows(self.surface, self.world, self.scene.material, sun,
+                                         (self.camera.height, self.camera.width))
+        elif max(lighting.sun_colour) > 0:
             shadow = render.cast_shadows(self.surface, self.geometry, self.scene.material, sun, self.bounds,
                                              (self.camera.height, self.camera.width))
         else:
@@ -193,7 +225,7 @@ def _right_depth(f: _Frame) -> np.ndarray:
     k = f.camera.K
     bounds = raycast.pinhole_bounds(origin, world_to_cam, k[0, 0], k[1, 1], k[0, 2], k[1, 2], f.camera.width,
                                     f.camera.height)
-    hits = raycast.cast(origin, dirs, f.geometry, bounds)
+    hits = f.cast(origin, dirs, bounds)
     return np.where(hits.prim == raycast.SKY_ID, 0.0, hits.t).astype(np.float32)
 
 
@@ -225,7 +257,8 @@ def kitti_job(settings: Settings, index: int, frame: int) -> dict:
 
     sensor = lidar_mod.make_lidar(_rng(settings, KITTI, index, 0, 3), lidar_spec(settings.lidar))
     sweep = lidar_mod.scan(sensor, f.pose, f.geometry, _lookup_table(REFLECTANCE, 0.4, f.scene),
-                           _lookup_table(DROPOUT, sensor.spec.dropout, f.scene), _rng(settings, KITTI, index, frame, 12))
+                           _lookup_table(DROPOUT, sensor.spec.dropout, f.scene), _rng(settings, KITTI, index, frame, 12),
+                           world=f.world)
     points = np.concatenate([sweep.points_velo, sweep.reflectance[:, None]], axis=1).astype(np.float32)
     writer.write(paths.velodyne_bin(frame), points.tobytes())
     # project what was written (float32), so readers of the .bin reproduce velodyne_raw exactly
@@ -339,7 +372,7 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
              workers: int = 2, variations: tuple = render.VARIATIONS, progress: Optional[Callable] = None,
              preview: bool = True, fx: float | None = None, lidar: str = DEFAULT_LIDAR,
              lidar_height_m: float | None = None, camera_height_m: float = CAMERA_HEIGHT_M,
-             camera_variety: bool = False) -> dict:
+             camera_variety: bool = False, geometry: str = "analytic") -> dict:
     """Write a synthetic KITTI / Virtual KITTI 2 dataset under ``out`` and return its statistics.
 
     Args:
@@ -359,13 +392,17 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
             KITTI layout only. camera_height_m: the camera's height above the road (both layouts).
         camera_variety: each Virtual KITTI scene gets another car's camera (``rig.varied_camera``:
             height, focal length, mounting pitch and roll); the KITTI layout keeps its one camera.
+        geometry: ``analytic`` (boxes, cylinders and ellipsoids, cast by :mod:`.raycast`) or ``mesh``
+            (triangle meshes on Embree, :mod:`.embree_cast`: cars with glass and wheels, vans, trucks,
+            leaf clusters, people, cyclists, poles and signs near the drive; needs ``depthmt[mesh]``).
 
     Returns:
         The statistics dict also written to ``out/stats.json`` (LiDAR / ground-truth numbers are
         measured on the val_selection-style bottom crops; None where the layout has no KITTI part).
 
     Raises:
-        ValueError: bad layout, variation, size, counts, LiDAR name or height.
+        ValueError: bad layout, variation, size, counts, LiDAR name or height, or geometry.
+        DepthmtError: ``geometry="mesh"`` without embreex installed (before anything is written).
     """
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
@@ -383,10 +420,11 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     lidar_height_m = round(camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M, 6) if lidar_height_m is None else lidar_height_m
     lidar_spec(lidar)
     check_lidar_height(lidar_height_m)
+    check_geometry(geometry)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx, lidar,
-                        float(lidar_height_m), float(camera_height_m), bool(camera_variety))
+                        float(lidar_height_m), float(camera_height_m), bool(camera_variety), geometry)
     start = time.perf_counter()
 
     pass1, pass2 = [], []
@@ -424,6 +462,17 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     return stats
 
 
+def check_geometry(geometry: str) -> None:
+    """Raise ValueError for an unknown engine, :class:`~depthcli.errors.DepthmtError` (one line naming the
+    install) for ``mesh`` without embreex."""
+    if geometry not in GEOMETRIES:
+        raise ValueError(f"geometry must be one of {', '.join(GEOMETRIES)}, got {geometry!r}")
+    if geometry == "mesh":
+        from . import embree_cast
+
+        embree_cast.require()
+
+
 def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
     kitti = [r for r in results if r["domain"] == KITTI]
     gts = [r for r in results if r["domain"] == "gt"]
@@ -440,7 +489,8 @@ def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
     rendered = len(kitti) + n_vkitti
     return {
         "seed": settings.seed, "scenes": settings.n_scenes, "frames_per_scene": settings.n_frames,
-        "layout": settings.layout, "size": [settings.width, settings.height], "crop": [crop[3], crop[2]],
+        "layout": settings.layout, "geometry": settings.geometry, "size": [settings.width, settings.height],
+        "crop": [crop[3], crop[2]],
         "lidar": settings.lidar, "lidar_height_m": settings.lidar_height_m, "camera_height_m": settings.camera_height_m,
         "variations": list(settings.variations) if settings.layout != "kitti" else [],
         "vkitti_cameras": [settings.camera_of(VKITTI, i).facts() for i in range(settings.n_scenes)]

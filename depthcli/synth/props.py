@@ -1,12 +1,15 @@
 """Objects of the synthetic scenes, each a few primitives: trees, tree masses, bushes, hedges, walls,
 fences and cars. Every function adds its primitives to a scene builder (``b.box``,
-``b.cylinder``, ``b.ellipsoid``) with colours drawn from ``rng``.
+``b.cylinder``, ``b.ellipsoid``) with colours drawn from ``rng``. A builder for the mesh engine
+(``b.detail`` set) gets leaf clusters instead of foliage ellipsoids and cars of body, glass and
+wheels (:mod:`.shapes`), from the same numbers drawn from ``rng``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import shapes
 from .geometry import Builder
 from .materials import CAR_BODY, CAR_CABIN, CAR_PAINTS, FENCE, FOLIAGE, HEDGE, TRUNK, WALL, jitter
 
@@ -15,8 +18,16 @@ def tree(b: Builder, rng, x, y):
     trunk_h = rng.uniform(1.8, 3.2)
     radius = rng.uniform(1.2, 2.6)
     b.cylinder(x, y, rng.uniform(0.12, 0.25), 0.0, trunk_h + radius * 0.5, TRUNK, jitter(rng, (0.30, 0.22, 0.15), 0.2))
-    b.ellipsoid((x, y, trunk_h + radius * 0.9), (radius, radius, radius * rng.uniform(0.9, 1.4)), FOLIAGE,
-                leaf_colour(rng), (rng.uniform(0, 100), 0, 0, 0))
+    _foliage(b, (x, y, trunk_h + radius * 0.9), (radius, radius, radius * rng.uniform(0.9, 1.4)), leaf_colour(rng),
+             (rng.uniform(0, 100), 0, 0, 0))
+
+
+def _foliage(b: Builder, centre, radii, colour, param):
+    """An ellipsoid of leaves, or a cluster of leaf blobs on the mesh engine's builder."""
+    if b.detail is None:
+        b.ellipsoid(centre, radii, FOLIAGE, colour, param)
+    else:
+        shapes.leaf_cluster(b, centre, radii, FOLIAGE, colour, param)
 
 
 def leaf_colour(rng):
@@ -30,8 +41,8 @@ def bush(b: Builder, rng, x, y, size):
     for _ in range(int(rng.integers(2, 6))):
         r = size * rng.uniform(0.3, 0.55)
         cx, cy = x + rng.uniform(-0.5, 0.5) * size, y + rng.uniform(-0.3, 0.3) * size
-        b.ellipsoid((cx, cy, r * rng.uniform(0.5, 0.9)), (r * rng.uniform(1.0, 1.4), r, r * rng.uniform(0.7, 1.1)),
-                    FOLIAGE, jitter(rng, colour, 0.08), (obj + rng.uniform(0, 3), 0, 0, 0))
+        _foliage(b, (cx, cy, r * rng.uniform(0.5, 0.9)), (r * rng.uniform(1.0, 1.4), r, r * rng.uniform(0.7, 1.1)),
+                 jitter(rng, colour, 0.08), (obj + rng.uniform(0, 3), 0, 0, 0))
 
 
 def tree_mass(b: Builder, rng, x, y, big=False):
@@ -48,8 +59,8 @@ def tree_mass(b: Builder, rng, x, y, big=False):
         rx = extent * rng.uniform(0.2, 0.35)
         rz = top * rng.uniform(0.25, 0.45)
         cz = rng.uniform(rz + 0.3, max(rz + 0.4, top - rz))
-        b.ellipsoid((x + rng.uniform(-0.5, 0.5) * extent, y + rng.uniform(-1.5, 1.5), cz), (rx, rx * rng.uniform(0.8, 1.2), rz),
-                    FOLIAGE, jitter(rng, colour, 0.1), (obj + i * 0.37, 0, 0, 0))
+        _foliage(b, (x + rng.uniform(-0.5, 0.5) * extent, y + rng.uniform(-1.5, 1.5), cz), (rx, rx * rng.uniform(0.8, 1.2), rz),
+                 jitter(rng, colour, 0.1), (obj + i * 0.37, 0, 0, 0))
 
 
 def hedge(b: Builder, rng, x0, x1, y0, y1, height):
@@ -80,6 +91,11 @@ def car(b: Builder, rng, x, y_c, length, speed):
     width = rng.uniform(1.65, 1.9)
     paint = jitter(rng, CAR_PAINTS[rng.integers(len(CAR_PAINTS))], 0.05)
     body_top = rng.uniform(0.85, 1.0)
+    if b.detail is not None:
+        cabin_h, inset = rng.uniform(0.45, 0.6), length * rng.uniform(0.18, 0.28)
+        heading = 1.0 if y_c < 0 else -1.0  # right-hand traffic: facing +X right of the centre line
+        shapes.car(b, x, y_c, length, width, body_top, cabin_h, inset, paint, speed, heading)
+        return
     b.box((x, y_c - width / 2, 0.18), (x + length, y_c + width / 2, body_top), CAR_BODY, paint, speed=speed)
     cabin_h = rng.uniform(0.45, 0.6)
     inset = length * rng.uniform(0.18, 0.28)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .texture import tex
-from .materials import CAR_BODY, CAR_CABIN, SIDEWALK
+from .materials import CAR_BODY, CAR_CABIN, GLASS, SIDEWALK
 from .scene import Scene
 from .surface import Surface
 
@@ -164,6 +164,37 @@ def cast_shadows(surface: Surface, geometry, material: np.ndarray, sun: np.ndarr
     return full.ravel()[surface.index]
 
 
+def mesh_shadows(surface: Surface, world, material: np.ndarray, sun: np.ndarray, shape: tuple) -> np.ndarray:
+    """``(N,)`` bool: visible point lies in shadow, on the mesh engine (``world``: an
+    :class:`~.embree_cast.FrameWorld`), by the same rules as :func:`cast_shadows`: traced every
+    ``SHADOW_STRIDE``-th pixel, up to ``SHADOW_MAX_M`` towards the sun, kerbs (sidewalk slabs) casting none."""
+    h, w = shape
+    n_pts = len(surface.prim)
+    if n_pts == 0 or sun[2] <= 0:
+        return np.zeros(n_pts, dtype=bool)
+    step = SHADOW_STRIDE
+    start = surface.p + surface.n * np.float32(0.02)  # off the surface, against self-shadowing
+    grid = np.full((h * w, 3), np.nan, dtype=np.float32)
+    grid[surface.index] = start
+    sub = grid.reshape(h, w, 3)[::step, ::step].reshape(-1, 3)
+    rows = np.nonzero(np.isfinite(sub[:, 0]))[0]
+    origins = sub[rows]
+    dirs = np.broadcast_to(sun.astype(np.float32), origins.shape)
+    shadow_sub = np.zeros(len(sub), dtype=bool)
+    left = np.full(len(rows), np.float32(SHADOW_MAX_M))
+    for _ in range(4):  # a kerb in the way casts nothing: go on behind it
+        t, prim = world.intersect(origins, dirs, left)
+        hit = np.isfinite(t) & (t <= left)
+        kerb = hit & (prim >= 0) & (material[np.maximum(prim, 0)] == SIDEWALK)
+        shadow_sub[rows[hit & ~kerb]] = True
+        if not kerb.any():
+            break
+        step_on = t[kerb] + np.float32(0.01)
+        origins, dirs, left, rows = origins[kerb] + step_on[:, None] * dirs[kerb], dirs[kerb], left[kerb] - step_on, rows[kerb]
+    full = np.repeat(np.repeat(shadow_sub.reshape(-(-h // step), -(-w // step)), step, axis=0), step, axis=1)[:h, :w]
+    return full.ravel()[surface.index]
+
+
 def _f32(values) -> np.ndarray:
     return np.asarray(values, dtype=np.float32)
 
@@ -178,7 +209,7 @@ class _ShadeCache:
         self.ao = ((0.75 + 0.25 * up) * (0.7 + 0.3 * np.clip(surface.p[:, 2] / 1.5, 0, 1)) ** (1.0 - up)).astype(np.float32)
         cos_v = np.clip(np.einsum("ij,ij->i", n, surface.view), 0, 1)
         self.fresnel = (0.04 + 0.96 * (1 - cos_v) ** 5).astype(np.float32)
-        self.glossy = (surface.material == CAR_BODY) | (surface.material == CAR_CABIN)
+        self.glossy = (surface.material == CAR_BODY) | (surface.material == CAR_CABIN) | (surface.material == GLASS)
         self.ground = surface.material == -1
         self.wet_glossy = self.glossy | self.ground | ((surface.material == SIDEWALK) & (surface.normal_axis == 2))
         self.distance_m = (surface.depth_m * np.linalg.norm(dirs_flat[surface.index], axis=1)).astype(np.float32)

@@ -1,10 +1,11 @@
-"""Procedural street scenes: a seeded random layout of boxes, cylinders and ellipsoids.
+"""Procedural street scenes: a seeded random layout of boxes, cylinders and ellipsoids (and, for the
+mesh engine, triangle-mesh cars, leaf clusters and people: :mod:`.shapes`).
 
 World metres: X forward along the road, Y left, Z up; the road is centred on ``Y = 0`` and the
 ego car drives in the right-hand lane (``Y < 0``) towards +X, about one metre per frame.
 
 A scene is built once per (seed, domain, scene index) and is static except for the cars that
-drive, whose boxes move along X by ``speed_mpf`` metres per frame.
+drive, whose boxes (and mesh parts) move along X by ``speed_mpf`` metres per frame.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import props
+from . import props, shapes
 from .geometry import Builder, Geometry
 from .materials import FACADE, FACADE_COLOURS, POLE, SIDEWALK, SIGN, SIGN_COLOURS, jitter
 
@@ -31,6 +32,7 @@ class Scene:
     Attributes:
         geometry: primitives at frame 0.
         box_speed_mpf: ``(B,)`` X velocity of each box, metres per frame (0 = static).
+        part_speed_mpf: ``(M,)`` the same for each mesh part (none in analytic scenes).
         material: ``(P,)`` material code per primitive; colour ``(P, 3)`` linear RGB albedo in [0, 1];
             param ``(P, 4)`` material parameters (facade: window spacing m, floor height m, style, phase).
         road_half_width_m, sidewalk_width_m: street cross-section, metres.
@@ -59,13 +61,26 @@ class Scene:
     yaw_rad: np.ndarray
     noise: np.ndarray
     extras: dict = field(default_factory=dict)
+    part_speed_mpf: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def speed_mpf(self) -> np.ndarray:
+        """``(B + M,)`` X velocity of each box then each mesh part, metres per frame."""
+        return np.concatenate([self.box_speed_mpf, self.part_speed_mpf])
 
     def geometry_at(self, frame: int) -> Geometry:
-        """Primitives at ``frame`` (moving boxes shifted along X)."""
+        """Primitives at ``frame`` (moving boxes and mesh parts shifted along X)."""
         g = self.geometry
         shift = np.zeros_like(g.box_lo)
         shift[:, 0] = self.box_speed_mpf * frame
-        return Geometry(g.box_lo + shift, g.box_hi + shift, g.cyl, g.ell_c, g.ell_r)
+        out = Geometry(g.box_lo + shift, g.box_hi + shift, g.cyl, g.ell_c, g.ell_r, g.mesh_tri, g.mesh_nrm, g.mesh_part,
+                       g.n_mesh_parts)
+        moving = self.part_speed_mpf != 0
+        if moving.any() and frame != 0:
+            tri_shift = (self.part_speed_mpf * frame).astype(np.float32)[g.mesh_part]
+            out.mesh_tri = g.mesh_tri.copy()
+            out.mesh_tri[:, :, 0] += tri_shift[:, None]
+        return out
 
     def ego_position(self, frame: int) -> np.ndarray:
         """``(3,)`` ground point under the rig's origin at ``frame``, metres."""
@@ -121,7 +136,7 @@ class _Street:
 
 
 def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = None,
-               residential: bool | None = None) -> Scene:
+               residential: bool | None = None, mesh: bool = False) -> Scene:
     """Build a random street for a drive of ``n_frames`` frames.
 
     Args:
@@ -131,6 +146,10 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
         residential: about half the scenes (random when None) are residential drives like
             KITTI's: detached houses 3-10 m back with gaps, front gardens behind hedges, fences or
             low walls, bushes and grass verges, tree masses whose canopies come down low.
+        mesh: the scene for the mesh engine: the same street (every analytic number is drawn from
+            ``rng`` as without it), with cars, vans and trucks of body, glass and wheels, trees and
+            bushes of leaf clusters, and people, cyclists, poles and signs near the drive, whose
+            details come from a generator spawned from ``rng`` (:mod:`.shapes`).
     """
     residential = bool(rng.random() < 0.5) if residential is None else residential
     if urban is None:
@@ -149,7 +168,7 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
             sidewalk_w, verge_w = 0.0, float(rng.uniform(1.5, 4.0))
         else:
             sidewalk_w = float(rng.uniform(1.5, 2.6))
-    b = Builder()
+    b = Builder(rng.spawn(1)[0] if mesh else None)
 
     # side streets: X intervals where both kerbs and buildings open up
     side = []
@@ -171,8 +190,12 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
         _back_row(b, rng, street, sign)
         _street_furniture(b, rng, street, sign)
     _traffic(b, rng, street, parking, speed)
+    if mesh:
+        shapes.near_drive(b, drive_m, street.road_half, street.verge_w, street.sidewalk_w, street.in_side_street,
+                          speed, LANE_WIDTH_M)
 
-    geometry, box_speed, material, colour, param = b.build()
+    geometry, speeds, material, colour, param = b.build()
+    box_speed = speeds[:len(geometry.box_lo)]
     base_pitch, base_roll = rng.normal(0, np.deg2rad(0.4)), rng.normal(0, np.deg2rad(0.3))
     frames = np.arange(n_frames)
     phase = rng.uniform(0, 2 * np.pi, 3)
@@ -185,7 +208,7 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
         lane_markings=int(rng.integers(0, 3)), ground_tint=jitter(rng, (1.0, 1.0, 1.0), 0.06).astype(np.float32),
         ego_x0_m=0.0, ego_y_m=-LANE_WIDTH_M / 2 + float(rng.uniform(-0.2, 0.2)), ego_speed_mpf=speed,
         pitch_rad=pitch, roll_rad=roll, yaw_rad=yaw, noise=smooth_noise(rng),
-        extras={"residential": residential, "verge_m": verge_w},
+        extras={"residential": residential, "verge_m": verge_w}, part_speed_mpf=speeds[len(geometry.box_lo):],
     )
 
 

@@ -15,6 +15,9 @@ from .scene import Scene
 class Surface:
     """Per-pixel geometry of the visible points (flattened over hit pixels).
 
+    ``hits`` from the mesh engine (:class:`~.embree_cast.MeshHits`) carry the normals of mesh parts; the
+    analytic primitives' normals are computed here from the hit points either way.
+
     Attributes:
         index: ``(N,)`` flat pixel indices; p: ``(N, 3)`` world points; n: ``(N, 3)`` unit normals;
         prim: ``(N,)`` primitive ids; material: ``(N,)`` material codes (-1 = ground);
@@ -35,7 +38,7 @@ class Surface:
         self.material = np.full(len(self.prim), -1, dtype=np.int16)
         objects = self.prim >= 0
         self.material[objects] = scene.material[self.prim[objects]]
-        n_box, n_cyl = len(geometry.box_lo), len(geometry.cyl)
+        n_box, n_cyl, n_ell = len(geometry.box_lo), len(geometry.cyl), len(geometry.ell_c)
         # boxes: the face is the slab whose plane the point lies closest to
         sel = np.nonzero((self.prim >= 0) & (self.prim < n_box))[0]
         if len(sel):
@@ -55,11 +58,14 @@ class Surface:
             radial = self.p[sel, :2] - c[:, :2]
             n[sel, :2] = radial / np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-6)
             n[sel, 2] = 0.0
-        sel = np.nonzero(self.prim >= n_box + n_cyl)[0]
+        sel = np.nonzero((self.prim >= n_box + n_cyl) & (self.prim < n_box + n_cyl + n_ell))[0]
         if len(sel):
             k = self.prim[sel] - n_box - n_cyl
             g = (self.p[sel] - geometry.ell_c[k]) / geometry.ell_r[k] ** 2
             n[sel] = g / np.linalg.norm(g, axis=1, keepdims=True)
+        sel = np.nonzero(self.prim >= n_box + n_cyl + n_ell)[0]
+        if len(sel):  # mesh parts: the mesh engine's interpolated normals (embree_cast.MeshHits)
+            n[sel] = hits.n.reshape(-1, 3)[self.index[sel]]
         self.n = n
         # texture coordinates: the two world axes across the surface
         ax = np.argmax(np.abs(n), axis=1)

@@ -12,7 +12,7 @@ import functools
 
 import numpy as np
 
-from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL
+from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, GLASS, HEDGE, PERSON, POLE, SIDEWALK, SIGN, TRUNK, TYRE, WALL
 from .scene import NOISE_TILE, Scene
 from .surface import Surface
 
@@ -260,10 +260,13 @@ def albedo(scene: Scene, s: Surface) -> np.ndarray:
         k = np.nonzero(s.material == material)[0]
         if len(k):
             out[k] = paint(scene, s, k, base[k], fine[k], coarse[k])
-    for material, grain in ((POLE, 0.1), (SIGN, 0.05)):
+    for material, grain in ((POLE, 0.1), (SIGN, 0.05), (TYRE, 0.3), (PERSON, 0.25)):
         k = np.nonzero(s.material == material)[0]
         if len(k):
             out[k] = base[k] * (1 - grain / 2 + grain * fine[k])[:, None]
+    k = np.nonzero(s.material == GLASS)[0]
+    if len(k):  # the mesh engine's car windows: dark glass as on the analytic cabins
+        out[k] = np.array([0.05, 0.06, 0.07]) * (0.8 + 0.5 * coarse[k])[:, None]
     k = np.nonzero(s.material == SIGN)[0]
     if len(k):
         back = s.n[k, 0] > 0  # signs face the oncoming ego car (-X)
@@ -429,19 +432,21 @@ def _facade(scene: Scene, s: Surface, k: np.ndarray, base: np.ndarray, fine: np.
 
 def _car_body(scene: Scene, s: Surface, k: np.ndarray, base: np.ndarray, fine: np.ndarray,
               coarse: np.ndarray) -> np.ndarray:
-    """Paint with black wheels and sills and red rear lamps."""
-    prim = s.prim[k]
+    """Paint; on analytic boxes, black painted-on wheels and sills and red rear lamps (the mesh
+    engine's cars have real wheels and lamps)."""
+    colour = base * (0.95 + 0.08 * fine)[:, None]
+    j = np.nonzero(s.prim[k] < len(scene.geometry.box_lo))[0]
+    prim = s.prim[k[j]]
     lo, hi = scene.geometry.box_lo[prim], scene.geometry.box_hi[prim]
-    p = s.p[k]
+    p = s.p[k[j]]
     along = (p[:, 0] - lo[:, 0]) / (hi[:, 0] - lo[:, 0])  # 0 = rear, 1 = front, along X
     height = p[:, 2] - lo[:, 2]
-    colour = base * (0.95 + 0.08 * fine)[:, None]
-    wheel = (height < 0.42) & ((np.abs(along - 0.18) < 0.1) | (np.abs(along - 0.82) < 0.1)) & (s.normal_axis[k] == 1)
+    wheel = (height < 0.42) & ((np.abs(along - 0.18) < 0.1) | (np.abs(along - 0.82) < 0.1)) & (s.normal_axis[k[j]] == 1)
     sill = height < 0.12
-    lamp = (s.normal_axis[k] == 0) & (height > 0.38) & (height < 0.55) & \
+    lamp = (s.normal_axis[k[j]] == 0) & (height > 0.38) & (height < 0.55) & \
         (np.abs(np.abs(p[:, 1] - (lo[:, 1] + hi[:, 1]) / 2) - 0.6) < 0.18)
-    colour[wheel | sill] = 0.03
-    colour[lamp] = np.array([0.7, 0.15, 0.1])
+    colour[j[wheel | sill]] = 0.03
+    colour[j[lamp]] = np.array([0.7, 0.15, 0.1])
     return colour
 
 
