@@ -40,12 +40,29 @@ def require() -> None:
 
 class MeshHits(Hits):
     """:class:`~.raycast.Hits` plus ``n``: ``H x W x 3`` float32 unit normals facing the ray origin
-    (interpolated vertex normals; ``(0, 0, 1)`` on the ground, 0 for sky), computed on first use."""
+    (interpolated vertex normals; ``(0, 0, 1)`` on the ground, 0 for sky), computed on first use;
+    :meth:`normals_at` gives those of some rays only."""
 
     def __init__(self, shape: tuple):
         super().__init__(shape)
-        self._normal_parts = []  # (bvh, hit record, rows of the record, flat ray indices, dirs of those rays)
         self._n = None
+        self._from = np.full(shape[0] * shape[1], -1, dtype=np.int8)  # per ray: 0 static, 1 moving, -1 neither
+        self._records = ()  # (static bvh, its hit record), (moving bvh, its record, the rays it was cast for)
+        self._dirs = None
+
+    def normals_at(self, rays: np.ndarray) -> np.ndarray:
+        """``(K, 3)`` normals at flat ray indices ``rays`` (0 where a ray hit no triangle)."""
+        out = np.zeros((len(rays), 3), dtype=np.float32)
+        src = self._from[rays]
+        for code, record in enumerate(self._records):
+            mine = np.nonzero(src == code)[0]
+            if len(mine) == 0:
+                continue
+            bvh, hit = record[0], record[1]
+            q = rays[mine]
+            rows = q if code == 0 else np.searchsorted(record[2], q)
+            out[mine] = bvh.normal(hit, rows, self._dirs[q])
+        return out
 
     @property
     def n(self) -> np.ndarray:
@@ -53,9 +70,9 @@ class MeshHits(Hits):
             n = np.zeros(self.t.shape + (3,), dtype=np.float32)
             flat = n.reshape(-1, 3)
             flat[self.prim.reshape(-1) == GROUND_ID] = (0.0, 0.0, 1.0)
-            for bvh, hit, rows, rays, dirs in self._normal_parts:
-                flat[rays] = bvh.normal(hit, rows, dirs)
-            self._n, self._normal_parts = n, []
+            rays = np.nonzero(self._from >= 0)[0]
+            flat[rays] = self.normals_at(rays)
+            self._n = n
         return self._n
 
 
@@ -77,9 +94,9 @@ class _Bvh:
             return {"t": np.full(n, np.inf, np.float32), "tri": np.full(n, -1, np.int64)}
         out = self.scene.run(np.ascontiguousarray(origins, dtype=np.float32), np.ascontiguousarray(dirs, dtype=np.float32),
                              dists=None if tfar is None else np.array(tfar, dtype=np.float32), output=1)
-        tri = out["primID"].astype(np.int64)
+        tri = out["primID"]
         t = out["tfar"]
-        miss = (tri < 0) | (t > _NO_HIT)
+        miss = (tri < 0) | (t >= _NO_HIT)
         t[miss], tri[miss] = np.inf, -1
         return {"t": t, "tri": tri, "u": out["u"], "v": out["v"], "Ng": out["Ng"]}
 
@@ -167,32 +184,30 @@ class FrameWorld:
         h, w = dirs.shape[:2]
         d = np.ascontiguousarray(dirs.reshape(-1, 3), dtype=np.float32)
         o = np.broadcast_to(origin.astype(np.float32), d.shape)
-        a = self.static.intersect(o, d)
-        t, prim = a["t"], np.where(a["tri"] >= 0, self.static.prim[a["tri"]], SKY_ID)
-        rays = self._moving_rays(bounds, (h, w))
-        b, moved = None, np.zeros(0, dtype=np.int64)
-        if len(rays):
-            b = self.moving.intersect(o[rays], d[rays])
-            nearer = np.nonzero(b["t"] < t[rays])[0]
-            moved = rays[nearer]
-            t[moved], prim[moved] = b["t"][nearer], self.moving.prim[b["tri"][nearer]]
-        # the ground plane, in the very arithmetic of raycast.cast (objects win only when strictly nearer)
+        # the ground plane, in the very arithmetic of raycast.cast (objects win only when strictly nearer);
+        # rays stop there, which also spares Embree the traversal of everything behind it
         dz = d[:, 2]
         with np.errstate(divide="ignore"):
             t_ground = (-origin[2] * _safe_inverse(dz)).astype(np.float32)
         ground = (dz < 0) & (t_ground > MIN_T) & (t_ground < max_ground_t)
         t_ground[~ground] = np.inf
+        a = self.static.intersect(o, d, np.minimum(t_ground, np.float32(_NO_HIT)))
+        t, prim = a["t"], np.where(a["tri"] >= 0, self.static.prim[a["tri"]], SKY_ID)
+        rays = self._moving_rays(bounds, (h, w))
+        b, moved = None, np.zeros(0, dtype=np.int64)
+        if len(rays):
+            b = self.moving.intersect(o[rays], d[rays], np.minimum(t[rays], t_ground[rays]))
+            nearer = np.nonzero(b["t"] < t[rays])[0]
+            moved = rays[nearer]
+            t[moved], prim[moved] = b["t"][nearer], self.moving.prim[b["tri"][nearer]]
         obj = (t > MIN_T) & (t < t_ground)
         hits = MeshHits((h, w))
         hits.t.reshape(-1)[:] = np.where(obj, t, t_ground)
         hits.prim.reshape(-1)[:] = np.where(obj, prim, np.where(ground, GROUND_ID, SKY_ID))
-        from_moving = np.zeros(len(d), dtype=bool)
-        from_moving[moved] = True
-        sel = np.nonzero(obj & ~from_moving)[0]
-        hits._normal_parts.append((self.static, a, sel, sel, d[sel]))
-        if len(moved):
-            sel = np.nonzero(obj & from_moving)[0]
-            hits._normal_parts.append((self.moving, b, np.searchsorted(rays, sel), sel, d[sel]))
+        hits._from[obj] = 0
+        hits._from[moved[obj[moved]]] = 1
+        hits._records = ((self.static, a), (self.moving, b, rays))
+        hits._dirs = d
         return hits
 
     def _moving_rays(self, bounds, shape: tuple) -> np.ndarray:

@@ -65,7 +65,7 @@ class Surface:
             n[sel] = g / np.linalg.norm(g, axis=1, keepdims=True)
         sel = np.nonzero(self.prim >= n_box + n_cyl + n_ell)[0]
         if len(sel):  # mesh parts: the mesh engine's interpolated normals (embree_cast.MeshHits)
-            n[sel] = hits.n.reshape(-1, 3)[self.index[sel]]
+            n[sel] = hits.normals_at(self.index[sel])
         self.n = n
         # texture coordinates: the two world axes across the surface
         ax = np.argmax(np.abs(n), axis=1)
