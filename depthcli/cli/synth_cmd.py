@@ -85,7 +85,7 @@ def synth_cmd(out, scenes, frames, seed, layout, size, fx, lidar, lidar_height, 
 
     from ..sensors import check_lidar_height, lidar_spec
     from ..road import check_camera_height
-    from ..synth.pipeline import check_geometry
+    from ..synth.engines import check_geometry
     from ..synth.rig import check_camera_variety, check_fx
 
     try:

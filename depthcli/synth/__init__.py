@@ -7,5 +7,6 @@ calibration), ``lidar`` (HDL-64E sweep and projection), ``render`` (shading, wea
 look), ``texture`` (procedural albedo), ``writer`` (paths), ``pipeline`` (jobs, workers, statistics).
 """
 
-from .pipeline import LAYOUTS, generate, write_preview  # noqa: F401
+from .pipeline import LAYOUTS, generate  # noqa: F401
+from .writer import write_preview  # noqa: F401
 from .render import VARIATIONS  # noqa: F401

@@ -14,7 +14,7 @@ import functools
 
 import numpy as np
 
-CYLINDER_SEGMENTS = 24  #: sides of a tessellated vertical cylinder (poles, trunks) in scenes
+CYLINDER_SEGMENTS = 16  #: sides of a tessellated vertical cylinder (poles, trunks) in scenes
 SPHERE_SUBDIVISIONS = 3  #: icosphere subdivisions of a tessellated ellipsoid (1280 triangles)
 
 
@@ -68,6 +68,22 @@ def box(lo, hi, faces=HEX_FACES) -> tuple:
     return hexahedron(box_corners(lo, hi), faces)
 
 
+@functools.lru_cache(maxsize=16)
+def _cylinder_topology(segments: int) -> tuple:
+    """``(ring (S, 2) cos/sin, faces (4S, 3), normal_index (4S, 3))`` of a capped cylinder: vertices are the
+    bottom ring ``0..S-1``, the top ring ``S..2S-1``, the bottom centre ``2S`` and the top centre ``2S+1``;
+    normals are the ``S`` radial directions, then ``-axis`` (``S``) and ``+axis`` (``S + 1``)."""
+    ang = 2 * np.pi * np.arange(segments) / segments
+    i = np.arange(segments)
+    j = np.roll(i, -1)
+    s_ = segments
+    faces = np.concatenate([np.stack([i, j, s_ + j], 1), np.stack([i, s_ + j, s_ + i], 1),
+                            np.stack([np.full(s_, 2 * s_), j, i], 1), np.stack([np.full(s_, 2 * s_ + 1), s_ + i, s_ + j], 1)])
+    normal_index = np.concatenate([np.stack([i, j, j], 1), np.stack([i, j, i], 1), np.full((s_, 3), s_),
+                                   np.full((s_, 3), s_ + 1)])
+    return np.stack([np.cos(ang), np.sin(ang)], 1), faces, normal_index
+
+
 def cylinder(p0, p1, radius: float, segments: int = 16, caps: bool = True) -> tuple:
     """A cylinder from ``p0`` to ``p1`` (any axis), smooth-shaded sides and flat caps.
 
@@ -76,25 +92,18 @@ def cylinder(p0, p1, radius: float, segments: int = 16, caps: bool = True) -> tu
     """
     p0, p1 = np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64)
     axis = p1 - p0
-    axis_u = axis / np.linalg.norm(axis)
+    axis_u = axis / np.sqrt(axis @ axis)
     helper = np.array([0.0, 0.0, 1.0]) if abs(axis_u[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
     e1 = np.cross(axis_u, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(axis_u, e1)
-    ang = 2 * np.pi * np.arange(segments) / segments
-    ring = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2  # (S, 3) unit radial
-    a, b = p0 + radius * ring, p1 + radius * ring
-    nxt = np.roll(np.arange(segments), -1)
-    side = np.concatenate([np.stack([a, a[nxt], b[nxt]], axis=1), np.stack([a, b[nxt], b], axis=1)])
-    side_n = np.concatenate([np.stack([ring, ring[nxt], ring[nxt]], axis=1), np.stack([ring, ring[nxt], ring], axis=1)])
-    # winding: (a_i, a_i+1, b_i+1) faces outwards when e1 x e2 = axis
-    tris, nrms = [side], [side_n]
-    if caps:
-        c0, c1 = np.repeat(p0[None], segments, 0), np.repeat(p1[None], segments, 0)
-        for cap, direction in ((np.stack([c0, a[nxt], a], axis=1), -axis_u), (np.stack([c1, b, b[nxt]], axis=1), axis_u)):
-            tris.append(cap)
-            nrms.append(np.broadcast_to(direction, cap.shape))
-    return np.concatenate(tris).astype(np.float32), np.concatenate(nrms).astype(np.float32)
+    e1 /= np.sqrt(e1 @ e1)
+    e2 = np.cross(axis_u, e1)  # e1 x e2 = axis: the side faces (i, i+1, top i+1) face outwards
+    cs, faces, normal_index = _cylinder_topology(segments)
+    ring = cs[:, :1] * e1 + cs[:, 1:] * e2  # (S, 3) unit radial
+    vertices = np.concatenate([p0 + radius * ring, p1 + radius * ring, p0[None], p1[None]])
+    normals = np.concatenate([ring, -axis_u[None], axis_u[None]])
+    if not caps:
+        faces, normal_index = faces[:2 * segments], normal_index[:2 * segments]
+    return vertices[faces].astype(np.float32), normals[normal_index].astype(np.float32)
 
 
 @functools.lru_cache(maxsize=8)

@@ -27,7 +27,7 @@ from ..road import check_camera_height
 from ..sensors import (CAMERA_HEIGHT_M, DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M, check_lidar_height,
                        lidar_spec)
 from . import lidar as lidar_mod
-from . import raycast, render, rig, texture, writer
+from . import engines, raycast, render, rig, texture, writer
 from .materials import (CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, GLASS, HEDGE, PERSON, POLE, SIDEWALK, SIGN, TRUNK,
                         TYRE, WALL)
 from .scene import Scene, make_scene
@@ -35,7 +35,6 @@ from .surface import Surface
 
 VKITTI, KITTI = 0, 1  #: domain codes (part of every seed)
 LAYOUTS = ("kitti", "vkitti", "both")
-GEOMETRIES = ("analytic", "mesh")  #: the ray engines: raycast (boxes, cylinders, ellipsoids) or embree_cast (meshes)
 GT_NEIGHBOURS = 5  #: annotated ground truth accumulates frames i-5 .. i+5 (11 sweeps), as KITTI did
 GT_TOLERANCE_M = 0.3  #: an accumulated point is kept when |d - dense| < max(0.3 m, 3 % of dense)
 GT_TOLERANCE_REL = 0.03
@@ -43,8 +42,7 @@ MIN_LINE_POINTS = 20  #: a laser counts as a visible scan line with at least thi
 DEPTH_HIST_BIN_M = 0.01
 DEPTH_HIST_BINS = 25600  #: 0 .. 256 m in 1 cm bins
 VAL_FRACTION = 0.2
-TMP_DIR = ".synth_tmp"
-PREVIEW_MAX_WIDTH = 800  #: wider previews are halved
+TMP_DIR = writer.TMP_DIR
 
 #: LiDAR return strength per material (ground = asphalt) and the chance a return is lost
 REFLECTANCE = {-1: 0.22, FACADE: 0.45, SIDEWALK: 0.35, CAR_BODY: 0.55, CAR_CABIN: 0.08, POLE: 0.5, SIGN: 0.95,
@@ -69,7 +67,7 @@ class Settings:
     lidar_height_m: float = LIDAR_HEIGHT_M
     camera_height_m: float = CAMERA_HEIGHT_M
     camera_variety: bool = False  #: each Virtual KITTI scene its own camera (``rig.varied_camera``)
-    geometry: str = "analytic"  #: one of GEOMETRIES
+    geometry: str = "analytic"  #: one of ``engines.GEOMETRIES``
 
     @property
     def camera(self) -> rig.Camera:
@@ -113,24 +111,6 @@ def get_scene(settings: Settings, domain: int, index: int) -> Scene:
     return _SCENES[key]
 
 
-_WORLDS: dict = {}
-
-
-def get_world(settings: Settings, domain: int, index: int):
-    """The scene's :class:`~.embree_cast.MeshWorld` (cached per process, static BVH built once), or None
-    for the analytic engine."""
-    if settings.geometry != "mesh":
-        return None
-    key = (settings.seed, domain, index, settings.n_frames)
-    if key not in _WORLDS:
-        from . import embree_cast  # embreex is optional: imported only when the mesh engine is used
-
-        _WORLDS.clear()  # one scene's BVH at a time: jobs run scene by scene
-        scene = get_scene(settings, domain, index)
-        _WORLDS[key] = embree_cast.MeshWorld(scene.geometry, scene.speed_mpf)
-    return _WORLDS[key]
-
-
 def _sun_azimuth(settings: Settings, domain: int, index: int) -> float:
     return float(_rng(settings, domain, index, 0, 1).uniform(-np.pi, np.pi))
 
@@ -152,7 +132,7 @@ class _Frame:
         self.camera = settings.camera_of(domain, index)
         self.pose = rig.rig_pose(self.scene, frame, self.camera.lidar_height_m)
         self.geometry = self.scene.geometry_at(frame)
-        world = get_world(settings, domain, index)
+        world = engines.mesh_world(settings.geometry, (settings.seed, domain, index, settings.n_frames), self.scene)
         self.world = None if world is None else world.frame(self.geometry)  #: the mesh engine's, or None
         self.origin, self.world_to_cam, self.dirs = rig.camera_world(self.camera, self.pose)
         k = self.camera.K
@@ -420,7 +400,7 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     lidar_height_m = round(camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M, 6) if lidar_height_m is None else lidar_height_m
     lidar_spec(lidar)
     check_lidar_height(lidar_height_m)
-    check_geometry(geometry)
+    engines.check_geometry(geometry)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx, lidar,
@@ -449,28 +429,18 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     _write_scene_files(settings)
     if workers > 1:
         with multiprocessing.get_context("fork").Pool(workers) as pool:
-            run_all(lambda jobs: pool.imap_unordered(_run_job, jobs, chunksize=1))
+            chunk = engines.chunk_size(geometry, len(pass1), len(pass1) // scenes, workers)
+            run_all(lambda jobs: pool.imap_unordered(_run_job, jobs, chunksize=chunk if jobs is pass1 else 1))
     else:
         run_all(lambda jobs: map(_run_job, jobs))
     elapsed = time.perf_counter() - start
 
     stats = _summarise(settings, results, elapsed)
     if preview:
-        write_preview(settings, out / "preview.png")
+        writer.write_preview(settings, out / "preview.png")
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
     atomic_write(out / "stats.json", (json.dumps(stats, indent=2) + "\n").encode(), overwrite=True)
     return stats
-
-
-def check_geometry(geometry: str) -> None:
-    """Raise ValueError for an unknown engine, :class:`~depthcli.errors.DepthmtError` (one line naming the
-    install) for ``mesh`` without embreex."""
-    if geometry not in GEOMETRIES:
-        raise ValueError(f"geometry must be one of {', '.join(GEOMETRIES)}, got {geometry!r}")
-    if geometry == "mesh":
-        from . import embree_cast
-
-        embree_cast.require()
 
 
 def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
@@ -514,33 +484,3 @@ def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
         "frames_per_s_note": "rendered camera poses (each KITTI frame: RGB + dense depth + LiDAR; each vKITTI "
                              "frame: dense depth + one RGB per variation) / wall time, including pass 2 and writing",
     }
-
-
-def write_preview(settings: Settings, path: Path) -> Optional[Path]:
-    """``path`` <- one frame as a picture: RGB, LiDAR points over the RGB, dense depth (stacked).
-
-    Uses the first KITTI-style frame with ground truth (or the first vKITTI frame).
-    """
-    out, camera = Path(settings.out), settings.camera
-    if settings.layout in ("kitti", "both"):
-        index = settings.n_scenes - 1
-        frame = list(settings.gt_frames())[0]
-        paths = writer.KittiPaths(out, index, settings.split(index))
-        rgb = io.read_rgb(paths.raw_image(frame))
-        sparse = io.read_kitti_depth(paths.velodyne_raw(frame))
-        dense = io.read_npy_depth(out / TMP_DIR / paths.drive / f"{frame:010d}.npy")
-    else:
-        paths = writer.VkittiPaths(out, 0)
-        rgb = io.read_rgb(paths.rgb(settings.variations[0], 0))
-        dense = io.read_vkitti_depth(paths.depth(settings.variations[0], 0))
-        sparse = None
-    panels = [rgb]
-    if sparse is not None:
-        panels.append(writer.lidar_overlay(rgb, sparse))
-    panels.append(io.colorize_depth(dense))
-    picture = np.concatenate(panels, axis=0).astype(np.float32)
-    if camera.width > PREVIEW_MAX_WIDTH:  # 2 x 2 box downscale keeps the picture small enough for a README
-        hh, ww = picture.shape[0] // 2 * 2, picture.shape[1] // 2 * 2
-        picture = picture[:hh, :ww].reshape(hh // 2, 2, ww // 2, 2, 3).mean(axis=(1, 3))
-    writer.write(path, io.encode_rgb_png(np.clip(picture + 0.5, 0, 255).astype(np.uint8), compression=9))
-    return path

@@ -20,7 +20,7 @@ RIM_COLOUR = (0.45, 0.46, 0.48)
 GLASS_COLOUR = (0.05, 0.06, 0.07)
 REAR_LAMP, HEAD_LAMP = (0.7, 0.12, 0.08), (0.85, 0.85, 0.78)
 LEAF_BLOB_SUBDIVISIONS = 0  #: leaf blobs are icosahedra (20 triangles), smooth shaded
-MAX_LEAF_BLOBS = 80
+MAX_LEAF_BLOBS = 64
 SKIN = np.array([[0.75, 0.55, 0.42], [0.55, 0.38, 0.27], [0.33, 0.22, 0.15], [0.85, 0.68, 0.56]])
 CLOTHES = np.array([[0.08, 0.08, 0.10], [0.15, 0.20, 0.40], [0.45, 0.45, 0.47], [0.60, 0.15, 0.12],
                     [0.75, 0.72, 0.65], [0.20, 0.30, 0.18], [0.85, 0.85, 0.85], [0.35, 0.25, 0.18]])
@@ -157,7 +157,7 @@ def leaf_cluster(b: Builder, centre, radii, material, colour, param) -> None:
     mean_r = float(np.mean(radii))
     blob_r = float(np.clip(0.34 * mean_r, 0.18, 1.1))
     area = 4 * np.pi * mean_r ** 2
-    n = int(np.clip(1.2 * area / (np.pi * blob_r ** 2), 8, MAX_LEAF_BLOBS))  # blobs cover the shell ~1.2 times
+    n = int(np.clip(area / (np.pi * blob_r ** 2), 8, MAX_LEAF_BLOBS))  # blob discs as large as the shell
     direction = d.normal(size=(n, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     centres = centre + direction * radii * d.uniform(0.72, 0.95, (n, 1))

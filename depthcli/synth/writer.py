@@ -7,12 +7,15 @@ KITTI 2); ``tests/test_synth.py`` reads every file back with the loaders of real
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
 from .. import io
 from ..atomic import atomic_write
 
+TMP_DIR = ".synth_tmp"  #: dense depth of pass 1 for pass 2 (removed at the end of a run)
+PREVIEW_MAX_WIDTH = 800  #: wider previews are halved
 SYNTH_DATE = "2000_01_01"  #: recording "date" of the synthetic KITTI-style drives (not a real KITTI date)
 CAMERA = "image_02"
 VKITTI_CAMERA = "Camera_0"
@@ -122,3 +125,34 @@ def lidar_overlay(rgb: np.ndarray, sparse: np.ndarray) -> np.ndarray:
     overlay = (rgb * 0.45).astype(np.uint8)
     overlay[grown > 0] = grown_c[grown > 0]
     return overlay
+
+
+def write_preview(settings, path: Path) -> Optional[Path]:
+    """``path`` <- one frame as a picture: RGB, LiDAR points over the RGB, dense depth (stacked).
+
+    ``settings``: the run's ``pipeline.Settings``. Uses the first KITTI-style frame with ground truth (or the
+    first vKITTI frame).
+    """
+    out, camera = Path(settings.out), settings.camera
+    if settings.layout in ("kitti", "both"):
+        index = settings.n_scenes - 1
+        frame = list(settings.gt_frames())[0]
+        paths = KittiPaths(out, index, settings.split(index))
+        rgb = io.read_rgb(paths.raw_image(frame))
+        sparse = io.read_kitti_depth(paths.velodyne_raw(frame))
+        dense = io.read_npy_depth(out / TMP_DIR / paths.drive / f"{frame:010d}.npy")
+    else:
+        paths = VkittiPaths(out, 0)
+        rgb = io.read_rgb(paths.rgb(settings.variations[0], 0))
+        dense = io.read_vkitti_depth(paths.depth(settings.variations[0], 0))
+        sparse = None
+    panels = [rgb]
+    if sparse is not None:
+        panels.append(lidar_overlay(rgb, sparse))
+    panels.append(io.colorize_depth(dense))
+    picture = np.concatenate(panels, axis=0).astype(np.float32)
+    if camera.width > PREVIEW_MAX_WIDTH:  # 2 x 2 box downscale keeps the picture small enough for a README
+        hh, ww = picture.shape[0] // 2 * 2, picture.shape[1] // 2 * 2
+        picture = picture[:hh, :ww].reshape(hh // 2, 2, ww // 2, 2, 3).mean(axis=(1, 3))
+    write(path, io.encode_rgb_png(np.clip(picture + 0.5, 0, 255).astype(np.uint8), compression=9))
+    return path
