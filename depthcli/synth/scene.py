@@ -149,7 +149,7 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
         mesh: the scene for the mesh engine: the same street (every analytic number is drawn from
             ``rng`` as without it), with cars, vans and trucks of body, glass and wheels, trees and
             bushes of leaf clusters, and people, cyclists, poles and signs near the drive, whose
-            details come from a generator spawned from ``rng`` (:mod:`.shapes`).
+            details come from a second stream of ``rng`` (:mod:`.shapes`).
     """
     residential = bool(rng.random() < 0.5) if residential is None else residential
     if urban is None:
@@ -168,7 +168,9 @@ def make_scene(rng: np.random.Generator, n_frames: int, urban: float | None = No
             sidewalk_w, verge_w = 0.0, float(rng.uniform(1.5, 4.0))
         else:
             sidewalk_w = float(rng.uniform(1.5, 2.6))
-    b = Builder(rng.spawn(1)[0] if mesh else None)
+    # the mesh shapes' details come from rng's bit generator jumped 2**127 steps ahead: reproducible from
+    # the seed, and drawing from it leaves rng's own draws (the street) as they are without mesh
+    b = Builder(np.random.Generator(rng.bit_generator.jumped()) if mesh else None)
 
     # side streets: X intervals where both kerbs and buildings open up
     side = []
