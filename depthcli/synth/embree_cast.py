@@ -100,6 +100,13 @@ class _Bvh:
         t[miss], tri[miss] = np.inf, -1
         return {"t": t, "tri": tri, "u": out["u"], "v": out["v"], "Ng": out["Ng"]}
 
+    def distance(self, origins: np.ndarray, dirs: np.ndarray, tfar: np.ndarray) -> np.ndarray:
+        """``(N,)`` float32: the nearest hit's ``t`` of rays ``(N, 3)``, or ``tfar`` where none is nearer (no hit record)."""
+        if self.scene is None or len(dirs) == 0:
+            return np.array(tfar, dtype=np.float32)
+        return self.scene.run(np.ascontiguousarray(origins, dtype=np.float32), np.ascontiguousarray(dirs, dtype=np.float32),
+                              dists=np.array(tfar, dtype=np.float32), query="DISTANCE")
+
     def normal(self, hit: dict, index: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """``(K, 3)`` unit normals at hits ``index`` (rays ``dirs (K, 3)``), turned towards the ray origin."""
         tri = hit["tri"][index]
@@ -209,6 +216,25 @@ class FrameWorld:
         hits._records = ((self.static, a), (self.moving, b, rays))
         hits._dirs = d
         return hits
+
+    def depth(self, origin: np.ndarray, dirs: np.ndarray, bounds=None, max_ground_t: float = MAX_GROUND_T) -> np.ndarray:
+        """``H x W`` float32 ``t`` of :meth:`cast` (inf = sky) without the hit records: a cheaper query for a
+        sensor that needs distances only (the right camera of the stereo check)."""
+        origin = np.asarray(origin, dtype=np.float64)
+        h, w = dirs.shape[:2]
+        d = np.ascontiguousarray(dirs.reshape(-1, 3), dtype=np.float32)
+        o = np.broadcast_to(origin.astype(np.float32), d.shape)
+        dz = d[:, 2]
+        with np.errstate(divide="ignore"):
+            t_ground = (-origin[2] * _safe_inverse(dz)).astype(np.float32)
+        ground = (dz < 0) & (t_ground > MIN_T) & (t_ground < max_ground_t)
+        t = np.where(ground, t_ground, np.float32(_NO_HIT)).astype(np.float32)
+        t = self.static.distance(o, d, t)
+        rays = self._moving_rays(bounds, (h, w))
+        if len(rays):
+            t[rays] = self.moving.distance(o[rays], d[rays], t[rays])
+        t[t >= _NO_HIT] = np.inf
+        return t.reshape(h, w)
 
     def _moving_rays(self, bounds, shape: tuple) -> np.ndarray:
         """Sorted flat indices of the rays that can reach a moving object (all when ``bounds`` is None)."""

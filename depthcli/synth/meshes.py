@@ -23,9 +23,15 @@ def _soup(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray) -> tuple
     return vertices[faces].astype(np.float32), normals[faces].astype(np.float32)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis (np.cross costs more than the arithmetic for the few vectors here)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def _flat(tris: np.ndarray) -> tuple:
     """A soup whose vertex normals are the face normals (for planar faces)."""
-    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    n = _cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     return tris.astype(np.float32), np.repeat(n[:, None, :], 3, axis=1).astype(np.float32)
 
@@ -94,9 +100,9 @@ def cylinder(p0, p1, radius: float, segments: int = 16, caps: bool = True) -> tu
     axis = p1 - p0
     axis_u = axis / np.sqrt(axis @ axis)
     helper = np.array([0.0, 0.0, 1.0]) if abs(axis_u[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(axis_u, helper)
+    e1 = _cross(axis_u, helper)
     e1 /= np.sqrt(e1 @ e1)
-    e2 = np.cross(axis_u, e1)  # e1 x e2 = axis: the side faces (i, i+1, top i+1) face outwards
+    e2 = _cross(axis_u, e1)  # e1 x e2 = axis: the side faces (i, i+1, top i+1) face outwards
     cs, faces, normal_index = _cylinder_topology(segments)
     ring = cs[:, :1] * e1 + cs[:, 1:] * e2  # (S, 3) unit radial
     vertices = np.concatenate([p0 + radius * ring, p1 + radius * ring, p0[None], p1[None]])

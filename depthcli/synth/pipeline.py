@@ -205,6 +205,9 @@ def _right_depth(f: _Frame) -> np.ndarray:
     k = f.camera.K
     bounds = raycast.pinhole_bounds(origin, world_to_cam, k[0, 0], k[1, 1], k[0, 2], k[1, 2], f.camera.width,
                                     f.camera.height)
+    if f.world is not None:
+        t = f.world.depth(origin, dirs, bounds)
+        return np.where(np.isfinite(t), t, 0.0).astype(np.float32)
     hits = f.cast(origin, dirs, bounds)
     return np.where(hits.prim == raycast.SKY_ID, 0.0, hits.t).astype(np.float32)
 
