@@ -21,6 +21,8 @@ GLASS_COLOUR = (0.05, 0.06, 0.07)
 REAR_LAMP, HEAD_LAMP = (0.7, 0.12, 0.08), (0.85, 0.85, 0.78)
 LEAF_BLOB_SUBDIVISIONS = 0  #: leaf blobs are icosahedra (20 triangles), smooth shaded
 MAX_LEAF_BLOBS = 64
+SHELL = 0.7  #: leaf blob centres lie this far out along the foliage ellipsoid's radii
+LEAF_COVER = 1.3  #: blob discs cover the shell about this many times
 SKIN = np.array([[0.75, 0.55, 0.42], [0.55, 0.38, 0.27], [0.33, 0.22, 0.15], [0.85, 0.68, 0.56]])
 CLOTHES = np.array([[0.08, 0.08, 0.10], [0.15, 0.20, 0.40], [0.45, 0.45, 0.47], [0.60, 0.15, 0.12],
                     [0.75, 0.72, 0.65], [0.20, 0.30, 0.18], [0.85, 0.85, 0.85], [0.35, 0.25, 0.18]])
@@ -155,17 +157,19 @@ def leaf_cluster(b: Builder, centre, radii, material, colour, param) -> None:
     d = b.detail
     centre, radii = np.asarray(centre, dtype=np.float64), np.asarray(radii, dtype=np.float64)
     mean_r = float(np.mean(radii))
-    blob_r = float(np.clip(0.34 * mean_r, 0.18, 1.1))
-    area = 4 * np.pi * mean_r ** 2
-    n = int(np.clip(area / (np.pi * blob_r ** 2), 8, MAX_LEAF_BLOBS))  # blob discs as large as the shell
+    # blob centres on the shell at ~0.7 of the radii and blobs ~0.3 of them: the cluster fills the
+    # ellipsoid the analytic scene has, no more, so the two engines draw as much foliage
+    blob_r = float(np.clip(0.3 * mean_r, 0.15, 1.0))
+    shell = 4 * (SHELL * mean_r) ** 2  # the centres' shell area over pi
+    n = int(np.clip(LEAF_COVER * shell / blob_r ** 2, 8, MAX_LEAF_BLOBS))
     direction = d.normal(size=(n, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    centres = centre + direction * radii * d.uniform(0.72, 0.95, (n, 1))
-    sizes = blob_r * d.uniform(0.7, 1.25, (n, 1)) * np.array([1.0, 1.0, 0.8])
+    centres = centre + direction * radii * d.uniform(SHELL - 0.1, SHELL + 0.1, (n, 1))
+    sizes = blob_r * d.uniform(0.75, 1.2, (n, 1)) * np.array([1.0, 1.0, 0.8])
     v, f = meshes._icosphere(LEAF_BLOB_SUBDIVISIONS)
     tris = (centres[:, None, :] + v[None] * sizes[:, None, :])[:, f].reshape(-1, 3, 3)
     nrm = np.broadcast_to((v / np.linalg.norm(v, axis=1, keepdims=True))[f], (n,) + f.shape + (3,)).reshape(-1, 3, 3)
-    core = meshes.ellipsoid(centre, radii * 0.8, 0)
+    core = meshes.ellipsoid(centre, radii * (SHELL + 0.02), 0)
     b.mesh(*meshes.concat((tris.astype(np.float32), nrm.astype(np.float32)), core), material, colour, param)
 
 
