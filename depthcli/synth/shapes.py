@@ -75,11 +75,11 @@ def _add(b: Builder, soup, x0, length, heading, y_c, material, colour, speed, pa
 
 def _lamps(length, y_half, z):
     """Rear and front lamps (local coordinates), a little proud of the body's ends."""
-    rear = meshes.concat(*[meshes.box((-0.01, side * y_half * 0.62 - 0.14, z), (0.02, side * y_half * 0.62 + 0.14, z + 0.12))
-                           for side in (-1, 1)])
-    front = meshes.concat(*[meshes.box((length - 0.02, side * y_half * 0.62 - 0.15, z), (length + 0.01, side * y_half * 0.62 + 0.15, z + 0.1))
-                            for side in (-1, 1)])
-    return rear, front
+    def pair(s0, s1, half_width, height):
+        return meshes.concat(*[meshes.box((s0, side * y_half * 0.62 - half_width, z),
+                                          (s1, side * y_half * 0.62 + half_width, z + height)) for side in (-1, 1)])
+
+    return pair(-0.01, 0.02, 0.14, 0.12), pair(length - 0.02, length + 0.01, 0.15, 0.1)
 
 
 def car(b: Builder, x, y_c, length, width, body_top, cabin_h, inset, paint, speed, heading):
