@@ -27,8 +27,9 @@ from ..road import check_camera_height
 from ..sensors import (CAMERA_HEIGHT_M, DEFAULT_LIDAR, KITTI_HEIGHT, KITTI_WIDTH, LIDAR_HEIGHT_M, check_lidar_height,
                        lidar_spec)
 from . import lidar as lidar_mod
-from . import raycast, render, rig, texture, writer
-from .materials import CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, HEDGE, POLE, SIDEWALK, SIGN, TRUNK, WALL
+from . import engines, raycast, render, rig, texture, writer
+from .materials import (CAR_BODY, CAR_CABIN, FACADE, FENCE, FOLIAGE, GLASS, HEDGE, PERSON, POLE, SIDEWALK, SIGN, TRUNK,
+                        TYRE, WALL)
 from .scene import Scene, make_scene
 from .surface import Surface
 
@@ -41,13 +42,12 @@ MIN_LINE_POINTS = 20  #: a laser counts as a visible scan line with at least thi
 DEPTH_HIST_BIN_M = 0.01
 DEPTH_HIST_BINS = 25600  #: 0 .. 256 m in 1 cm bins
 VAL_FRACTION = 0.2
-TMP_DIR = ".synth_tmp"
-PREVIEW_MAX_WIDTH = 800  #: wider previews are halved
+TMP_DIR = writer.TMP_DIR
 
 #: LiDAR return strength per material (ground = asphalt) and the chance a return is lost
 REFLECTANCE = {-1: 0.22, FACADE: 0.45, SIDEWALK: 0.35, CAR_BODY: 0.55, CAR_CABIN: 0.08, POLE: 0.5, SIGN: 0.95,
-               TRUNK: 0.3, FOLIAGE: 0.3, HEDGE: 0.3, WALL: 0.4, FENCE: 0.35}
-DROPOUT = {CAR_CABIN: 0.45, FOLIAGE: 0.2, HEDGE: 0.08}
+               TRUNK: 0.3, FOLIAGE: 0.3, HEDGE: 0.3, WALL: 0.4, FENCE: 0.35, GLASS: 0.08, TYRE: 0.1, PERSON: 0.35}
+DROPOUT = {CAR_CABIN: 0.45, FOLIAGE: 0.2, HEDGE: 0.08, GLASS: 0.45}
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,7 @@ class Settings:
     lidar_height_m: float = LIDAR_HEIGHT_M
     camera_height_m: float = CAMERA_HEIGHT_M
     camera_variety: bool = False  #: each Virtual KITTI scene its own camera (``rig.varied_camera``)
+    geometry: str = "analytic"  #: one of ``engines.GEOMETRIES``
 
     @property
     def camera(self) -> rig.Camera:
@@ -102,11 +103,11 @@ _SCENES: dict = {}
 
 def get_scene(settings: Settings, domain: int, index: int) -> Scene:
     """The scene (cached per process); depends only on the seed, domain, index and frame count."""
-    key = (settings.seed, domain, index, settings.n_frames)
+    key = (settings.seed, domain, index, settings.n_frames, settings.geometry)
     if key not in _SCENES:
         if len(_SCENES) > 8:
             _SCENES.clear()
-        _SCENES[key] = make_scene(_rng(settings, domain, index, 0, 0), settings.n_frames)
+        _SCENES[key] = make_scene(_rng(settings, domain, index, 0, 0), settings.n_frames, mesh=settings.geometry == "mesh")
     return _SCENES[key]
 
 
@@ -131,20 +132,31 @@ class _Frame:
         self.camera = settings.camera_of(domain, index)
         self.pose = rig.rig_pose(self.scene, frame, self.camera.lidar_height_m)
         self.geometry = self.scene.geometry_at(frame)
+        world = engines.mesh_world(settings.geometry, (settings.seed, domain, index, settings.n_frames), self.scene)
+        self.world = None if world is None else world.frame(self.geometry)  #: the mesh engine's, or None
         self.origin, self.world_to_cam, self.dirs = rig.camera_world(self.camera, self.pose)
         k = self.camera.K
         self.bounds = raycast.pinhole_bounds(self.origin, self.world_to_cam, k[0, 0], k[1, 1], k[0, 2], k[1, 2],
                                              self.camera.width, self.camera.height)
-        self.hits = raycast.cast(self.origin, self.dirs, self.geometry, self.bounds)
+        self.hits = self.cast(self.origin, self.dirs, self.bounds)
         self.surface = Surface(self.scene, self.geometry, self.hits, self.origin, self.dirs)
         self.albedo = texture.albedo(self.scene, self.surface)
         self.sky = self.hits.prim == raycast.SKY_ID
         self.depth_m = np.where(self.sky, 0.0, self.hits.t).astype(np.float32)  # camera z-depth
 
+    def cast(self, origin: np.ndarray, dirs: np.ndarray, bounds) -> raycast.Hits:
+        """Camera rays into this frame, on its engine (:func:`.raycast.cast` or the mesh world's)."""
+        if self.world is None:
+            return raycast.cast(origin, dirs, self.geometry, bounds)
+        return self.world.cast(origin, dirs, bounds)
+
     def image(self, lighting: render.Lighting, sun_azimuth: float, rng) -> np.ndarray:
         """``H x W x 3`` float32 linear RGB under ``lighting``."""
         sun = render.sun_direction(lighting.sun_elevation_deg, sun_azimuth)
-        if max(lighting.sun_colour) > 0:
+        if max(lighting.sun_colour) > 0 and self.world is not None:
+            shadow = render.mesh_shadows(self.surface, self.world, self.scene.material, sun,
+                                         (self.camera.height, self.camera.width))
+        elif max(lighting.sun_colour) > 0:
             shadow = render.cast_shadows(self.surface, self.geometry, self.scene.material, sun, self.bounds,
                                              (self.camera.height, self.camera.width))
         else:
@@ -193,7 +205,10 @@ def _right_depth(f: _Frame) -> np.ndarray:
     k = f.camera.K
     bounds = raycast.pinhole_bounds(origin, world_to_cam, k[0, 0], k[1, 1], k[0, 2], k[1, 2], f.camera.width,
                                     f.camera.height)
-    hits = raycast.cast(origin, dirs, f.geometry, bounds)
+    if f.world is not None:
+        t = f.world.depth(origin, dirs, bounds)
+        return np.where(np.isfinite(t), t, 0.0).astype(np.float32)
+    hits = f.cast(origin, dirs, bounds)
     return np.where(hits.prim == raycast.SKY_ID, 0.0, hits.t).astype(np.float32)
 
 
@@ -225,7 +240,8 @@ def kitti_job(settings: Settings, index: int, frame: int) -> dict:
 
     sensor = lidar_mod.make_lidar(_rng(settings, KITTI, index, 0, 3), lidar_spec(settings.lidar))
     sweep = lidar_mod.scan(sensor, f.pose, f.geometry, _lookup_table(REFLECTANCE, 0.4, f.scene),
-                           _lookup_table(DROPOUT, sensor.spec.dropout, f.scene), _rng(settings, KITTI, index, frame, 12))
+                           _lookup_table(DROPOUT, sensor.spec.dropout, f.scene), _rng(settings, KITTI, index, frame, 12),
+                           world=f.world)
     points = np.concatenate([sweep.points_velo, sweep.reflectance[:, None]], axis=1).astype(np.float32)
     writer.write(paths.velodyne_bin(frame), points.tobytes())
     # project what was written (float32), so readers of the .bin reproduce velodyne_raw exactly
@@ -339,7 +355,7 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
              workers: int = 2, variations: tuple = render.VARIATIONS, progress: Optional[Callable] = None,
              preview: bool = True, fx: float | None = None, lidar: str = DEFAULT_LIDAR,
              lidar_height_m: float | None = None, camera_height_m: float = CAMERA_HEIGHT_M,
-             camera_variety: bool = False) -> dict:
+             camera_variety: bool = False, geometry: str = "analytic") -> dict:
     """Write a synthetic KITTI / Virtual KITTI 2 dataset under ``out`` and return its statistics.
 
     Args:
@@ -359,13 +375,17 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
             KITTI layout only. camera_height_m: the camera's height above the road (both layouts).
         camera_variety: each Virtual KITTI scene gets another car's camera (``rig.varied_camera``:
             height, focal length, mounting pitch and roll); the KITTI layout keeps its one camera.
+        geometry: ``analytic`` (boxes, cylinders and ellipsoids, cast by :mod:`.raycast`) or ``mesh``
+            (triangle meshes on Embree, :mod:`.embree_cast`: cars with glass and wheels, vans, trucks,
+            leaf clusters, people, cyclists, poles and signs near the drive; needs ``depthmt[mesh]``).
 
     Returns:
         The statistics dict also written to ``out/stats.json`` (LiDAR / ground-truth numbers are
         measured on the val_selection-style bottom crops; None where the layout has no KITTI part).
 
     Raises:
-        ValueError: bad layout, variation, size, counts, LiDAR name or height.
+        ValueError: bad layout, variation, size, counts, LiDAR name or height, or geometry.
+        DepthmtError: ``geometry="mesh"`` without embreex installed (before anything is written).
     """
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
@@ -383,10 +403,11 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     lidar_height_m = round(camera_height_m + LIDAR_HEIGHT_M - CAMERA_HEIGHT_M, 6) if lidar_height_m is None else lidar_height_m
     lidar_spec(lidar)
     check_lidar_height(lidar_height_m)
+    engines.check_geometry(geometry)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = Settings(str(out), scenes, frames, seed, width, height, layout, tuple(variations), fx, lidar,
-                        float(lidar_height_m), float(camera_height_m), bool(camera_variety))
+                        float(lidar_height_m), float(camera_height_m), bool(camera_variety), geometry)
     start = time.perf_counter()
 
     pass1, pass2 = [], []
@@ -411,14 +432,15 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     _write_scene_files(settings)
     if workers > 1:
         with multiprocessing.get_context("fork").Pool(workers) as pool:
-            run_all(lambda jobs: pool.imap_unordered(_run_job, jobs, chunksize=1))
+            chunk = engines.chunk_size(geometry, len(pass1), len(pass1) // scenes, workers)
+            run_all(lambda jobs: pool.imap_unordered(_run_job, jobs, chunksize=chunk if jobs is pass1 else 1))
     else:
         run_all(lambda jobs: map(_run_job, jobs))
     elapsed = time.perf_counter() - start
 
     stats = _summarise(settings, results, elapsed)
     if preview:
-        write_preview(settings, out / "preview.png")
+        writer.write_preview(settings, out / "preview.png")
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
     atomic_write(out / "stats.json", (json.dumps(stats, indent=2) + "\n").encode(), overwrite=True)
     return stats
@@ -440,7 +462,8 @@ def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
     rendered = len(kitti) + n_vkitti
     return {
         "seed": settings.seed, "scenes": settings.n_scenes, "frames_per_scene": settings.n_frames,
-        "layout": settings.layout, "size": [settings.width, settings.height], "crop": [crop[3], crop[2]],
+        "layout": settings.layout, "geometry": settings.geometry, "size": [settings.width, settings.height],
+        "crop": [crop[3], crop[2]],
         "lidar": settings.lidar, "lidar_height_m": settings.lidar_height_m, "camera_height_m": settings.camera_height_m,
         "variations": list(settings.variations) if settings.layout != "kitti" else [],
         "vkitti_cameras": [settings.camera_of(VKITTI, i).facts() for i in range(settings.n_scenes)]
@@ -464,33 +487,3 @@ def _summarise(settings: Settings, results: list, elapsed: float) -> dict:
         "frames_per_s_note": "rendered camera poses (each KITTI frame: RGB + dense depth + LiDAR; each vKITTI "
                              "frame: dense depth + one RGB per variation) / wall time, including pass 2 and writing",
     }
-
-
-def write_preview(settings: Settings, path: Path) -> Optional[Path]:
-    """``path`` <- one frame as a picture: RGB, LiDAR points over the RGB, dense depth (stacked).
-
-    Uses the first KITTI-style frame with ground truth (or the first vKITTI frame).
-    """
-    out, camera = Path(settings.out), settings.camera
-    if settings.layout in ("kitti", "both"):
-        index = settings.n_scenes - 1
-        frame = list(settings.gt_frames())[0]
-        paths = writer.KittiPaths(out, index, settings.split(index))
-        rgb = io.read_rgb(paths.raw_image(frame))
-        sparse = io.read_kitti_depth(paths.velodyne_raw(frame))
-        dense = io.read_npy_depth(out / TMP_DIR / paths.drive / f"{frame:010d}.npy")
-    else:
-        paths = writer.VkittiPaths(out, 0)
-        rgb = io.read_rgb(paths.rgb(settings.variations[0], 0))
-        dense = io.read_vkitti_depth(paths.depth(settings.variations[0], 0))
-        sparse = None
-    panels = [rgb]
-    if sparse is not None:
-        panels.append(writer.lidar_overlay(rgb, sparse))
-    panels.append(io.colorize_depth(dense))
-    picture = np.concatenate(panels, axis=0).astype(np.float32)
-    if camera.width > PREVIEW_MAX_WIDTH:  # 2 x 2 box downscale keeps the picture small enough for a README
-        hh, ww = picture.shape[0] // 2 * 2, picture.shape[1] // 2 * 2
-        picture = picture[:hh, :ww].reshape(hh // 2, 2, ww // 2, 2, 3).mean(axis=(1, 3))
-    writer.write(path, io.encode_rgb_png(np.clip(picture + 0.5, 0, 255).astype(np.uint8), compression=9))
-    return path
