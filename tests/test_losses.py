@@ -22,6 +22,20 @@ def test_masked_l1_ignores_zero_ground_truth():
     assert losses.l1_all(pred, target, 80.0).item() == pytest.approx((2 + 99 + 0 + 7) / 4 / 80.0)
 
 
+def test_scale_aligned_scales_only_the_samples_asked_by_their_median_ratio():
+    target = torch.tensor([[[[10.0, 20.0], [40.0, 0.0]]], [[[10.0, 20.0], [40.0, 0.0]]]])
+    pred = torch.tensor([[[[5.0, 10.0], [20.0, 99.0]]], [[[5.0, 10.0], [20.0, 99.0]]]], requires_grad=True)
+    aligned = losses.scale_aligned(pred, target, target > 0, torch.tensor([1.0, 0.0]))
+    torch.testing.assert_close(aligned[0], torch.tensor([[[10.0, 20.0], [40.0, 198.0]]]))  # x2: the median ratio
+    torch.testing.assert_close(aligned[1], pred[1])  # not asked: unchanged
+    assert losses.l1_masked(aligned[:1], target[:1], target[:1] > 0, 80.0).item() == 0.0  # right shape, wrong scale
+    aligned.sum().backward()
+    torch.testing.assert_close(pred.grad[:, 0, 0, 0], torch.tensor([2.0, 1.0]))  # the scale is a constant
+    empty = losses.scale_aligned(pred, torch.zeros_like(target), torch.zeros_like(target, dtype=torch.bool),
+                                 torch.ones(2))
+    torch.testing.assert_close(empty, pred)  # nothing to align to
+
+
 def test_smoothness_weights_fall_at_image_edges():
     rgb = torch.zeros(1, 3, 4, 6)
     rgb[:, :, :, 3:] = 1.0  # a vertical edge between columns 2 and 3

@@ -433,3 +433,17 @@ def test_model_overrides_apply_over_the_fine_tuned_weights(tmp_path, trees):
     with pytest.raises(DataError, match="do not fit the model config"):
         train(config(tmp_path / "c", steps=1, weights=first["final"]), PRESETS["tiny"], trees,
               model_overrides={"base_width": PRESETS["tiny"].base_width * 2})
+
+
+def test_real_scale_invariant_changes_real_samples_only(tmp_path, trees):
+    def final(name, data, invariant):
+        torch.manual_seed(0)
+        cfg = config(tmp_path / name, data=data, steps=2, real_scale_invariant=invariant)
+        return model_tensors(Path(train(cfg, PRESETS["tiny"], trees)["final"]))
+
+    synthetic = final("v0", ("vkitti",), False), final("v1", ("vkitti",), True)
+    assert all(torch.equal(synthetic[0][k], synthetic[1][k]) for k in synthetic[0])  # nothing real to align
+    real = final("k0", ("kitti",), False), final("k1", ("kitti",), True)
+    assert not all(torch.equal(real[0][k], real[1][k]) for k in real[0])
+    with pytest.raises(DataError, match="real_scale_invariant"):
+        config(tmp_path / "x", real_scale_invariant="yes")

@@ -69,6 +69,9 @@ class TrainConfig(RunConfig):
     with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`). ``level_vkitti_cameras``
     scales each Virtual KITTI frame's depths to KITTI's 1.65 m camera height, its own fitted to its
     road (:func:`depthcli.data.level_camera`), for cameras mounted at other heights.
+    ``real_scale_invariant`` scores each real (non-synthetic) sample's outputs after scaling them
+    by their median ratio to its targets (:func:`depthcli.train.losses.scale_aligned`): real frames
+    then teach shapes, synthetic ones metric scale.
     """
 
     out: str
@@ -111,6 +114,7 @@ class TrainConfig(RunConfig):
     style_prob: float = 0.5
     detail_prob: float = 0.0
     level_vkitti_cameras: bool = False
+    real_scale_invariant: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self, RANGES, DataError)  # types first: "steps": "two" or "flip": "no" end here

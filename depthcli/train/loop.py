@@ -201,10 +201,14 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
         nets.scaler.step(state.opt_d)
 
     # 2) generators, end to end: every term reaches SG through DG
-    terms = {"dg": losses.l1_masked(dense, dense_target, dense_valid, max_depth_m)}
+    scored_dense, scored_sparse = dense, sparse
+    if cfg.real_scale_invariant:  # real samples teach the shape of the depth map, synthetic ones its scale
+        scored_dense = losses.scale_aligned(dense, dense_target, dense_valid, 1.0 - synthetic)
+        scored_sparse = losses.scale_aligned(sparse, sparse_target, sparse_target > 0, 1.0 - synthetic)
+    terms = {"dg": losses.l1_masked(scored_dense, dense_target, dense_valid, max_depth_m)}
     if nets.full:  # the SN ablation has no separate sparse stage to supervise
-        terms["sg"] = (losses.l1_masked(sparse, sparse_target, sparse_target > 0, max_depth_m)
-                       if cfg.sg_loss == "returns" else losses.l1_all(sparse, sparse_target, max_depth_m))
+        terms["sg"] = (losses.l1_masked(scored_sparse, sparse_target, sparse_target > 0, max_depth_m)
+                       if cfg.sg_loss == "returns" else losses.l1_all(scored_sparse, sparse_target, max_depth_m))
     if adversarial:
         with nets.autocast():
             logits_s, logits_r = nets.d_s(rgb, dense), nets.d_r(rgb, dense)

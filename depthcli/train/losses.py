@@ -35,6 +35,21 @@ def l1_masked(pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor,
     return ((pred_m - target_m).abs() * weight).sum() / (weight.sum().clamp_min(1.0) * max_depth_m)
 
 
+def scale_aligned(pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor, align: torch.Tensor) -> torch.Tensor:
+    """``pred_m`` with each sample where ``align`` (``B``, 1 = yes) scaled by its median of target / pred.
+
+    The scale is taken over the sample's ``valid`` pixels and detached: such a sample teaches the
+    depth map's shape, not its absolute level. Samples without ``align`` or without a valid pixel
+    pass unchanged.
+    """
+    ratio = target_m / pred_m.detach().clamp_min(1e-3)
+    scales = []
+    for b in range(pred_m.shape[0]):
+        mine = ratio[b][valid[b]]
+        scales.append(mine.median() if bool(align[b] > 0) and mine.numel() else ratio.new_ones(()))
+    return pred_m * torch.stack(scales).view(-1, 1, 1, 1)
+
+
 def edge_weights(rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Edge-aware weights ``exp(-mean_c |d rgb|)`` along x (``B x 1 x H x W-1``) and y (``B x 1 x H-1 x W``).
 
