@@ -38,6 +38,22 @@ def require() -> None:
     _embree()
 
 
+def _ground_rays(origin: np.ndarray, dirs: np.ndarray, max_ground_t: float):
+    """``(origins, dirs, t_ground, ground)`` of ``H x W`` rays, flat: float32 ``(N, 3)`` origins and
+    directions, each ray's ``t`` to the ground plane and whether it reaches it within ``max_ground_t``.
+
+    In the very arithmetic of :func:`.raycast.cast` (objects win only when strictly nearer); rays
+    stop there, which also spares Embree the traversal of everything behind it.
+    """
+    origin = np.asarray(origin, dtype=np.float64)
+    d = np.ascontiguousarray(dirs.reshape(-1, 3), dtype=np.float32)
+    o = np.broadcast_to(origin.astype(np.float32), d.shape)
+    dz = d[:, 2]
+    with np.errstate(divide="ignore"):
+        t_ground = (-origin[2] * _safe_inverse(dz)).astype(np.float32)
+    return o, d, t_ground, (dz < 0) & (t_ground > MIN_T) & (t_ground < max_ground_t)
+
+
 class MeshHits(Hits):
     """:class:`~.raycast.Hits` plus ``n``: ``H x W x 3`` float32 unit normals facing the ray origin
     (interpolated vertex normals; ``(0, 0, 1)`` on the ground, 0 for sky), computed on first use;
@@ -187,16 +203,8 @@ class FrameWorld:
         Returns:
             :class:`MeshHits`: ``t``, ``prim`` (``SKY_ID``, ``GROUND_ID`` or a primitive id) and normals ``n``.
         """
-        origin = np.asarray(origin, dtype=np.float64)
         h, w = dirs.shape[:2]
-        d = np.ascontiguousarray(dirs.reshape(-1, 3), dtype=np.float32)
-        o = np.broadcast_to(origin.astype(np.float32), d.shape)
-        # the ground plane, in the very arithmetic of raycast.cast (objects win only when strictly nearer);
-        # rays stop there, which also spares Embree the traversal of everything behind it
-        dz = d[:, 2]
-        with np.errstate(divide="ignore"):
-            t_ground = (-origin[2] * _safe_inverse(dz)).astype(np.float32)
-        ground = (dz < 0) & (t_ground > MIN_T) & (t_ground < max_ground_t)
+        o, d, t_ground, ground = _ground_rays(origin, dirs, max_ground_t)
         t_ground[~ground] = np.inf
         a = self.static.intersect(o, d, np.minimum(t_ground, np.float32(_NO_HIT)))
         t, prim = a["t"], np.where(a["tri"] >= 0, self.static.prim[a["tri"]], SKY_ID)
@@ -220,14 +228,8 @@ class FrameWorld:
     def depth(self, origin: np.ndarray, dirs: np.ndarray, bounds=None, max_ground_t: float = MAX_GROUND_T) -> np.ndarray:
         """``H x W`` float32 ``t`` of :meth:`cast` (inf = sky) without the hit records: a cheaper query for a
         sensor that needs distances only (the right camera of the stereo check)."""
-        origin = np.asarray(origin, dtype=np.float64)
         h, w = dirs.shape[:2]
-        d = np.ascontiguousarray(dirs.reshape(-1, 3), dtype=np.float32)
-        o = np.broadcast_to(origin.astype(np.float32), d.shape)
-        dz = d[:, 2]
-        with np.errstate(divide="ignore"):
-            t_ground = (-origin[2] * _safe_inverse(dz)).astype(np.float32)
-        ground = (dz < 0) & (t_ground > MIN_T) & (t_ground < max_ground_t)
+        o, d, t_ground, ground = _ground_rays(origin, dirs, max_ground_t)
         t = np.where(ground, t_ground, np.float32(_NO_HIT)).astype(np.float32)
         t = self.static.distance(o, d, t)
         rays = self._moving_rays(bounds, (h, w))
