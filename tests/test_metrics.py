@@ -228,6 +228,29 @@ def test_cli_eval_estimate_baseline_and_complete_baseline(tmp_path):
     assert result.exit_code == 2 and "--pred and --gt go together" in result.output
 
 
+def test_cli_eval_complete_bracket_scores_the_model_as_complete_bracket_runs_it(tmp_path, tiny_weights):
+    from depthcli.data import index_val_selection
+    from depthcli.evaluate import evaluate_completion
+    from depthcli.inference import load_model
+
+    make_val_selection(tmp_path / "kitti", count=2)
+    base = tmp_path / "kitti" / "depth_selection" / "val_selection_cropped"
+    runner = CliRunner()
+    scores = {}
+    for flags in ((), ("--bracket",)):
+        out = tmp_path / f"r{len(flags)}.json"
+        result = runner.invoke(main, ["eval", "complete", "--weights", str(tiny_weights), "--val-dir", str(base),
+                                      "--device", "cpu", "--json", str(out), "-q", *flags])
+        assert result.exit_code == 0, result.output
+        scores[bool(flags)] = json.loads(out.read_text())["metrics"]["rmse_mm"]
+    predictor = load_model(str(tiny_weights), "cpu", "fp32")
+    samples, _ = index_val_selection(base, layout="folder")
+    expected = evaluate_completion(lambda s: predictor.complete(s, bracket=True), samples).metrics["rmse_mm"]
+    assert scores[True] == pytest.approx(expected, rel=1e-6) and scores[True] != scores[False]
+    refused = runner.invoke(main, ["eval", "complete", "--baseline", "nearest", "--val-dir", str(base), "--bracket"])
+    assert refused.exit_code == 2 and "--bracket applies to a model" in refused.output
+
+
 def test_eigen_benchmark_protocol_scores_all_annotated_pixels_without_cap_or_crop():
     gt = np.array([[0.0, 10.0, 90.0]])  # 90 m counts under eigen_benchmark, not under eigen
     pred = np.array([[5.0, 10.0, 100.0]])  # predictions are clamped to 80 m in both

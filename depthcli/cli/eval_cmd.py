@@ -193,13 +193,14 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
               help="Score a folder of KITTI 16-bit PNG predictions instead (with --gt).")
 @click.option("--gt", "gt_dir", type=click.Path(path_type=Path), default=None, help="Ground-truth folder for --pred.")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Score only the first N frames.")
+@click.option("--bracket", is_flag=True, help="Score the model as 'depthmt complete --bracket' runs it.")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="fp32", show_default=True)
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the result as JSON.")
 @click.option("-q", "--quiet", is_flag=True)
 @handle_errors
-def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, gt_dir, limit, device, precision,
-                 json_path, quiet) -> None:
+def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, gt_dir, limit, bracket, device,
+                 precision, json_path, quiet) -> None:
     """Depth completion with the KITTI devkit protocol (the paper's Table 2, plus the devkit's other metrics)."""
     from ..baselines import BASELINES
     from ..data import index_val_selection, resolve_roots
@@ -207,6 +208,8 @@ def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, 
 
     if json_path is not None:
         check_output_file(json_path, "--json")
+    if bracket and (baseline is not None or pred_dir is not None):
+        fail("--bracket applies to a model's completion: not with --baseline or --pred", EXIT_USAGE)
 
     with _progress(quiet) as progress:
         task = progress.add_task("eval", total=None)
@@ -238,7 +241,8 @@ def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, 
                 if not predictor.can_complete:
                     fail("these weights are a single-network ('single' arch) model without DG; they cannot complete",
                          EXIT_USAGE)
-                method, complete = str(weights or "default weights"), predictor.complete
+                method = str(weights or "default weights") + (", --bracket" if bracket else "")
+                complete = functools.partial(predictor.complete, bracket=bracket)
             result = evaluate_completion(complete, samples, step)
     result = require_scored(result, where)
     result.metrics = _clean(result.metrics)
