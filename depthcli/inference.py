@@ -8,7 +8,6 @@ and runs it under ``torch.inference_mode``.
 from __future__ import annotations
 
 import contextlib
-import functools
 import os
 import warnings
 from collections import defaultdict
