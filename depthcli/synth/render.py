@@ -87,11 +87,10 @@ def cast_shadows(surface: Surface, geometry, material: np.ndarray, sun: np.ndarr
     the sun direction, at most ``SHADOW_MAX_M``); kerbs (sidewalk slabs) cast none.
     """
     h, w = shape
-    n_pts = len(surface.prim)
-    if n_pts == 0 or sun[2] <= 0:
-        return np.zeros(n_pts, dtype=bool)
+    start = _shadow_starts(surface, sun)
+    if start is None:
+        return np.zeros(len(surface.prim), dtype=bool)
     step = SHADOW_STRIDE
-    start = surface.p + surface.n * np.float32(0.02)  # off the surface, against self-shadowing
     grid = np.full((3, h * w), np.nan, dtype=np.float32)
     grid[:, surface.index] = start.T
     px, py, pz = (np.ascontiguousarray(grid[k].reshape(h, w)[::step, ::step]) for k in range(3))
@@ -164,16 +163,23 @@ def cast_shadows(surface: Surface, geometry, material: np.ndarray, sun: np.ndarr
     return full.ravel()[surface.index]
 
 
+def _shadow_starts(surface: Surface, sun: np.ndarray) -> np.ndarray | None:
+    """Where each visible point's shadow ray starts (just off the surface, against self-shadowing),
+    or None when nothing can be shadowed (no points, or the sun at or below the horizon)."""
+    if len(surface.prim) == 0 or sun[2] <= 0:
+        return None
+    return surface.p + surface.n * np.float32(0.02)
+
+
 def mesh_shadows(surface: Surface, world, material: np.ndarray, sun: np.ndarray, shape: tuple) -> np.ndarray:
     """``(N,)`` bool: visible point lies in shadow, on the mesh engine (``world``: an
     :class:`~.embree_cast.FrameWorld`), by the same rules as :func:`cast_shadows`: traced every
     ``SHADOW_STRIDE``-th pixel, up to ``SHADOW_MAX_M`` towards the sun, kerbs (sidewalk slabs) casting none."""
     h, w = shape
-    n_pts = len(surface.prim)
-    if n_pts == 0 or sun[2] <= 0:
-        return np.zeros(n_pts, dtype=bool)
+    start = _shadow_starts(surface, sun)
+    if start is None:
+        return np.zeros(len(surface.prim), dtype=bool)
     step = SHADOW_STRIDE
-    start = surface.p + surface.n * np.float32(0.02)  # off the surface, against self-shadowing
     grid = np.full((h * w, 3), np.nan, dtype=np.float32)
     grid[surface.index] = start
     sub = grid.reshape(h, w, 3)[::step, ::step].reshape(-1, 3)
