@@ -19,7 +19,7 @@ from .. import __version__
 COMMANDS = {
     "estimate": ("depthcli.cli.predict", "estimate_cmd", "Monocular depth: RGB images -> metric depth maps (SG -> DG)."),
     "complete": ("depthcli.cli.predict", "complete_cmd", "Depth completion: sparse LiDAR PNGs -> dense depth (DG)."),
-    "weights": ("depthcli.cli.weights_cmd", "weights_group", "List, verify and trust weights files."),
+    "weights": ("depthcli.cli.weights_cmd", "weights_group", "List, verify, trust, share and average weights files."),
     "export": ("depthcli.cli.export_cmd", "export_cmd", "Export estimate / complete to TorchScript or ONNX (dynamic H x W)."),
     "synth": ("depthcli.cli.synth_cmd", "synth_cmd", "Generate KITTI / Virtual KITTI style synthetic driving data with LiDAR."),
     "train": ("depthcli.cli.train_cmd", "train_cmd", "Train SG + DG with the paper's recipe (KITTI + Virtual KITTI)."),

@@ -1,4 +1,4 @@
-"""``depthmt weights list|verify|trust``."""
+"""``depthmt weights list|verify|trust|share|average``."""
 
 from __future__ import annotations
 
@@ -133,3 +133,29 @@ def share_cmd(path: Path, sources: tuple[str, ...], out: Path) -> None:
     digest = split_checkpoint(path, out, shared)
     click.echo(f"{out}: {out.stat().st_size / 1e6:.1f} MB (from {path.stat().st_size / 1e6:.1f} MB), sha256 {digest}; "
                f"takes {', '.join(f'{n.upper()} from {v}' for n, v in shared.items())}")
+
+
+@weights_group.command("average")
+@click.argument("runs", nargs=-1, required=True)
+@click.option("--base", metavar="NAME|PATH", help="the weights the runs were fine-tuned from, mixed in with --base-weight")
+@click.option("--base-weight", type=click.FloatRange(0.0, 1.0, max_open=True), default=None,
+              help="its share of the average, 0 <= w < 1 [0.5 with --base]")
+@click.option("-o", "--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="the averaged checkpoint (and its .sha256 side file)")
+@handle_errors
+def average_cmd(runs: tuple[str, ...], base: str | None, base_weight: float | None, out: Path) -> None:
+    """Average RUNS (names or paths, one design) in weight space, and with --base the weights they were
+    fine-tuned from: OUT = w * BASE + (1 - w) * mean(RUNS). The default small-wise is one; see its model card."""
+    from ..averaging import average_checkpoints
+    from ..errors import WeightsError
+    from .common import check_output_file
+
+    if base_weight is not None and base is None:
+        raise click.BadParameter("needs --base (the weights to give that share to)", param_hint="--base-weight")
+    if out.exists():
+        raise WeightsError(f"{out}: already exists; choose another --out (nothing was written)")
+    check_output_file(out, "--out")
+    weight = 0.5 if base is not None and base_weight is None else (base_weight or 0.0)
+    digest = average_checkpoints(list(runs), out, base, weight)
+    parts = ([f"{weight:g} x {base}"] if base else []) + [f"{(1 - weight) / len(runs):.3g} x each of {len(runs)} run(s)"]
+    click.echo(f"{out}: {' + '.join(parts)}, sha256 {digest}")
