@@ -181,13 +181,15 @@ class Encoded(NamedTuple):
     ``x``: ``B x C x H x W`` the trunk's input, in the DG's dtype; ``sparse``: ``B x 1 x H x W``
     the DG's input (metres, 0 = none); ``fill``: ``B x 1 x H x W`` fp32 metres, the pyramid fill
     (None for the ``"sparse"`` design); ``lines``: ``B x 4 x H x W`` fp32 metres, the line fills
-    a snap head may take (None for the other designs).
+    a snap head may take (None for the other designs); ``dense``: the input has a depth at every
+    pixel (SG's answer), so nothing lies above a scan's top for :func:`bounded` to carry up.
     """
 
     x: torch.Tensor
     sparse: torch.Tensor
     fill: torch.Tensor | None
     lines: torch.Tensor | None
+    dense: bool = False
 
 
 class SparseInput(nn.Module):
@@ -201,6 +203,10 @@ class SparseInput(nn.Module):
 
     def forward(self, sparse: torch.Tensor, memory_format: torch.memory_format = torch.contiguous_format) -> Encoded:
         return Encoded(sparse / self.max_depth_m, sparse, None, None)
+
+    def dense(self, depth: torch.Tensor, memory_format: torch.memory_format = torch.contiguous_format) -> Encoded:
+        """:meth:`forward` of a depth at every pixel (the same encoding)."""
+        return self(depth, memory_format)._replace(dense=True)
 
 
 class FillInput(nn.Module):
@@ -232,6 +238,18 @@ class FillInput(nn.Module):
         maps, fill = self._inputs(sparse.float())
         return Encoded(stack_channels(maps, memory_format).to(sparse.dtype), sparse, fill, None)
 
+    def _dense_inputs(self, depth32: torch.Tensor) -> list[torch.Tensor]:
+        """:meth:`_inputs`' maps where every pixel is a measurement: each fill is the depth itself
+        (a measured pixel keeps its value in both), the mask 1, the level 0."""
+        scaled = depth32 / self.max_depth_m
+        return [scaled, scaled, torch.ones_like(depth32), torch.zeros_like(depth32)]
+
+    def dense(self, depth: torch.Tensor, memory_format: torch.memory_format = torch.contiguous_format) -> Encoded:
+        """:meth:`forward` of a depth at every pixel (SG's answer), bit for bit, without the fills."""
+        depth32 = depth.float()
+        x = stack_channels(self._dense_inputs(depth32), memory_format)
+        return Encoded(x.to(depth.dtype), depth, depth32, None, True)
+
 
 class SnapInput(FillInput):
     """:class:`FillInput`'s channels and six more from :func:`line_channels`.
@@ -249,6 +267,15 @@ class SnapInput(FillInput):
         depths, spans = line_channels(sparse32, fill, rows)
         x = stack_channels(maps + [depths / self.max_depth_m, spans], memory_format)
         return Encoded(x.to(sparse.dtype), sparse, fill, depths)
+
+    def dense(self, depth: torch.Tensor, memory_format: torch.memory_format = torch.contiguous_format) -> Encoded:
+        """:meth:`forward` of a depth at every pixel (SG's answer), bit for bit, without the fills:
+        every line fill is the depth itself, every span 0."""
+        depth32 = depth.float()
+        maps = self._dense_inputs(depth32)
+        lines = [maps[0]] * LINE_FILLS + [maps[3]] * 2
+        x = stack_channels(maps + lines, memory_format)
+        return Encoded(x.to(depth.dtype), depth, depth32, depth32.expand(-1, LINE_FILLS, -1, -1), True)
 
 
 class SparseHead(DepthHead):
@@ -323,6 +350,8 @@ def bounded(depth: torch.Tensor, encoded: Encoded, min_depth_m: float, max_depth
     """
     fill = encoded.fill
     limited = torch.minimum(depth.clamp(min=min_depth_m), fill.clamp(min=max_depth_m))
+    if encoded.dense:  # every column's top is row 0: nothing to carry up
+        return limited
     return carry_up(limited, encoded.sparse, fill.clamp(min=min_depth_m), SCAN_TOP_COLUMNS)
 
 
@@ -363,10 +392,13 @@ class DenseGenerator(Trunk):
         self.encoder = design.encoder(config)
         self.head = design.head(self.feature_channels, config)
 
-    def forward(self, sparse: torch.Tensor) -> torch.Tensor:
+    def forward(self, sparse: torch.Tensor, dense: bool = False) -> torch.Tensor:
+        """``dense=True``: ``sparse`` has a depth > 0 at every pixel (SG's answer); the encoder then
+        skips the fills, whose answer there is the input itself (same result, bit for bit)."""
         # the depth heads answer in fp32; under reduced precision DG computes in its own dtype
         weight = self.head.conv.weight
-        encoded = self.encoder(sparse.to(weight.dtype), layout_of(weight))
+        encode = self.encoder.dense if dense else self.encoder
+        encoded = encode(sparse.to(weight.dtype), layout_of(weight))
         return self.head(self.feature_parts(encoded.x), encoded)
 
 
@@ -389,14 +421,14 @@ class DepthModel(nn.Module):
 
     def forward(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Training forward: ``(SG(rgb), G(rgb))``, both ``B x 1 x H x W`` metres."""
-        sparse = self.sg(rgb)
-        dense = self.dg(sparse) if self.dg is not None else sparse
+        sparse = self.sg(rgb)  # > 0 at every pixel (DepthHead's bounds)
+        dense = self.dg(sparse, dense=True) if self.dg is not None else sparse
         return sparse, dense
 
     def estimate(self, rgb: torch.Tensor) -> torch.Tensor:
         """Monocular depth: ``B x 3 x H x W`` RGB in [0, 1] -> ``B x 1 x H x W`` metres."""
-        sparse = self.sg(rgb)
-        return self.dg(sparse) if self.dg is not None else sparse
+        sparse = self.sg(rgb)  # > 0 at every pixel (DepthHead's bounds)
+        return self.dg(sparse, dense=True) if self.dg is not None else sparse
 
     def complete(self, sparse: torch.Tensor) -> torch.Tensor:
         """Depth completion: ``B x 1 x H x W`` sparse metres (0 = none) -> dense metres."""

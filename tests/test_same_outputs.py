@@ -163,3 +163,19 @@ def test_the_default_weights_answer_as_before_on_a_real_scan_and_frame():
         want_estimate = ref_dg(model.dg, ref_sg(model.sg, rgb_t))
         got_estimate = predictor.model.estimate(rgb_t.contiguous(memory_format=torch.channels_last))
         assert max_rel(got_estimate, want_estimate) <= MAX_REL
+
+
+@pytest.mark.parametrize("dg_input", ["sparse", "fill", "snap"])
+def test_dg_on_a_dense_input_skips_the_fills_bit_for_bit(dg_input):
+    """SG's answer has a depth at every pixel: there each fill is the input itself, so `estimate` skips them."""
+    model = randomised(dataclasses.replace(PRESETS["tiny"], dg_input=dg_input))
+    g = torch.Generator().manual_seed(11)
+    depth = torch.rand(2, 1, 32, 48, generator=g) * 90 + 0.001  # > 0 everywhere, some past the 80 m bound
+    rgb = torch.rand(2, 3, 32, 48, generator=g)
+    with torch.no_grad():
+        assert torch.equal(model.dg(depth, dense=True), model.dg(depth))
+        assert torch.equal(model.estimate(rgb), model.dg(model.sg(rgb)))
+        predictor = DepthPredictor(model, device="cpu", precision="fp32")  # folded, channels_last
+        with torch.inference_mode():
+            depth_cl = depth.contiguous(memory_format=torch.channels_last)
+            assert torch.equal(predictor.model.dg(depth_cl, dense=True), predictor.model.dg(depth_cl))
