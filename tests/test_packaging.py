@@ -1,4 +1,4 @@
-"""What the wheel ships: the manifest and the default's checkpoint, no other weights."""
+"""What the wheel ships: the manifest, the default's checkpoint and the files it takes networks from, no other weights."""
 
 from __future__ import annotations
 
@@ -21,15 +21,23 @@ def shipped_weights(patterns: list[str], manifest: W.Manifest) -> set[str]:
 
 
 @pytest.mark.skipif(not PYPROJECT.is_file(), reason="pyproject.toml is not part of an installed package")
+def needed_files(name: str, manifest: W.Manifest) -> set[str]:
+    """An entry's file and those of the entries it takes a network from (its ``"shared"`` section)."""
+    entry = manifest.entries[name]
+    payload = W.read_checkpoint(W.PACKAGE_CHECKPOINTS / entry.file, entry.sha256)
+    return {entry.file} | {manifest.entries[source["weights"]].file for source in payload.get("shared", {}).values()}
+
+
+@pytest.mark.skipif(not PYPROJECT.is_file(), reason="pyproject.toml is not part of an installed package")
 def test_the_package_data_holds_the_default_checkpoint_and_no_other():
     patterns = tomllib.loads(PYPROJECT.read_text())["tool"]["setuptools"]["package-data"]["depthcli"]
     manifest = W.Manifest.parse(M.PACKAGE_MANIFEST.read_text(), "package")
-    default = manifest.entries[manifest.default].file
-    assert shipped_weights(patterns, manifest) == {default}
+    needed = needed_files(manifest.default, manifest)
+    assert shipped_weights(patterns, manifest) == needed
     assert "weights_manifest.json" in patterns
-    # every checkpoint pattern names a file the manifest knows: a renamed default cannot silently ship nothing
-    assert all(fnmatch.filter([f"checkpoints/{default}"], p) for p in patterns if p.startswith("checkpoints/"))
-    assert shipped_weights(["weights_manifest.json", "checkpoints/*.pt"], manifest) != {default}  # the old glob
+    # every checkpoint pattern names a file the default needs: a renamed default cannot silently ship nothing
+    assert all(fnmatch.filter([f"checkpoints/{f}" for f in needed], p) for p in patterns if p.startswith("checkpoints/"))
+    assert shipped_weights(["weights_manifest.json", "checkpoints/*.pt"], manifest) != needed  # the old glob
 
 
 def test_a_missing_entry_says_how_to_get_it(monkeypatch, tmp_path):
