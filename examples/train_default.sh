@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # How small-synth (depthcli/checkpoints/depthmt-small-synth.pt, the first default; the default
-# today, small-snap, descends from it: small-synth -> small-synth-fill -> small-synth-transfer ->
-# small-scanfit -> small-snap, each step in its model card under docs/) was made: synthetic
+# today, small-wise, descends from it: small-synth -> small-synth-fill -> small-synth-transfer ->
+# small-scanfit -> small-snap -> small-wise, each step in its model card under docs/) was made: synthetic
 # training data, a held-out test set from other seeds, training with the paper's recipe (SG + DG
 # end to end, D_S and D_R, all four losses) with this project's changes (eq. 1 at the scan's
 # returns, discriminators from step 1500 at weight 1, cosine lr, augmentation, DG also on LiDAR

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # How small-synth-transfer (depthcli/checkpoints/depthmt-small-synth-transfer.pt, a previous default;
-# the default today, small-snap, keeps its SG bit for bit) was made: SG of
+# small-snap keeps its SG bit for bit; the default today, small-wise, averages it with fine-tunings) was made: SG of
 # small-synth-fill fine-tuned for real photos (DG frozen, so completion is unchanged) on the
 # residential / vegetated synthetic scenes, full-height crops, Fourier style transfer and photo
 # detail from unlabelled real photos. See docs/model-card-small-synth-transfer.md.
