@@ -31,7 +31,7 @@ from pathlib import Path
 GEMM_N = 2048
 
 
-def measure(frame_dir: Path, repeats: int, stat: str = "best") -> dict:
+def measure(frame_dir: Path, repeats: int, stat: str = "best", batch_size: int = 1) -> dict:
     """In the child: ``{task: {gflop, ms, gemm_gflops, fraction}}`` for the code on ``sys.path``."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
@@ -50,16 +50,16 @@ def measure(frame_dir: Path, repeats: int, stat: str = "best") -> dict:
     a, b = torch.randn(GEMM_N, GEMM_N), torch.randn(GEMM_N, GEMM_N)
     out = {"size": list(rgb.shape[:2]), "threads": torch.get_num_threads()}
     for task, item, channels in (("estimate", rgb, 3), ("complete", sparse, 1)):
-        x, _ = pad_to_stride(torch.zeros(1, channels, *item.shape[:2]), predictor.config.stride, "zeros")
+        x, _ = pad_to_stride(torch.zeros(batch_size, channels, *item.shape[:2]), predictor.config.stride, "zeros")
         counter = FlopCounterMode(display=False)
         with torch.inference_mode(), counter:
             getattr(predictor.model, task)(x.contiguous(memory_format=torch.channels_last))
         run = getattr(predictor, task)
         mm_before = best_of(lambda: torch.mm(a, b), 5)
-        seconds = best_of(lambda: run([item], 1), repeats, stat)
+        seconds = best_of(lambda: run([item] * batch_size, batch_size), repeats, stat)
         gemm = 2 * GEMM_N**3 / min(mm_before, best_of(lambda: torch.mm(a, b), 5))
         flops = counter.get_total_flops()
-        out[task] = {"gflop": flops / 1e9, "ms": 1000 * seconds, "gemm_gflops": gemm / 1e9,
+        out[task] = {"gflop": flops / batch_size / 1e9, "ms": 1000 * seconds / batch_size, "gemm_gflops": gemm / 1e9,
                      "fraction": flops / seconds / gemm}
     return out
 
@@ -78,11 +78,12 @@ def best_of(fn, repeats: int, stat: str = "best") -> float:
 REUSE_ENV = {"MALLOC_MMAP_THRESHOLD_": str(32 * 1024 * 1024), "MALLOC_TRIM_THRESHOLD_": str(1 << 30)}
 
 
-def child(code: Path, frame_dir: Path, repeats: int, malloc: str = "default", stat: str = "best") -> dict:
+def child(code: Path, frame_dir: Path, repeats: int, malloc: str = "default", stat: str = "best",
+          batch_size: int = 1) -> dict:
     env = {**os.environ, "PYTHONPATH": str(code), "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
     env.update(REUSE_ENV if malloc == "reuse" else {})
     done = subprocess.run([sys.executable, __file__, "--child", "--frame-dir", str(frame_dir),
-                           "--repeats", str(repeats), "--stat", stat], env=env, capture_output=True, text=True, cwd=code)
+                           "--repeats", str(repeats), "--stat", stat, "--batch-size", str(batch_size)], env=env, capture_output=True, text=True, cwd=code)
     if done.returncode != 0:
         raise RuntimeError(f"{code}: {done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -98,10 +99,14 @@ def main() -> None:
                         help="of the timed calls: the best (the machine at its quietest) or the median (a typical call)")
     parser.add_argument("--malloc", default="reuse", help="comma-separated: default (glibc as it comes) and / or "
                         "reuse (freed memory kept, as the CLI runs) [reuse]")
+    parser.add_argument("--batch-size", type=int, default=1, help="copies of the frame per call, as `depthmt -b N` "
+                        "runs a folder of one size; ms and GFLOP are per image [1]")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.batch_size < 1:
+        parser.error("--batch-size: expected >= 1")
     if args.child:
-        print(json.dumps(measure(args.frame_dir.resolve(), args.repeats, args.stat)))
+        print(json.dumps(measure(args.frame_dir.resolve(), args.repeats, args.stat, args.batch_size)))
         return
     here = Path(__file__).resolve().parents[1]
     trees = {"this tree": here} | ({"--against": args.against.resolve()} if args.against else {})
@@ -113,10 +118,11 @@ def main() -> None:
     for _ in range(args.rounds):
         for (name, mode), (code, _) in runs_of.items():
             label = name if len(modes) == 1 else f"{name}, malloc {mode}"
-            results.setdefault(label, []).append(child(code, args.frame_dir.resolve(), args.repeats, mode, args.stat))
+            results.setdefault(label, []).append(child(code, args.frame_dir.resolve(), args.repeats, mode, args.stat,
+                                                       args.batch_size))
     first = next(iter(results.values()))[0]
     size = first["size"]
-    print(f"fp32, {size[0]} x {size[1]}, {first['threads']} threads, malloc {args.malloc}, {args.stat} of {args.repeats} calls, "
+    print(f"fp32, {size[0]} x {size[1]}, batch {args.batch_size}, {first['threads']} threads, malloc {args.malloc}, {args.stat} of {args.repeats} calls, "
           f"load average {os.getloadavg()[0]:.1f}")
     print("| code | task | GFLOP | ms (median of rounds) | fp32 GEMM GFLOP/s | fraction of GEMM rate, per round |")
     print("|---|---|---:|---:|---:|---|")
