@@ -173,8 +173,13 @@ def count_flops(predictor, task: str, height: int, width: int) -> int:
     channels = 3 if task == "estimate" else 1
     x, _ = pad_to_stride(torch.rand(1, channels, height, width), predictor.config.stride, "zeros")
     fn = predictor.model.estimate if task == "estimate" else predictor.model.complete
+    try:
+        from depthcli.layers import unpadded
+    except ImportError:  # a tree from before the padded heads
+        from contextlib import nullcontext as unpadded
+
     counter = FlopCounterMode(display=False)
-    with torch.inference_mode(), counter:
+    with torch.inference_mode(), unpadded(), counter:  # the FLOPs the networks need, not the padded heads'
         fn(x.to(predictor.dtype).contiguous(memory_format=torch.channels_last))
     return counter.get_total_flops()
 
