@@ -6,7 +6,8 @@
 
 Every figure is a median over ``--repeats`` runs in this process, so compare rows of the same
 run only. Model FLOPs are counted with ``torch.utils.flop_counter.FlopCounterMode`` (multiply
-+ add = 2 FLOPs; element-wise ops not counted) over one call; "fraction of fp32 GEMM" is that
++ add = 2 FLOPs; element-wise ops not counted; the heads' zero padding, ``depthcli.layers.conv2d``,
+not counted) over one call; "fraction of fp32 GEMM" is that
 count over the model's time, divided by the rate of a 2048^3 fp32 ``torch.mm`` timed in the
 same run. Weights are random (speed does not depend on them); BatchNorm statistics are
 randomised so that folding is exercised. Reduced precisions are timed only where the hardware
