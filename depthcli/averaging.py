@@ -87,7 +87,10 @@ def average_checkpoints(runs: list[str | os.PathLike], out: str | os.PathLike,
         state = average_states(states, weights)
     except ValueError as exc:
         raise WeightsError(f"cannot average {', '.join(map(str, sources))}: {exc}") from None
-    return save_checkpoint(Path(out), configs[0], state, meta={"averaged": meta})
+    try:
+        return save_checkpoint(Path(out), configs[0], state, meta={"averaged": meta})
+    except OSError as exc:
+        raise WeightsError(f"{out}: cannot be written ({exc.strerror or exc}); choose another --out") from None
 
 
 def _difference(a: ModelConfig, b: ModelConfig) -> str:

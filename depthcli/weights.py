@@ -448,8 +448,11 @@ def split_checkpoint(path: str | os.PathLike, out: str | os.PathLike, shared: di
         sources[network] = {"weights": name, "sha256": origin.sha256}
     extra = {k: v for k, v in payload.items() if k not in ("format", "format_version", "config", "model")}
     config = ModelConfig.from_dict(payload["config"])
-    return save_checkpoint(out, config, model, format_version=SHARED_CHECKPOINT_VERSION,
-                           **{**extra, "shared": sources})
+    try:
+        return save_checkpoint(out, config, model, format_version=SHARED_CHECKPOINT_VERSION,
+                               **{**extra, "shared": sources})
+    except OSError as exc:
+        raise WeightsError(f"{out}: cannot be written ({exc.strerror or exc}); choose another --out") from None
 
 
 def load_resolved(weights: str | os.PathLike | None = None, progress: ProgressFn | None = None

@@ -87,3 +87,15 @@ def test_depthmt_weights_average(base_and_runs, tmp_path):
     assert lone.exit_code == 2 and "needs --base" in lone.output and not (tmp_path / "y.pt").exists()
     missing = CliRunner().invoke(main, ["weights", "average", str(run1), str(tmp_path / "nope.pt"), "-o", str(tmp_path / "z.pt")])
     assert missing.exit_code == 3 and "weights file not found" in missing.output and not (tmp_path / "z.pt").exists()
+
+
+def test_an_output_that_cannot_be_written_is_one_line(base_and_runs, tmp_path, monkeypatch):
+    _, (base, run1, _) = base_and_runs
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr("depthcli.averaging.save_checkpoint", refuse)
+    result = CliRunner().invoke(main, ["weights", "average", str(run1), str(base), "-o", str(tmp_path / "o.pt")])
+    assert result.exit_code == 3 and "o.pt: cannot be written (Permission denied)" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "o.pt").exists()
