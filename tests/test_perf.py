@@ -199,3 +199,17 @@ def test_reuse_freed_memory_stops_the_page_faults_of_each_new_feature_map():
     assert max(reused[3:]) < 500, reused  # the same maps again: the heap kept the memory
     _, plain = faults("default")
     assert sum(plain[1:]) > 20000, plain  # without it, memory is handed back and faulted in again
+
+
+_CUDA_SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "cuda_timings.py"
+
+
+@pytest.mark.skipif(not _CUDA_SCRIPT.is_file(), reason="benchmarks/ is not part of an installed package")
+def test_the_cuda_timings_say_in_one_line_when_there_is_no_gpu_and_check_their_options():
+    bad = subprocess.run([sys.executable, str(_CUDA_SCRIPT), "--size", "352by1216"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "expected HEIGHTxWIDTH" in bad.stderr
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is here: the script times it (run it by hand)")
+    none = subprocess.run([sys.executable, str(_CUDA_SCRIPT)], capture_output=True, text=True)
+    assert none.returncode == 2 and none.stderr.strip().startswith("no CUDA device here")
+    assert len(none.stderr.strip().splitlines()) == 1 and not none.stdout
