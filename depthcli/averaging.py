@@ -20,7 +20,7 @@ import torch
 
 from .config import ModelConfig
 from .errors import WeightsError
-from .weights import load_resolved, save_checkpoint
+from .weights import NETWORKS, load_resolved, save_checkpoint
 
 
 def average_states(states: list[dict[str, torch.Tensor]], weights: list[float]) -> dict[str, torch.Tensor]:
@@ -54,12 +54,14 @@ def average_states(states: list[dict[str, torch.Tensor]], weights: list[float]) 
 
 
 def average_checkpoints(runs: list[str | os.PathLike], out: str | os.PathLike,
-                        base: str | os.PathLike | None = None, base_weight: float = 0.0) -> str:
+                        base: str | os.PathLike | None = None, base_weight: float = 0.0,
+                        networks: tuple[str, ...] = NETWORKS) -> str:
     """Write ``base_weight * base + (1 - base_weight) * mean(runs)`` to ``out`` (and its side file).
 
     ``runs`` and ``base`` are manifest names or paths, each verified by its sha256; they must have
-    one design (the same :class:`ModelConfig`). The file's ``meta`` records each source's sha256
-    and weight.
+    one design (the same :class:`ModelConfig`). Only ``networks`` (``sg``, ``dg``) are averaged;
+    the others are the base's, bit for bit (e.g. a DG fitted with ``depthmt train-dg`` on another
+    SG, mixed into the default's DG alone). The file's ``meta`` records each source's sha256 and weight.
 
     Returns:
         ``out``'s sha256.
@@ -69,6 +71,10 @@ def average_checkpoints(runs: list[str | os.PathLike], out: str | os.PathLike,
     """
     if not 0.0 <= base_weight < 1.0 or (base is None and base_weight != 0.0):
         raise WeightsError(f"base weight {base_weight}: expected 0 <= w < 1, and a base to give it to")
+    if not networks or set(networks) - set(NETWORKS):
+        raise WeightsError(f"networks {', '.join(networks) or 'none'}: expected some of {', '.join(NETWORKS)}")
+    if base is None and set(networks) != set(NETWORKS):
+        raise WeightsError("averaging some networks only takes the others from a base: give one")
     sources = ([base] if base is not None else []) + list(runs)
     if len(sources) < 2:
         raise WeightsError("averaging needs at least two checkpoints (runs, or one run and a base)")
@@ -87,8 +93,11 @@ def average_checkpoints(runs: list[str | os.PathLike], out: str | os.PathLike,
         state = average_states(states, weights)
     except ValueError as exc:
         raise WeightsError(f"cannot average {', '.join(map(str, sources))}: {exc}") from None
+    kept = [n for n in NETWORKS if n not in networks]  # the base's own, bit for bit
+    state.update({k: v.clone() for k, v in states[0].items() if k.split(".")[0] in kept})
+    meta = {"averaged": meta, "networks": list(networks)}
     try:
-        return save_checkpoint(Path(out), configs[0], state, meta={"averaged": meta})
+        return save_checkpoint(Path(out), configs[0], state, meta=meta)
     except OSError as exc:
         raise WeightsError(f"{out}: cannot be written ({exc.strerror or exc}); choose another --out") from None
 

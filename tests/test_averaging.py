@@ -99,3 +99,25 @@ def test_an_output_that_cannot_be_written_is_one_line(base_and_runs, tmp_path, m
     result = CliRunner().invoke(main, ["weights", "average", str(run1), str(base), "-o", str(tmp_path / "o.pt")])
     assert result.exit_code == 3 and "o.pt: cannot be written (Permission denied)" in result.output
     assert "Traceback" not in result.output and not (tmp_path / "o.pt").exists()
+
+
+def test_one_network_averaged_and_the_other_kept_from_the_base(base_and_runs, tmp_path):
+    state, (base, run1, run2) = base_and_runs
+    out = tmp_path / "dg_only.pt"
+    result = CliRunner().invoke(main, ["weights", "average", str(run1), "--base", str(run2), "--networks", "dg",
+                                       "-o", str(out)])
+    assert result.exit_code == 0 and "DG only" in result.output, result.output
+    averaged = W.load_resolved(str(out))[1]
+    run2_state = W.load_resolved(str(run2))[1]
+    for key, value in state.items():
+        if key.startswith("sg."):  # run2's (the base's), bit for bit
+            assert torch.equal(averaged[key], run2_state[key])
+        elif value.is_floating_point():  # 0.5 * (base + 3) + 0.5 * (base + 1)
+            torch.testing.assert_close(averaged[key], value + 2.0, rtol=0, atol=1e-6)
+    assert W.read_checkpoint(out, W.read_sidecar(out))["meta"]["networks"] == ["dg"]
+    no_base = CliRunner().invoke(main, ["weights", "average", str(run1), str(run2), "--networks", "dg",
+                                        "-o", str(tmp_path / "x.pt")])
+    assert no_base.exit_code == 2 and "needs --base" in no_base.output and not (tmp_path / "x.pt").exists()
+    bad = CliRunner().invoke(main, ["weights", "average", str(run1), "--base", str(base), "--networks", "head",
+                                    "-o", str(tmp_path / "y.pt")])
+    assert bad.exit_code == 2 and "expected sg, dg" in bad.output

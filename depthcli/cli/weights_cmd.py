@@ -140,10 +140,12 @@ def share_cmd(path: Path, sources: tuple[str, ...], out: Path) -> None:
 @click.option("--base", metavar="NAME|PATH", help="the weights the runs were fine-tuned from, mixed in with --base-weight")
 @click.option("--base-weight", type=click.FloatRange(0.0, 1.0, max_open=True), default=None,
               help="its share of the average, 0 <= w < 1 [0.5 with --base]")
+@click.option("--networks", default="sg,dg", show_default=True,
+              help="the networks to average; the others are --base's, bit for bit (e.g. dg: a train-dg run into the default)")
 @click.option("-o", "--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="the averaged checkpoint (and its .sha256 side file)")
 @handle_errors
-def average_cmd(runs: tuple[str, ...], base: str | None, base_weight: float | None, out: Path) -> None:
+def average_cmd(runs: tuple[str, ...], base: str | None, base_weight: float | None, networks: str, out: Path) -> None:
     """Average RUNS (names or paths, one design) in weight space, and with --base the weights they were
     fine-tuned from: OUT = w * BASE + (1 - w) * mean(RUNS). The default small-wise is one; see its model card."""
     from ..averaging import average_checkpoints
@@ -152,10 +154,16 @@ def average_cmd(runs: tuple[str, ...], base: str | None, base_weight: float | No
 
     if base_weight is not None and base is None:
         raise click.BadParameter("needs --base (the weights to give that share to)", param_hint="--base-weight")
+    chosen = tuple(n.strip() for n in networks.split(",") if n.strip())
+    if not chosen or set(chosen) - {"sg", "dg"}:
+        raise click.BadParameter(f"{networks!r}: expected sg, dg or sg,dg", param_hint="--networks")
+    if base is None and set(chosen) != {"sg", "dg"}:
+        raise click.BadParameter("needs --base (the networks not averaged are taken from it)", param_hint="--networks")
     if out.exists():
         raise WeightsError(f"{out}: already exists; choose another --out (nothing was written)")
     check_output_file(out, "--out")
     weight = 0.5 if base is not None and base_weight is None else (base_weight or 0.0)
-    digest = average_checkpoints(list(runs), out, base, weight)
+    digest = average_checkpoints(list(runs), out, base, weight, chosen)
     parts = ([f"{weight:g} x {base}"] if base else []) + [f"{(1 - weight) / len(runs):.3g} x each of {len(runs)} run(s)"]
-    click.echo(f"{out}: {' + '.join(parts)}, sha256 {digest}")
+    rest = "" if len(chosen) == 2 else f" ({', '.join(n.upper() for n in chosen)} only; the rest {base}'s)"
+    click.echo(f"{out}: {' + '.join(parts)}{rest}, sha256 {digest}")
