@@ -6,8 +6,7 @@
 
 Every figure is a median over ``--repeats`` runs in this process, so compare rows of the same
 run only. Model FLOPs are counted with ``torch.utils.flop_counter.FlopCounterMode`` (multiply
-+ add = 2 FLOPs; element-wise ops not counted; the heads' zero padding, ``depthcli.layers.conv2d``,
-not counted) over one call; "fraction of fp32 GEMM" is that
++ add = 2 FLOPs; element-wise ops not counted) over one call; "fraction of fp32 GEMM" is that
 count over the model's time, divided by the rate of a 2048^3 fp32 ``torch.mm`` timed in the
 same run. Weights are random (speed does not depend on them); BatchNorm statistics are
 randomised so that folding is exercised. Reduced precisions are timed only where the hardware
@@ -174,13 +173,8 @@ def count_flops(predictor, task: str, height: int, width: int) -> int:
     channels = 3 if task == "estimate" else 1
     x, _ = pad_to_stride(torch.rand(1, channels, height, width), predictor.config.stride, "zeros")
     fn = predictor.model.estimate if task == "estimate" else predictor.model.complete
-    try:
-        from depthcli.layers import unpadded
-    except ImportError:  # a tree from before the padded heads
-        from contextlib import nullcontext as unpadded
-
     counter = FlopCounterMode(display=False)
-    with torch.inference_mode(), unpadded(), counter:  # the FLOPs the networks need, not the padded heads'
+    with torch.inference_mode(), counter:
         fn(x.to(predictor.dtype).contiguous(memory_format=torch.channels_last))
     return counter.get_total_flops()
 

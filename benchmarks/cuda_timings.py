@@ -85,8 +85,9 @@ def main() -> None:
     args = parser.parse_args()
     try:
         height, width = (int(v) for v in args.size.lower().split("x"))
-        assert height > 0 and width > 0 and args.repeats > 0
-    except (ValueError, AssertionError):
+    except ValueError:
+        height = width = 0
+    if height <= 0 or width <= 0 or args.repeats <= 0:
         parser.error(f"--size {args.size!r} / --repeats {args.repeats}: expected HEIGHTxWIDTH of positive integers "
                      "and a positive count")
     import torch

@@ -38,10 +38,6 @@ def measure(frame_dir: Path, repeats: int, stat: str = "best", batch_size: int =
 
     from depthcli import io
     from depthcli.inference import load_model, use_all_cores
-    try:
-        from depthcli.layers import unpadded
-    except ImportError:  # a tree from before the padded heads
-        from contextlib import nullcontext as unpadded
     from depthcli.projection import read_scan_depth
     from depthcli.transforms import pad_to_stride
 
@@ -56,7 +52,7 @@ def measure(frame_dir: Path, repeats: int, stat: str = "best", batch_size: int =
     for task, item, channels in (("estimate", rgb, 3), ("complete", sparse, 1)):
         x, _ = pad_to_stride(torch.zeros(batch_size, channels, *item.shape[:2]), predictor.config.stride, "zeros")
         counter = FlopCounterMode(display=False)
-        with torch.inference_mode(), unpadded(), counter:  # the FLOPs the networks need, not the padded heads'
+        with torch.inference_mode(), counter:
             getattr(predictor.model, task)(x.contiguous(memory_format=torch.channels_last))
         run = getattr(predictor, task)
         mm_before = best_of(lambda: torch.mm(a, b), 5)

@@ -20,7 +20,7 @@ import torch
 
 from .config import ModelConfig
 from .errors import WeightsError
-from .weights import NETWORKS, load_resolved, save_checkpoint
+from .weights import NETWORKS, load_resolved, save_output_checkpoint
 
 
 def average_states(states: list[dict[str, torch.Tensor]], weights: list[float]) -> dict[str, torch.Tensor]:
@@ -96,10 +96,7 @@ def average_checkpoints(runs: list[str | os.PathLike], out: str | os.PathLike,
     kept = [n for n in NETWORKS if n not in networks]  # the base's own, bit for bit
     state.update({k: v.clone() for k, v in states[0].items() if k.split(".")[0] in kept})
     meta = {"averaged": meta, "networks": list(networks)}
-    try:
-        return save_checkpoint(Path(out), configs[0], state, meta=meta)
-    except OSError as exc:
-        raise WeightsError(f"{out}: cannot be written ({exc.strerror or exc}); choose another --out") from None
+    return save_output_checkpoint(Path(out), configs[0], state, meta=meta)
 
 
 def _difference(a: ModelConfig, b: ModelConfig) -> str:

@@ -6,8 +6,7 @@ inference wrapper picks the layout of the weights (channels_last), these follow 
 
 from __future__ import annotations
 
-import contextlib
-from typing import Iterator, Sequence
+from typing import Sequence
 
 import torch
 from torch.nn import functional as F
@@ -39,43 +38,14 @@ def split_conv(parts: Parts, weight: torch.Tensor, bias: torch.Tensor | None, st
     if not isinstance(parts, torch.Tensor) and weight.shape[1] <= 2 * weight.shape[0] * (len(parts) - 1):
         parts = torch.cat(list(parts), dim=1)
     if isinstance(parts, torch.Tensor):
-        return conv2d(parts, weight, bias, stride, padding)
+        return F.conv2d(parts, weight, bias, stride, padding)
     out, start = None, 0
     for part in parts:
         stop = start + part.shape[1]
-        y = conv2d(part, weight[:, start:stop], bias if out is None else None, stride, padding)
+        y = F.conv2d(part, weight[:, start:stop], bias if out is None else None, stride, padding)
         out = y if out is None else out + y
         start = stop
     return out
-
-
-#: on the CPU, without autograd, a convolution to fewer output channels runs with its weights padded
-#: with zeros to this many and its output sliced: oneDNN's kernels for 1-5 output channels are slower
-#: than for 8 (the heads at full resolution; docs/performance.md). The FLOPs that count are the unpadded.
-MIN_OUT_CHANNELS = 8
-
-
-@contextlib.contextmanager
-def unpadded() -> Iterator[None]:
-    """No output padding inside (:data:`MIN_OUT_CHANNELS`): for counting the FLOPs the networks need."""
-    global MIN_OUT_CHANNELS
-    saved, MIN_OUT_CHANNELS = MIN_OUT_CHANNELS, 1
-    try:
-        yield
-    finally:
-        MIN_OUT_CHANNELS = saved
-
-
-def conv2d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride=1, padding=0) -> torch.Tensor:
-    """``F.conv2d``; to fewer than :data:`MIN_OUT_CHANNELS` outputs on the CPU in inference, padded to them."""
-    out_ch = weight.shape[0]
-    if out_ch >= MIN_OUT_CHANNELS or x.device.type != "cpu" or torch.is_grad_enabled():
-        return F.conv2d(x, weight, bias, stride, padding)
-    extra = MIN_OUT_CHANNELS - out_ch
-    padded = torch.cat([weight, weight.new_zeros((extra,) + tuple(weight.shape[1:]))]).contiguous(
-        memory_format=layout_of(weight))
-    bias = None if bias is None else torch.cat([bias, bias.new_zeros(extra)])
-    return F.conv2d(x, padded, bias, stride, padding)[:, :out_ch]
 
 
 def layout_of(weight: torch.Tensor) -> torch.memory_format:

@@ -63,6 +63,7 @@ __all__ = [
     "read_checkpoint",
     "resolve",
     "save_checkpoint",
+    "save_output_checkpoint",
     "sha256_file",
     "split_checkpoint",
     "verify_file",
@@ -328,6 +329,15 @@ def save_checkpoint(path: str | os.PathLike, config: ModelConfig, model_state: d
     return sha256
 
 
+def save_output_checkpoint(path: str | os.PathLike, config: ModelConfig, model_state: dict, **kwargs: Any) -> str:
+    """:func:`save_checkpoint` to a file a user named (``--out``): a place that cannot be written is
+    one :class:`WeightsError` line, not an ``OSError``."""
+    try:
+        return save_checkpoint(path, config, model_state, **kwargs)
+    except OSError as exc:
+        raise WeightsError(f"{path}: cannot be written ({exc.strerror or exc}); choose another --out") from None
+
+
 def read_checkpoint(path: str | os.PathLike, sha256: str | None) -> dict[str, Any]:
     """Read a checkpoint with ``torch.load(weights_only=True)``, after checking its sha256; an older
     depthmt's checkpoint comes back as this one builds it (:func:`depthcli.legacy.filter_checkpoint`).
@@ -448,11 +458,8 @@ def split_checkpoint(path: str | os.PathLike, out: str | os.PathLike, shared: di
         sources[network] = {"weights": name, "sha256": origin.sha256}
     extra = {k: v for k, v in payload.items() if k not in ("format", "format_version", "config", "model")}
     config = ModelConfig.from_dict(payload["config"])
-    try:
-        return save_checkpoint(out, config, model, format_version=SHARED_CHECKPOINT_VERSION,
-                               **{**extra, "shared": sources})
-    except OSError as exc:
-        raise WeightsError(f"{out}: cannot be written ({exc.strerror or exc}); choose another --out") from None
+    return save_output_checkpoint(out, config, model, format_version=SHARED_CHECKPOINT_VERSION,
+                                  **{**extra, "shared": sources})
 
 
 def load_resolved(weights: str | os.PathLike | None = None, progress: ProgressFn | None = None

@@ -95,7 +95,7 @@ def test_an_output_that_cannot_be_written_is_one_line(base_and_runs, tmp_path, m
     def refuse(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr("depthcli.averaging.save_checkpoint", refuse)
+    monkeypatch.setattr("depthcli.weights.save_checkpoint", refuse)
     result = CliRunner().invoke(main, ["weights", "average", str(run1), str(base), "-o", str(tmp_path / "o.pt")])
     assert result.exit_code == 3 and "o.pt: cannot be written (Permission denied)" in result.output
     assert "Traceback" not in result.output and not (tmp_path / "o.pt").exists()
