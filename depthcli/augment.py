@@ -27,6 +27,7 @@ import numpy as np
 
 from . import io
 from .errors import DataError, InputError
+from .transforms import normalize_contrast
 
 #: probability that each family of camera effects is applied to a sample
 P_PHOTOMETRIC = 0.9
@@ -142,13 +143,17 @@ class StylePhotos:
     Args:
         on_bad: called with a :class:`DataError` naming each bad photo; it raises to stop (the
             default) or returns to skip the photo (e.g. a warning under ``on_bad_file: skip``).
+        contrast_std: the model's ``rgb_contrast_std``; each photo is brought to that contrast
+            (:func:`depthcli.transforms.normalize_contrast`) as the images SG sees are.
 
     Raises:
         DataError: no folder, no photos, none usable, or (from ``on_bad``) a bad photo.
     """
 
-    def __init__(self, folder: str | Path, on_bad: Callable[[DataError], None] | None = None):
+    def __init__(self, folder: str | Path, on_bad: Callable[[DataError], None] | None = None,
+                 contrast_std: float = 0.0):
         folder = Path(folder)
+        self.contrast_std = contrast_std  # the model's rgb_contrast_std: photos at the contrast SG sees
         if not folder.is_dir():
             raise DataError(f"{folder}: style photo folder not found; give a folder of real PNG / JPEG photos")
         self.on_bad = on_bad or _stop
@@ -182,6 +187,8 @@ class StylePhotos:
             except InputError as exc:  # e.g. a body cut short behind a good header
                 self.on_bad(DataError(f"{exc} (a style photo)"))
                 image = None
+            if image is not None and self.contrast_std:
+                image = normalize_contrast(image, self.contrast_std)
             if image is not None and STYLE_PHOTO_MAX_WIDTH < image.shape[1]:
                 scale = STYLE_PHOTO_MAX_WIDTH / image.shape[1]
                 image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)

@@ -48,6 +48,9 @@ class ModelConfig:
             ``fills.pyramid_fill``) or ``"snap"`` (as ``"fill"``, plus the row and column line
             fills of ``fills.line_channels``, and DG may take one of those fills per pixel).
             Older checkpoints' designs and removed fields are read by :mod:`depthcli.legacy`.
+        rgb_contrast_std: 0, or the grey-level standard deviation (of 255) that every image is
+            brought to before SG, in training and inference alike
+            (:func:`depthcli.transforms.normalize_contrast`, on the whole frame before any crop).
     """
 
     base_width: int = 16
@@ -59,6 +62,7 @@ class ModelConfig:
     min_depth_m: float = DEFAULT_MIN_DEPTH_M
     arch: str = "full"
     dg_input: str = "sparse"
+    rgb_contrast_std: float = 0.0
 
     def __post_init__(self) -> None:
         check_fields(self, MODEL_RANGES)  # a JSON file's 16.5 or "16" is refused here, not in a layer
@@ -70,6 +74,8 @@ class ModelConfig:
             raise ValueError("need 0 < min_depth_m < max_depth_m")
         if self.arch not in ARCHS:
             raise ValueError(f"arch must be {' or '.join(map(repr, ARCHS))}, got {self.arch!r}")
+        if not (self.rgb_contrast_std == 0 or 1 <= self.rgb_contrast_std <= 255):
+            raise ValueError(f"rgb_contrast_std must be 0 (off) or in 1..255, got {self.rgb_contrast_std}")
         if self.dg_input not in DG_INPUTS:
             raise ValueError(f"dg_input must be {', '.join(map(repr, DG_INPUTS))}, got {self.dg_input!r}")
 

@@ -5,7 +5,8 @@ and right to the network stride inside the graph (edge replicate for RGB, zeros 
 depth, exactly as :class:`depthcli.inference.DepthPredictor` does) and crops the output
 back. BatchNorm is folded into the convolutions first. Layouts, for both formats:
 
-* ``estimate``: input ``rgb``  ``B x 3 x H x W`` float32 RGB in [0, 1];
+* ``estimate``: input ``rgb``  ``B x 3 x H x W`` float32 RGB in [0, 1] (whole images: a model
+  with ``rgb_contrast_std`` brings each to its contrast inside the graph);
   output ``depth_m`` ``B x 1 x H x W`` float32 metres.
 * ``complete``: input ``sparse_m`` ``B x 1 x H x W`` float32 metres, 0 = no measurement;
   output ``depth_m`` as above, holding the measured depth at the input's returns (as
@@ -29,6 +30,7 @@ from .errors import DepthmtError
 from .inference import _copy_eval, fold_batchnorm
 from .atomic import atomic_write
 from .models import DepthModel
+from .transforms import normalize_contrast_tensor
 
 FORMATS = ("torchscript", "onnx")
 TASKS = ("estimate", "complete")
@@ -59,11 +61,14 @@ class PaddedTask(nn.Module):
         self.nets = nn.Sequential(*nets)
         self.stride = model.config.stride
         self.replicate = task == "estimate"
+        self.contrast_std = model.config.rgb_contrast_std if task == "estimate" else 0.0
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         height, width = x.shape[-2], x.shape[-1]
         pad_h = (self.stride - height % self.stride) % self.stride
         pad_w = (self.stride - width % self.stride) % self.stride
+        if self.contrast_std:  # as DepthPredictor brings every image to the model's contrast
+            x = normalize_contrast_tensor(x, self.contrast_std)
         if self.replicate:
             x = F.pad(x, [0, pad_w, 0, pad_h], mode="replicate")
         else:

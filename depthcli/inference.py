@@ -28,7 +28,7 @@ from .models import ConvBNAct, DepthModel
 from .road import at_height, check_camera_height
 from .road import road_ceiling as cap_by_road
 from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FY
-from .transforms import crop_to, depth_to_tensor, pad_to_stride, rgb_to_tensor, tensor_to_depth
+from .transforms import crop_to, depth_to_tensor, normalize_contrast, pad_to_stride, rgb_to_tensor, tensor_to_depth
 from .weights import ProgressFn, ResolvedWeights, load_resolved
 
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
@@ -186,7 +186,8 @@ class DepthPredictor:
         plans: list[tuple[Framing | None, int, int]] = []  # per image: framing, first crop, crop count
         for rgb, focal, row in zip(rgbs, focals, rows):
             scale = canonical_scale(focal)
-            canonical = rgb if scale == 1.0 else resize_rgb(rgb, scale)
+            seen = normalize_contrast(rgb, self.config.rgb_contrast_std) if self.config.rgb_contrast_std else rgb
+            canonical = seen if scale == 1.0 else resize_rgb(seen, scale)
             framing = None
             if focal is not None:
                 row = (rgb.shape[0] - 1) / 2 if row is None else float(row)

@@ -59,6 +59,34 @@ def check_sparse(sparse_m: np.ndarray, name: str = "<array>") -> np.ndarray:
     return sparse_m
 
 
+def normalize_contrast(rgb: np.ndarray, std: float) -> np.ndarray:
+    """``H x W x 3 uint8`` RGB with its grey level's standard deviation scaled to ``std`` about its mean.
+
+    One gain per image, the same for the three channels, so hue, brightness and every edge stay;
+    only the global contrast changes. Real car cameras give grey-level deviations of 60-85 (of 255)
+    where the renderer's images have ~50 (docs/training.md, "Contrast"): a model with
+    ``ModelConfig.rgb_contrast_std`` sees every image, synthetic or real, in training and in
+    inference, at that one contrast. An image of one grey level (deviation < 1) is returned as it is.
+    """
+    image = rgb.astype(np.float32)
+    grey = image.mean(axis=2)
+    deviation = float(grey.std())
+    if deviation < 1.0:
+        return rgb
+    mean = float(grey.mean())
+    return np.clip((image - mean) * (std / deviation) + mean + 0.5, 0, 255).astype(np.uint8)
+
+
+def normalize_contrast_tensor(rgb: torch.Tensor, std: float) -> torch.Tensor:
+    """:func:`normalize_contrast` of ``B x 3 x H x W`` RGB in [0, 1], per image, rounded to 1/255 as
+    the uint8 version is (inside exported graphs, whose input is the whole image)."""
+    grey = rgb.mean(dim=1, keepdim=True) * 255.0
+    mean = grey.mean(dim=(2, 3), keepdim=True)
+    deviation = grey.std(dim=(2, 3), keepdim=True, unbiased=False)
+    gain = torch.where(deviation < 1.0, torch.ones_like(deviation), std / deviation.clamp(min=1.0))
+    return torch.floor(((rgb * 255.0 - mean) * gain + mean + 0.5).clamp(0.0, 255.0)) / 255.0
+
+
 def rgb_to_tensor(batch: list[np.ndarray]) -> torch.Tensor:
     """List of equal-size ``H x W x 3 uint8`` -> ``B x 3 x H x W`` float32 in [0, 1]."""
     stacked = torch.from_numpy(np.stack(batch))  # B x H x W x 3 uint8

@@ -27,6 +27,7 @@ from .. import data as datasets
 from ..data import DepthSample, read_frame, read_lidar_mask
 from ..errors import DataError
 from ..sensors import KITTI_CY, KITTI_FY, KITTI_HEIGHT, UPPER_BOTTOM_DEG, UPPER_TOP_DEG, N_BEAMS, beam_elevations_deg
+from ..transforms import normalize_contrast
 from .config import TrainConfig
 
 #: fraction of the pixels along a projected beam that get a return; gives ~4-5 % density
@@ -110,7 +111,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
                          augment: bool = False, on_bad_file: str = "stop",
                          style: augmentations.StylePhotos | None = None,
                          style_prob: float = 0.0, detail_prob: float = 0.0,
-                         pad_limit: int = 0) -> dict[str, np.ndarray]:
+                         pad_limit: int = 0, contrast_std: float = 0.0) -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -139,6 +140,8 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     the low-frequency Fourier amplitude of a random photo (:func:`depthcli.augment.real_style`);
     both domains get it (for a real frame it is one more photometric change); then, with
     probability ``detail_prob``, a photo's fine detail (:func:`depthcli.augment.photo_detail`).
+    With ``contrast_std`` (the model's ``rgb_contrast_std``), the whole frame is first brought to
+    that contrast (:func:`depthcli.transforms.normalize_contrast`), as inference brings every image.
     """
     rng = np.random.default_rng([seed, index])
     if sources.real and sources.synthetic:
@@ -158,7 +161,8 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
         raise DataError(f"{MAX_DRAWS} frames in a row could not be read (last: {sample.rgb}); check the dataset")
     sparse = _eq2_sparse(sources, frame, rng, on_bad_file) if is_synthetic else frame.sparse_m
     crop_h, crop_w = crop_hw
-    rgb_frame, sparse, dense, valid = pad_to_crop(frame.rgb, sparse, frame.dense_m, frame.dense_valid, crop_hw,
+    seen = normalize_contrast(frame.rgb, contrast_std) if contrast_std else frame.rgb
+    rgb_frame, sparse, dense, valid = pad_to_crop(seen, sparse, frame.dense_m, frame.dense_valid, crop_hw,
                                                   pad_limit, sample.rgb)
     shape = dense.shape
     top = int(rng.integers(shape[0] - crop_h + 1))
@@ -296,13 +300,14 @@ def _evenly(items: list, count: int) -> list:
 class SampleDataset(torch.utils.data.Dataset):
     """Sample index -> dict of tensors (see :func:`data.draw_training_sample`)."""
 
-    def __init__(self, sources: TrainSources, cfg: TrainConfig, max_depth_m: float, stride: int = 1):
-        self.sources, self.cfg, self.max_depth_m = sources, cfg, max_depth_m
+    def __init__(self, sources: TrainSources, cfg: TrainConfig, max_depth_m: float, stride: int = 1,
+                 contrast_std: float = 0.0):
+        self.sources, self.cfg, self.max_depth_m, self.contrast_std = sources, cfg, max_depth_m, contrast_std
         self.pad_limit = stride - 1  # what inference pads at most
         # the folder is listed and its photos' headers checked here (a bad one fails or is skipped before
         # training); photos decode lazily per worker
         on_bad = functools.partial(_bad_file, on_bad_file=cfg.on_bad_file)  # picklable for loader workers
-        self.style = augmentations.StylePhotos(cfg.style_photos, on_bad) if cfg.style_photos else None
+        self.style = augmentations.StylePhotos(cfg.style_photos, on_bad, contrast_std) if cfg.style_photos else None
 
     def __len__(self) -> int:  # indices are unbounded; the batch sampler chooses them
         return 2**62
@@ -311,7 +316,7 @@ class SampleDataset(torch.utils.data.Dataset):
         sample = draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
                                       self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
                                       self.cfg.augment, self.cfg.on_bad_file, self.style, self.cfg.style_prob,
-                                      self.cfg.detail_prob, self.pad_limit)
+                                      self.cfg.detail_prob, self.pad_limit, self.contrast_std)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 

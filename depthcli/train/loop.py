@@ -345,7 +345,8 @@ def train(cfg: TrainConfig, model_config: ModelConfig, roots: DataRoots, resume:
     nets = prepare_step(state, cfg, world, device)
     validator = Validator(cfg, model_config, splits, device, out) if main else None
     loader = torch.utils.data.DataLoader(
-        SampleDataset(splits.sources, cfg, model_config.max_depth_m, model_config.stride),
+        SampleDataset(splits.sources, cfg, model_config.max_depth_m, model_config.stride,
+                      model_config.rgb_contrast_std),
         batch_sampler=StepBatches(start_step, cfg.steps, cfg.batch_size, world.rank, world.world),
         num_workers=cfg.workers, persistent_workers=False)
 

@@ -14,7 +14,7 @@ from ..evaluate import evaluate_estimation
 from ..inference import DepthPredictor
 from ..metrics import MetricAverager, completion_metrics, estimation_metrics
 from ..models import DepthModel
-from ..transforms import depth_to_tensor, rgb_to_tensor
+from ..transforms import depth_to_tensor, normalize_contrast, rgb_to_tensor
 from .data import TrainSources, bottom_centre_crop, fit_to_shape, simulated_scan_mask, synthetic_sparse
 
 
@@ -50,7 +50,9 @@ def validate(model: DepthModel, val: dict[str, list[DepthSample]], sources: Trai
                         if sources.lidar_masks else simulated_scan_mask(frame.dense_m.shape, rng))
                 lidar = synthetic_sparse(frame.dense_m, mask, frame.sky)
             gt = np.where(frame.sky, 0.0, frame.dense_m) if frame.sky is not None else frame.dense_m
-            rgb, gt, lidar = (bottom_centre_crop(a, height, width) for a in (frame.rgb, gt, lidar))
+            seen = (normalize_contrast(frame.rgb, model.config.rgb_contrast_std) if model.config.rgb_contrast_std
+                    else frame.rgb)  # as inference sees it
+            rgb, gt, lidar = (bottom_centre_crop(a, height, width) for a in (seen, gt, lidar))
             pred = model.estimate(rgb_to_tensor([rgb]).to(device))[0, 0].float().cpu().numpy()
             estimate.add(estimation_metrics(gt, pred))
             if model.can_complete:
