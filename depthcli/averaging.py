@@ -7,7 +7,7 @@ Wortsman et al. 2022)::
 
     average = base_weight * base + (1 - base_weight) * mean(runs)
 
-``depthmt weights average`` writes it; the shipped default ``small-wise`` is one (its model card).
+``depthmt weights average`` writes it; ``small-wise``, whose networks the shipped default uses, is one (its model card).
 Every file is resolved and verified like any ``--weights`` (:func:`depthcli.weights.load_resolved`).
 """
 

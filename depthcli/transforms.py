@@ -6,11 +6,15 @@ middle (``B x 3 x H x W`` float in [0, 1], ``B x 1 x H x W`` metres).
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from .errors import InputError
+
+#: :func:`normalize_contrast`'s grey level: the mean of R, G and B
+GREY_WEIGHTS = np.full((1, 3), 1.0 / 3.0, np.float32)
 
 
 def check_rgb(rgb: np.ndarray, name: str = "<array>") -> np.ndarray:
@@ -68,13 +72,13 @@ def normalize_contrast(rgb: np.ndarray, std: float) -> np.ndarray:
     ``ModelConfig.rgb_contrast_std`` sees every image, synthetic or real, in training and in
     inference, at that one contrast. An image of one grey level (deviation < 1) is returned as it is.
     """
-    image = rgb.astype(np.float32)
-    grey = image.mean(axis=2)
-    deviation = float(grey.std())
+    grey = cv2.transform(rgb, GREY_WEIGHTS)  # the mean of the three channels, rounded (uint8)
+    mean, deviation = (float(v[0, 0]) for v in cv2.meanStdDev(grey))
     if deviation < 1.0:
         return rgb
-    mean = float(grey.mean())
-    return np.clip((image - mean) * (std / deviation) + mean + 0.5, 0, 255).astype(np.uint8)
+    levels = np.arange(256, dtype=np.float32)
+    lut = np.clip((levels - mean) * (std / deviation) + mean + 0.5, 0, 255).astype(np.uint8)
+    return cv2.LUT(np.ascontiguousarray(rgb), lut)
 
 
 def normalize_contrast_tensor(rgb: torch.Tensor, std: float) -> torch.Tensor:

@@ -147,7 +147,7 @@ def share_cmd(path: Path, sources: tuple[str, ...], out: Path) -> None:
 @handle_errors
 def average_cmd(runs: tuple[str, ...], base: str | None, base_weight: float | None, networks: str, out: Path) -> None:
     """Average RUNS (names or paths, one design) in weight space, and with --base the weights they were
-    fine-tuned from: OUT = w * BASE + (1 - w) * mean(RUNS). The default small-wise is one; see its model card."""
+    fine-tuned from: OUT = w * BASE + (1 - w) * mean(RUNS). small-wise (the default's networks) is one; see its model card."""
     from ..averaging import average_checkpoints
     from ..errors import WeightsError
     from .common import check_output_file
