@@ -88,29 +88,6 @@ def camera(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return result
 
 
-#: :func:`camera_response`'s ranges: the gamma darkening the mid-tones, the contrast gain before clipping
-RESPONSE_GAMMA = (1.0, 1.7)
-RESPONSE_GAIN = (1.0, 1.6)
-
-
-def camera_response(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A real camera's tone curve on a render (``H x W x 3 uint8``, same shape and dtype).
-
-    Photos of driving scenes are mostly dark with a bright sky: realval's grey-level quantiles
-    5 / 50 / 95 % are 15 / 72 / 245 where the renders' are 55 / 113 / 218 (docs/training.md,
-    "Contrast"), so even at one grey-level deviation their histograms differ in shape (median 80
-    against 113 at deviation 50). A gamma above 1 darkens the mid-tones and a contrast gain about
-    the mean crushes the shadows and clips the highlights, as a camera's limited dynamic range
-    does; applied to the whole frame before ``rgb_contrast_std`` brings it to the model's
-    deviation, the render then has a photo's histogram shape (gamma 1.3-1.6, gain 1.2-1.5 bring the
-    renders' normalised quantiles to realval's, 41 / 80 / 197).
-    """
-    out = (rgb.astype(np.float32) / 255.0) ** rng.uniform(*RESPONSE_GAMMA)
-    mean = out.mean()
-    out = (out - mean) * rng.uniform(*RESPONSE_GAIN) + mean
-    return np.clip(out * 255.0 + 0.5, 0, 255).astype(np.uint8)
-
-
 def lidar(sparse_m: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Random density changes and range noise of an ``H x W`` sparse depth map (0 = none)."""
     if rng.random() >= P_LIDAR:

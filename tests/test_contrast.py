@@ -124,37 +124,3 @@ def test_exported_estimate_normalises_inside_the_graph(tmp_path, fmt):
         got = torch.jit.load(str(out))(x).detach().numpy()
     expected = np.stack(predictor.estimate(rgbs, road_ceiling=False))[:, None]
     np.testing.assert_allclose(got, expected, rtol=1e-3, atol=1e-3)
-
-
-def test_camera_response_gives_a_render_a_photos_histogram_shape():
-    rgb = _smooth_rgb()
-    outs = [augment.camera_response(rgb, np.random.default_rng(3)) for _ in range(2)]
-    assert outs[0].shape == rgb.shape and outs[0].dtype == np.uint8
-    np.testing.assert_array_equal(outs[0], outs[1])  # a pure function of the generator
-    median = np.median(normalize_contrast(rgb, 50.0).astype(np.float64).mean(axis=2))
-    for seed in range(5):
-        out = augment.camera_response(rgb, np.random.default_rng(seed))
-        grey = normalize_contrast(out, 50.0).astype(np.float64).mean(axis=2)
-        assert np.median(grey) < median  # at one deviation: darker mid-tones, as photos have
-
-
-def test_camera_response_reaches_synthetic_frames_only(tmp_path):
-    make_kitti(tmp_path / "kitti", tmp_path / "raw", frames=(5,))
-    frames, _ = data.index_kitti_completion(tmp_path / "kitti", tmp_path / "raw", "train")
-    frame = data.read_frame(frames[0], 80.0)
-    crop = frame.rgb.shape[:2]
-    as_real = train_data.TrainSources(tuple(frames), (), tuple(frames))
-    as_synthetic = train_data.TrainSources((), tuple(frames), tuple(frames))
-
-    def rgb(sources, prob):
-        return train_data.draw_training_sample(sources, 0, 0, crop, 0.5, 80.0, flip=False, contrast_std=50.0,
-                                               response_prob=prob)["rgb"]
-
-    normalized = normalize_contrast(frame.rgb, 50.0)
-    np.testing.assert_array_equal(rgb(as_real, 1.0), normalized)  # real photos have their own curve
-    np.testing.assert_array_equal(rgb(as_synthetic, 0.0), normalized)
-    toned = rgb(as_synthetic, 1.0)
-    assert not np.array_equal(toned, normalized)
-    # the curve comes before the normalisation: a darker median at (nearly) the same deviation
-    grey, plain = toned.astype(np.float64).mean(axis=2), normalized.astype(np.float64).mean(axis=2)
-    assert np.median(grey) < np.median(plain) and grey.std() > 0.8 * plain.std()

@@ -33,7 +33,6 @@ RANGES = {
     "dg_sparse_weight": NON_NEGATIVE, "lr": POSITIVE, "beta1": ADAM_BETA,
     "beta2": ADAM_BETA, "log_every": AT_LEAST_ONE, "val_every": AT_LEAST_ONE, "val_frames": NON_NEGATIVE,
     "ckpt_every": AT_LEAST_ONE, "workers": NON_NEGATIVE, "style_prob": FRACTION, "detail_prob": FRACTION,
-    "response_prob": FRACTION,
 }
 
 
@@ -67,9 +66,7 @@ class TrainConfig(RunConfig):
     ``depthmt complete`` stays exactly as it was; ``style_photos`` a folder of real photographs
     whose low-frequency Fourier amplitude replaces the training image's with probability
     ``style_prob`` (:func:`depthcli.augment.real_style`), and their fine detail is laid over it
-    with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`); ``response_prob``: the
-    share of synthetic frames given a real camera's tone curve before the model's contrast
-    normalisation (:func:`depthcli.augment.camera_response`). ``level_vkitti_cameras``
+    with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`). ``level_vkitti_cameras``
     scales each Virtual KITTI frame's depths to KITTI's 1.65 m camera height, its own fitted to its
     road (:func:`depthcli.data.level_camera`), for cameras mounted at other heights.
     ``real_scale_invariant`` scores each real (non-synthetic) sample's outputs after scaling them
@@ -116,7 +113,6 @@ class TrainConfig(RunConfig):
     style_photos: str | None = None
     style_prob: float = 0.5
     detail_prob: float = 0.0
-    response_prob: float = 0.0
     level_vkitti_cameras: bool = False
     real_scale_invariant: bool = False
 
@@ -142,7 +138,7 @@ class TrainConfig(RunConfig):
             raise DataError(f"--select-by must be one of {', '.join(SELECT_BY)}, got '{self.select_by}'")
         if self.select_by is not None and self.real_val is None:
             raise DataError("--select-by needs --real-val LIST (the frames it selects by)")
-        for name in ("style_prob", "detail_prob", "response_prob"):
+        for name in ("style_prob", "detail_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise DataError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if len(self.crop_hw) != 2:

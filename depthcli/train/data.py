@@ -111,8 +111,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
                          augment: bool = False, on_bad_file: str = "stop",
                          style: augmentations.StylePhotos | None = None,
                          style_prob: float = 0.0, detail_prob: float = 0.0,
-                         pad_limit: int = 0, contrast_std: float = 0.0,
-                         response_prob: float = 0.0) -> dict[str, np.ndarray]:
+                         pad_limit: int = 0, contrast_std: float = 0.0) -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -143,9 +142,6 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     probability ``detail_prob``, a photo's fine detail (:func:`depthcli.augment.photo_detail`).
     With ``contrast_std`` (the model's ``rgb_contrast_std``), the whole frame is first brought to
     that contrast (:func:`depthcli.transforms.normalize_contrast`), as inference brings every image.
-    With ``response_prob``, a synthetic frame first gets, with that probability, a real camera's
-    tone curve (:func:`depthcli.augment.camera_response`); no draw is made when it is 0, so runs
-    without it reproduce their samples.
     """
     rng = np.random.default_rng([seed, index])
     if sources.real and sources.synthetic:
@@ -165,10 +161,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
         raise DataError(f"{MAX_DRAWS} frames in a row could not be read (last: {sample.rgb}); check the dataset")
     sparse = _eq2_sparse(sources, frame, rng, on_bad_file) if is_synthetic else frame.sparse_m
     crop_h, crop_w = crop_hw
-    seen = frame.rgb
-    if is_synthetic and response_prob and rng.random() < response_prob:
-        seen = augmentations.camera_response(seen, rng)
-    seen = normalize_contrast(seen, contrast_std) if contrast_std else seen
+    seen = normalize_contrast(frame.rgb, contrast_std) if contrast_std else frame.rgb
     rgb_frame, sparse, dense, valid = pad_to_crop(seen, sparse, frame.dense_m, frame.dense_valid, crop_hw,
                                                   pad_limit, sample.rgb)
     shape = dense.shape
@@ -323,8 +316,7 @@ class SampleDataset(torch.utils.data.Dataset):
         sample = draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
                                       self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
                                       self.cfg.augment, self.cfg.on_bad_file, self.style, self.cfg.style_prob,
-                                      self.cfg.detail_prob, self.pad_limit, self.contrast_std,
-                                      self.cfg.response_prob)
+                                      self.cfg.detail_prob, self.pad_limit, self.contrast_std)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 

@@ -198,8 +198,6 @@ def _transfer_description(cfg: TrainConfig | None) -> str:
     if cfg.style_photos and (cfg.style_prob or cfg.detail_prob):
         parts.append(f"Fourier style transfer (p={cfg.style_prob}) and photo detail (p={cfg.detail_prob}) from the "
                      f"unlabelled photos in {cfg.style_photos}")
-    if cfg.response_prob:
-        parts.append(f"a real camera's tone curve on synthetic frames (p={cfg.response_prob})")
     return "; " + "; ".join(parts) if parts else ""
 
 
