@@ -5,8 +5,9 @@
 VAL_DIR is a folder in the val_selection_cropped layout (e.g. a `depthmt synth` test tree's
 ``kitti/depth_selection/val_selection_cropped``); its ``groundtruth_depth`` PNGs are split
 per pixel (seed 0) into input and target. Prints RMSE / MAE mm (devkit protocol) for every
-classical baseline and each model (default: the default weights); with ``--bracket`` also each
-model with ``complete(..., bracket=True)``.
+classical baseline and each model (default: the default weights) as ``depthmt complete`` runs it
+(row brackets where the input does not look like a scan: here always); with ``--bracket`` also
+each model with ``complete(..., bracket=False)`` and ``bracket=True``.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ def main() -> None:
     parser.add_argument("val_dir", type=Path)
     parser.add_argument("--share", type=float, default=0.25)
     parser.add_argument("--weights", action="append", default=None)
-    parser.add_argument("--bracket", action="store_true", help="also score each model with bracket=True")
+    parser.add_argument("--bracket", action="store_true", help="also score each model with bracket=False and =True")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     pairs = []
@@ -39,8 +40,9 @@ def main() -> None:
     for name in args.weights or [None]:
         predictor = load_model(name, "cpu", "fp32")
         methods[str(name or "default")] = lambda sparse, p=predictor: p.complete([sparse])[0]
-        if args.bracket:
-            methods[f"{name or 'default'} + bracket"] = lambda sparse, p=predictor: p.complete([sparse], bracket=True)[0]
+        for bracket in (False, True) if args.bracket else ():
+            methods[f"{name or 'default'}, bracket={bracket}"] = \
+                lambda sparse, p=predictor, b=bracket: p.complete([sparse], bracket=b)[0]
     print(f"{len(pairs)} frames, {args.share:.0%} of the annotated depth in\n\n| method | RMSE [mm] | MAE [mm] |\n|---|---|---|")
     for name, fill in methods.items():
         average = MetricAverager(("rmse_mm", "mae_mm"))

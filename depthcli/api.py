@@ -109,7 +109,7 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
 
 
 def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto",
-             keep_input: bool = True, bracket: bool = False):
+             keep_input: bool = True, bracket: bool | None = None):
     """Dense depth from sparse LiDAR depth: DG alone (no RGB needed).
 
     Args:
@@ -121,7 +121,9 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
         bracket: between two returns of a row at most 12 px apart that agree within 10 %,
             their linear fill instead of DG's answer (:func:`depthcli.fills.row_bracket`). Better
             where the input is a random subset of denser depth, worse on raw LiDAR scans
-            (docs/evaluation.md); off by default.
+            (docs/evaluation.md). None (default): on for each input whose returns do not lie
+            as a raw scan's rings do (:func:`depthcli.fills.looks_like_scan`); True / False
+            force it.
 
     Returns:
         ``H x W float32`` metres in (0, max_depth_m] (a list for a list input); near returns

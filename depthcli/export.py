@@ -9,8 +9,8 @@ back. BatchNorm is folded into the convolutions first. Layouts, for both formats
   with ``rgb_contrast_std`` brings each to its contrast inside the graph);
   output ``depth_m`` ``B x 1 x H x W`` float32 metres.
 * ``complete``: input ``sparse_m`` ``B x 1 x H x W`` float32 metres, 0 = no measurement;
-  output ``depth_m`` as above, holding the measured depth at the input's returns (as
-  ``depthmt complete`` does by default).
+  output ``depth_m`` as above, holding the measured depth at the input's returns and row
+  brackets on inputs that are not raw scans (as ``depthmt complete`` does by default).
 
 ONNX needs the optional packages ``onnx`` (and ``onnxruntime`` to check the result):
 ``pip install 'depthmt[export]'``.
@@ -28,6 +28,7 @@ from torch import nn
 
 from .errors import DepthmtError
 from .inference import _copy_eval, fold_batchnorm
+from .fills import bracket_unless_scan
 from .atomic import atomic_write
 from .models import DepthModel
 from .transforms import normalize_contrast_tensor
@@ -73,10 +74,11 @@ class PaddedTask(nn.Module):
             x = F.pad(x, [0, pad_w, 0, pad_h], mode="replicate")
         else:
             x = F.pad(x, [0, pad_w, 0, pad_h])
-        out = self.nets(x)
-        if not self.replicate:  # complete: keep the measured returns
-            out = torch.where(x > 0, x, out)
-        return out[:, :, :height, :width]
+        out = self.nets(x)[:, :, :height, :width]
+        if not self.replicate:  # complete: row brackets off scans, the measured returns kept, as DepthPredictor
+            x = x[:, :, :height, :width]
+            out = torch.where(x > 0, x, bracket_unless_scan(x, out))
+        return out
 
 
 def exportable(model: DepthModel, task: str) -> PaddedTask:

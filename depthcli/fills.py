@@ -11,6 +11,7 @@ import math
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -123,7 +124,8 @@ def _neighbour_returns(valid: torch.Tensor, index: torch.Tensor, dim: int):
     # slot 0: none before (-1); slots 1..n: the n returns' positions; the rest: none after (size).
     # Pixels without a return write into slot size + 1, which is never read (it would be read
     # only after a line of returns alone).
-    slots = torch.cat([count, count.narrow(dim, 0, 2)], dim=dim)  # the table's shape: line length + 2
+    first = count.narrow(dim, 0, 1)  # (a line may be 1 px long)
+    slots = torch.cat([count, first, first], dim=dim)  # the table's shape: line length + 2
     slot = _positions(slots, dim)
     table = torch.where(slot == 0, torch.full_like(slot, -1), size + torch.zeros_like(slots))
     table = torch.scatter(table, dim, torch.where(valid, count, size + 1), index.expand_as(count))
@@ -255,3 +257,41 @@ def row_bracket(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BR
     agree = (rows.high - rows.low).abs() <= max_disagreement * near
     close = rows.inside & ~rows.valid & (rows.span <= max_span_px) & agree
     return torch.where(close, rows.low + (rows.high - rows.low) * rows.weight, dense)
+
+
+#: :func:`looks_like_scan`'s thresholds: a raw scan's rings put most returns next to another in
+#: their row (within 2 px: 0.60-0.69 of them on realval's and synthetic HDL-64E scans, 0.33-0.37
+#: on random halves of the same scans) and almost none above or below one (the rings are rows
+#: apart: 0.002-0.008; 0.25 in a random quarter of annotated depth)
+SCAN_ROW_NEIGHBOURS = 0.5
+SCAN_COLUMN_NEIGHBOURS = 0.1
+
+
+def looks_like_scan(sparse: torch.Tensor, row_neighbours: float = SCAN_ROW_NEIGHBOURS,
+                    column_neighbours: float = SCAN_COLUMN_NEIGHBOURS) -> torch.Tensor:
+    """Per map of ``B x 1 x H x W`` metres (0 = none), whether its returns lie as a raw scan's rings do.
+
+    A spinning LiDAR's returns come as lines of closely spaced points (each ring) with empty
+    rows between them; a random subset of a scan thins the lines, and denser depth (accumulated
+    or annotated) fills the rows between them. True where at least ``row_neighbours`` of the
+    returns have another within 2 px in their row and fewer than ``column_neighbours`` one
+    directly above or below. A map without returns is taken as a scan. Returns a ``B`` bool tensor.
+    """
+    valid = (sparse > 0).to(sparse.dtype)
+    rows = F.pad(valid, [2, 2])
+    width = valid.shape[-1]
+    row = torch.maximum(torch.maximum(rows[..., 0:width], rows[..., 1:width + 1]),
+                        torch.maximum(rows[..., 3:width + 3], rows[..., 4:width + 4]))
+    columns = F.pad(valid, [0, 0, 1, 1])
+    height = valid.shape[-2]
+    column = torch.maximum(columns[..., 0:height, :], columns[..., 2:height + 2, :])
+    count = valid.sum(dim=(1, 2, 3))
+    row_share = (valid * row).sum(dim=(1, 2, 3)) / count.clamp(min=1.0)
+    column_share = (valid * column).sum(dim=(1, 2, 3)) / count.clamp(min=1.0)
+    return ((row_share >= row_neighbours) & (column_share < column_neighbours)) | (count == 0)
+
+
+def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
+    """:func:`row_bracket` on each map of the batch that does not :func:`looks_like_scan`; the others as they are."""
+    scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
+    return torch.where(scan, dense, row_bracket(sparse, dense))

@@ -20,7 +20,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
-from .fills import row_bracket
+from .fills import looks_like_scan, row_bracket
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
@@ -209,7 +209,7 @@ class DepthPredictor:
         return results
 
     def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4, keep_input: bool = True,
-                 bracket: bool = False) -> list[np.ndarray]:
+                 bracket: bool | None = None) -> list[np.ndarray]:
         """Depth completion. ``sparses``: validated ``H x W float32`` metres, 0 = no measurement.
 
         Args:
@@ -219,13 +219,16 @@ class DepthPredictor:
             bracket: between two returns of a row at most 12 px apart that agree within 10 %,
                 the row's linear fill of the two instead of DG's answer
                 (:func:`depthcli.fills.row_bracket`). Better where the input is a random subset
-                of denser depth, worse on raw LiDAR scans (docs/evaluation.md).
+                of denser depth, worse on raw LiDAR scans (docs/evaluation.md). None (the
+                default): on for each map whose returns do not lie as a raw scan's rings do
+                (:func:`depthcli.fills.looks_like_scan`).
         """
         if not self.can_complete:
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
         outs = self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
-        if bracket:
-            outs = [_bracketed(sparse, out) for sparse, out in zip(sparses, outs)]
+        if bracket is not False:
+            outs = [_bracketed(sparse_t, out) if bracket or not looks_like_scan(sparse_t)[0] else out
+                    for sparse_t, out in zip(map(_as_map, sparses), outs)]
         if keep_input:
             outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
         return outs
@@ -235,10 +238,14 @@ class DepthPredictor:
 KITTI_ROWS = range(370, 377)
 
 
-def _bracketed(sparse: np.ndarray, dense: np.ndarray) -> np.ndarray:
-    """:func:`depthcli.fills.row_bracket` on one ``H x W`` map (copies: the caller's arrays stay untouched)."""
-    sparse_t, dense_t = (torch.tensor(a, dtype=torch.float32)[None, None] for a in (sparse, dense))
-    return row_bracket(sparse_t, dense_t)[0, 0].numpy()
+def _as_map(depth: np.ndarray) -> torch.Tensor:
+    """One ``H x W`` map as a ``1 x 1 x H x W`` float32 tensor (a copy: the caller's array stays untouched)."""
+    return torch.tensor(depth, dtype=torch.float32)[None, None]
+
+
+def _bracketed(sparse: torch.Tensor, dense: np.ndarray) -> np.ndarray:
+    """:func:`depthcli.fills.row_bracket` of one map (``sparse`` from :func:`_as_map`) and its completion."""
+    return row_bracket(sparse, _as_map(dense))[0, 0].numpy()
 
 
 def _camera(height: int, fx: float | None, cy: float | None) -> tuple[float, float] | None:

@@ -69,9 +69,9 @@ def test_complete_bracket_option_is_the_api_s(tmp_path, tiny_weights):
 
     lidar = tmp_path / "lidar"
     sparse_m = write_sparse_png(lidar / "0000000005.png", 35, 60, 1, density=0.5)
-    for flag, out in (("--bracket", tmp_path / "on"), ("--no-bracket", tmp_path / "off")):
-        assert run("complete", lidar, "-o", out, "--weights", tiny_weights, "--format", "npy", flag).exit_code == 0
-    for bracket, out in ((True, tmp_path / "on"), (False, tmp_path / "off")):
+    for flags, out in ((["--bracket"], tmp_path / "on"), (["--no-bracket"], tmp_path / "off"), ([], tmp_path / "auto")):
+        assert run("complete", lidar, "-o", out, "--weights", tiny_weights, "--format", "npy", *flags).exit_code == 0
+    for bracket, out in ((True, tmp_path / "on"), (False, tmp_path / "off"), (None, tmp_path / "auto")):
         expected = complete(sparse_m, weights=str(tiny_weights), device="cpu", bracket=bracket)
         np.testing.assert_allclose(np.load(out / "0000000005.npy"), expected, rtol=0, atol=1e-6)
     assert not np.array_equal(np.load(tmp_path / "on" / "0000000005.npy"), np.load(tmp_path / "off" / "0000000005.npy"))

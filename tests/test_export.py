@@ -25,6 +25,9 @@ def _inputs(task: str, height: int, width: int, seed: int = 0) -> list[np.ndarra
         return [rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for _ in range(2)]
     sparse = rng.uniform(2, 60, (2, height, width)).astype(np.float32)
     sparse[rng.uniform(size=sparse.shape) > 0.1] = 0
+    rings = np.zeros_like(sparse[1])  # the second map lies as a scan's rings: no row brackets on it
+    rings[::4, ::2] = sparse[0][::4, ::2] + 2
+    sparse[1] = rings
     return list(sparse)
 
 

@@ -70,3 +70,14 @@ def test_row_bracket_takes_the_row_fill_only_between_close_returns_that_agree():
     assert (out[sparse > 0] == 50).all()  # returns keep dense's value (keep_input decides them)
     assert (row_bracket(sparse, dense, max_span_px=18)[0, 0, 2, 3:20] == 10).all()
     assert (row_bracket(sparse, dense, max_disagreement=0.25)[0, 0, 1, 3:6] > 10).all()
+
+
+def test_row_bracket_takes_lines_one_pixel_long():
+    from depthcli.fills import row_bracket
+
+    for shape in ((1, 1), (5, 1), (1, 4)):
+        sparse = torch.zeros(1, 1, *shape)
+        sparse.view(-1)[0] = 3.0
+        dense = torch.full_like(sparse, 5.0)
+        out = row_bracket(sparse, dense)
+        assert out.shape == dense.shape and torch.equal(out, dense)  # no pixel lies between two returns

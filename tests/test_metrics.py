@@ -237,16 +237,18 @@ def test_cli_eval_complete_bracket_scores_the_model_as_complete_bracket_runs_it(
     base = tmp_path / "kitti" / "depth_selection" / "val_selection_cropped"
     runner = CliRunner()
     scores = {}
-    for flags in ((), ("--bracket",)):
-        out = tmp_path / f"r{len(flags)}.json"
+    for flags in ((), ("--bracket",), ("--no-bracket",)):
+        out = tmp_path / f"r{'-'.join(flags)}.json"
         result = runner.invoke(main, ["eval", "complete", "--weights", str(tiny_weights), "--val-dir", str(base),
                                       "--device", "cpu", "--json", str(out), "-q", *flags])
         assert result.exit_code == 0, result.output
-        scores[bool(flags)] = json.loads(out.read_text())["metrics"]["rmse_mm"]
+        scores[flags] = json.loads(out.read_text())["metrics"]["rmse_mm"]
     predictor = load_model(str(tiny_weights), "cpu", "fp32")
     samples, _ = index_val_selection(base, layout="folder")
-    expected = evaluate_completion(lambda s: predictor.complete(s, bracket=True), samples).metrics["rmse_mm"]
-    assert scores[True] == pytest.approx(expected, rel=1e-6) and scores[True] != scores[False]
+    for flags, bracket in (((), None), (("--bracket",), True), (("--no-bracket",), False)):
+        expected = evaluate_completion(lambda s: predictor.complete(s, bracket=bracket), samples).metrics["rmse_mm"]
+        assert scores[flags] == pytest.approx(expected, rel=1e-6)
+    assert scores[("--bracket",)] != scores[("--no-bracket",)]
     refused = runner.invoke(main, ["eval", "complete", "--baseline", "nearest", "--val-dir", str(base), "--bracket"])
     assert refused.exit_code == 2 and "--bracket applies to a model" in refused.output
 

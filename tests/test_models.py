@@ -44,7 +44,7 @@ def test_estimate_is_dg_of_sg_and_folding_keeps_outputs(predictor, tiny_model):
         sparse = tiny_model.sg(x)
         completed = tiny_model.dg(sparse)[0, 0].numpy()
     np.testing.assert_allclose(predictor.estimate([rgb])[0], expected, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(predictor.complete([sparse[0, 0].numpy()], keep_input=False)[0], completed,
+    np.testing.assert_allclose(predictor.complete([sparse[0, 0].numpy()], keep_input=False, bracket=False)[0], completed,
                                rtol=1e-4, atol=1e-4)
     folded = fold_batchnorm(DepthPredictor(tiny_model, "cpu").model)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())

@@ -193,7 +193,9 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
               help="Score a folder of KITTI 16-bit PNG predictions instead (with --gt).")
 @click.option("--gt", "gt_dir", type=click.Path(path_type=Path), default=None, help="Ground-truth folder for --pred.")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Score only the first N frames.")
-@click.option("--bracket", is_flag=True, help="Score the model as 'depthmt complete --bracket' runs it.")
+@click.option("--bracket/--no-bracket", default=None,
+              help="Score the model as 'depthmt complete --bracket' / '--no-bracket' runs it [default: as "
+                   "'depthmt complete' does, on where the input is not a scan's rings].")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="fp32", show_default=True)
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the result as JSON.")
@@ -208,7 +210,7 @@ def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, 
 
     if json_path is not None:
         check_output_file(json_path, "--json")
-    if bracket and (baseline is not None or pred_dir is not None):
+    if bracket is not None and (baseline is not None or pred_dir is not None):
         fail("--bracket applies to a model's completion: not with --baseline or --pred", EXIT_USAGE)
 
     with _progress(quiet) as progress:
@@ -241,7 +243,7 @@ def complete_cmd(weights, baseline, kitti_root, val_dir, data_config, pred_dir, 
                 if not predictor.can_complete:
                     fail("these weights are a single-network ('single' arch) model without DG; they cannot complete",
                          EXIT_USAGE)
-                method = str(weights or "default weights") + (", --bracket" if bracket else "")
+                method = str(weights or "default weights") + {None: "", True: ", --bracket", False: ", --no-bracket"}[bracket]
                 complete = functools.partial(predictor.complete, bracket=bracket)
             result = evaluate_completion(complete, samples, step)
     result = require_scored(result, where)

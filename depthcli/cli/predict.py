@@ -55,7 +55,7 @@ def _options(fn):
 
 def _run(task: str, inputs, output: Path, formats, recursive, weights, device, precision, batch_size,
          overwrite, png_compression, max_pixels, quiet, compile_model=False, shard=None, keep_input=True,
-         bracket=False, fx=None, intrinsics=None, stride=1, camera_height=CAMERA_HEIGHT_M, road_ceiling=True) -> int:
+         bracket=None, fx=None, intrinsics=None, stride=1, camera_height=CAMERA_HEIGHT_M, road_ceiling=True) -> int:
     # Decode / encode threads share the cores with torch's OpenMP threads; spinning OpenMP
     # workers would starve them (measured: small bf16 end to end 1.6x slower on 2 busy cores).
     # Read by libgomp when torch is first imported (below); an explicit setting wins.
@@ -304,9 +304,10 @@ def estimate_cmd(**kwargs) -> None:
                    "P_rect_02 / P2) or a folder holding one such <input stem>.txt per input.")
 @click.option("--keep-input/--no-keep-input", default=True, show_default=True,
               help="Keep the measured depth at the input's returns in the output (--no-keep-input: DG's answer there too).")
-@click.option("--bracket/--no-bracket", default=False, show_default=True,
+@click.option("--bracket/--no-bracket", default=None,
               help="Between two returns of a row <= 12 px apart that agree within 10 %, their linear fill instead of "
-                   "DG's answer. For inputs that are a random subset of denser depth; worse on raw scans (docs/evaluation.md).")
+                   "DG's answer: better on a random subset of denser depth, worse on raw scans (docs/evaluation.md). "
+                   "[default: on for each input whose returns do not lie as a scan's rings do]")
 @handle_errors
 def complete_cmd(**kwargs) -> None:
     """Complete sparse LiDAR depth (KITTI 16-bit PNGs, value / 256 = metres, 0 = none).

@@ -1,0 +1,59 @@
+"""``complete``'s default row brackets: on for inputs that are not raw scans, off for scans (fills.looks_like_scan)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from depthcli import complete, io
+from depthcli.fills import bracket_unless_scan, looks_like_scan, row_bracket
+from depthcli.synth import generate
+
+VAL = "kitti/depth_selection/val_selection_cropped"
+
+
+@pytest.fixture(scope="module")
+def scan_and_truth(tmp_path_factory) -> tuple[np.ndarray, np.ndarray]:
+    """A full-size simulated HDL-64E scan and its annotated depth (KITTI's layout, one frame)."""
+    out = tmp_path_factory.mktemp("scan") / "tree"
+    generate(out, scenes=1, frames=1, seed=5, layout="kitti", workers=1, preview=False)
+    scan = io.read_kitti_depth(next((out / VAL / "velodyne_raw").glob("*.png")))
+    truth = io.read_kitti_depth(next((out / VAL / "groundtruth_depth").glob("*.png")))
+    return scan, truth
+
+
+def _share(depth: np.ndarray, keep: float, seed: int = 0) -> np.ndarray:
+    """A random ``keep`` share of ``depth``'s returns."""
+    return np.where(np.random.default_rng(seed).random(depth.shape) < keep, depth, 0).astype(np.float32)
+
+
+def _is_scan(*maps: np.ndarray) -> list[bool]:
+    return looks_like_scan(torch.from_numpy(np.stack(maps))[:, None]).tolist()
+
+
+def test_a_scan_looks_like_one_and_random_subsets_or_denser_depth_do_not(scan_and_truth):
+    scan, truth = scan_and_truth
+    assert (scan > 0).mean() > 0.02  # a real scan's coverage, not an empty frame
+    assert _is_scan(scan, _share(scan, 0.5), _share(scan, 0.2), _share(truth, 0.25), _share(truth, 0.05)) == [
+        True, False, False, False, False]
+    assert _is_scan(np.zeros_like(scan)) == [True]  # no returns: nothing to bracket between
+
+
+def test_complete_brackets_by_default_only_inputs_that_are_not_scans(scan_and_truth, tiny_weights):
+    scan, _ = scan_and_truth
+    half = _share(scan, 0.5)
+    kwargs = dict(weights=str(tiny_weights), device="cpu")
+    default = complete([scan, half], **kwargs)
+    np.testing.assert_array_equal(default[0], complete(scan, bracket=False, **kwargs))
+    np.testing.assert_array_equal(default[1], complete(half, bracket=True, **kwargs))
+    assert not np.array_equal(default[1], complete(half, bracket=False, **kwargs))
+
+
+def test_bracket_unless_scan_decides_per_map_of_a_batch(scan_and_truth):
+    scan, _ = scan_and_truth
+    sparse = torch.from_numpy(np.stack([scan, _share(scan, 0.5)]))[:, None]
+    dense = torch.full_like(sparse, 7.0)
+    out = bracket_unless_scan(sparse, dense)
+    assert torch.equal(out[0], dense[0])
+    assert torch.equal(out[1], row_bracket(sparse[1:], dense[1:])[0]) and not torch.equal(out[1], dense[1])
