@@ -262,7 +262,7 @@ def row_bracket(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BR
 #: :func:`looks_like_scan`'s thresholds: a raw scan's rings put most returns next to another in
 #: their row (within 2 px: 0.60-0.69 of them on realval's and synthetic HDL-64E scans, 0.33-0.37
 #: on random halves of the same scans) and almost none above or below one (the rings are rows
-#: apart: 0.002-0.008; 0.25 in a random quarter of annotated depth)
+#: apart: at most 0.016; 0.12-0.23 in a random quarter of annotated depth; docs/evaluation.md)
 SCAN_ROW_NEIGHBOURS = 0.5
 SCAN_COLUMN_NEIGHBOURS = 0.1
 
