@@ -118,7 +118,7 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
         weights, device, batch_size, precision: as for :func:`estimate`.
         keep_input: keep the measured depth at the input's returns (default); False gives
             DG's own output there too.
-        bracket: between two returns of a row at most 12 px apart that agree within 10 %,
+        bracket: between two returns of a row at most 32 px apart that agree within 10 %,
             their linear fill instead of DG's answer (:func:`depthcli.fills.row_bracket`). Better
             where the input is a random subset of denser depth, worse on raw LiDAR scans
             (docs/evaluation.md). None (default): on for each input whose returns do not lie

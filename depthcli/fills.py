@@ -234,7 +234,7 @@ def _span(lines: LineNeighbours) -> torch.Tensor:
 
 #: :func:`row_bracket`'s defaults: the widest gap (pixels between the two returns) and the largest
 #: relative disagreement of the two returns across which a row's linear fill replaces DG's answer
-BRACKET_SPAN_PX = 12
+BRACKET_SPAN_PX = 32
 BRACKET_DISAGREEMENT = 0.1
 
 

@@ -216,7 +216,7 @@ class DepthPredictor:
             keep_input: the output holds the measured depth wherever the input has a return
                 (a return is a measurement; DG's answer there is an estimate of it). False
                 returns DG's own output everywhere.
-            bracket: between two returns of a row at most 12 px apart that agree within 10 %,
+            bracket: between two returns of a row at most 32 px apart that agree within 10 %,
                 the row's linear fill of the two instead of DG's answer
                 (:func:`depthcli.fills.row_bracket`). Better where the input is a random subset
                 of denser depth, worse on raw LiDAR scans (docs/evaluation.md). None (the

@@ -58,17 +58,17 @@ def test_line_channels_are_the_fills_along_each_axis_and_their_spans():
 def test_row_bracket_takes_the_row_fill_only_between_close_returns_that_agree():
     from depthcli.fills import row_bracket
 
-    sparse = torch.zeros(1, 1, 3, 40)
+    sparse = torch.zeros(1, 1, 3, 48)
     sparse[0, 0, 0, 2], sparse[0, 0, 0, 6] = 10.0, 10.8  # 4 px apart, 8 % apart: bracketed
     sparse[0, 0, 1, 2], sparse[0, 0, 1, 6] = 10.0, 12.0  # 20 % apart: an edge, not bracketed
-    sparse[0, 0, 2, 2], sparse[0, 0, 2, 20] = 10.0, 10.0  # 18 px apart: too far
+    sparse[0, 0, 2, 2], sparse[0, 0, 2, 40] = 10.0, 10.0  # 38 px apart: too far
     dense = torch.full_like(sparse, 50.0)
     out = row_bracket(sparse, dense)
     torch.testing.assert_close(out[0, 0, 0, 3:6], torch.tensor([10.2, 10.4, 10.6]))
     assert (out[0, 0, 0, :2] == 50).all() and (out[0, 0, 0, 7:] == 50).all()  # outside the two returns
     assert (out[0, 0, 1:, 3:] == 50).all()
     assert (out[sparse > 0] == 50).all()  # returns keep dense's value (keep_input decides them)
-    assert (row_bracket(sparse, dense, max_span_px=18)[0, 0, 2, 3:20] == 10).all()
+    assert (row_bracket(sparse, dense, max_span_px=38)[0, 0, 2, 3:40] == 10).all()
     assert (row_bracket(sparse, dense, max_disagreement=0.25)[0, 0, 1, 3:6] > 10).all()
 
 

@@ -305,7 +305,7 @@ def estimate_cmd(**kwargs) -> None:
 @click.option("--keep-input/--no-keep-input", default=True, show_default=True,
               help="Keep the measured depth at the input's returns in the output (--no-keep-input: DG's answer there too).")
 @click.option("--bracket/--no-bracket", default=None,
-              help="Between two returns of a row <= 12 px apart that agree within 10 %, their linear fill instead of "
+              help="Between two returns of a row <= 32 px apart that agree within 10 %, their linear fill instead of "
                    "DG's answer: better on a random subset of denser depth, worse on raw scans (docs/evaluation.md). "
                    "[default: on for each input whose returns do not lie as a scan's rings do]")
 @handle_errors
