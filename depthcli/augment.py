@@ -187,7 +187,7 @@ class StylePhotos:
             except InputError as exc:  # e.g. a body cut short behind a good header
                 self.on_bad(DataError(f"{exc} (a style photo)"))
                 image = None
-            if image is not None and self.contrast_std:
+            if image is not None:
                 image = normalize_contrast(image, self.contrast_std)
             if image is not None and STYLE_PHOTO_MAX_WIDTH < image.shape[1]:
                 scale = STYLE_PHOTO_MAX_WIDTH / image.shape[1]

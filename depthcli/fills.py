@@ -286,8 +286,9 @@ def looks_like_scan(sparse: torch.Tensor, row_neighbours: float = SCAN_ROW_NEIGH
     height = valid.shape[-2]
     column = torch.maximum(columns[..., 0:height, :], columns[..., 2:height + 2, :])
     count = valid.sum(dim=(1, 2, 3))
-    row_share = (valid * row).sum(dim=(1, 2, 3)) / count.clamp(min=1.0)
-    column_share = (valid * column).sum(dim=(1, 2, 3)) / count.clamp(min=1.0)
+    returns = count.clamp(min=1.0)
+    row_share = (valid * row).sum(dim=(1, 2, 3)) / returns
+    column_share = (valid * column).sum(dim=(1, 2, 3)) / returns
     return ((row_share >= row_neighbours) & (column_share < column_neighbours)) | (count == 0)
 
 

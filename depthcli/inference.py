@@ -186,7 +186,7 @@ class DepthPredictor:
         plans: list[tuple[Framing | None, int, int]] = []  # per image: framing, first crop, crop count
         for rgb, focal, row in zip(rgbs, focals, rows):
             scale = canonical_scale(focal)
-            seen = normalize_contrast(rgb, self.config.rgb_contrast_std) if self.config.rgb_contrast_std else rgb
+            seen = normalize_contrast(rgb, self.config.rgb_contrast_std)
             canonical = seen if scale == 1.0 else resize_rgb(seen, scale)
             framing = None
             if focal is not None:

@@ -70,8 +70,11 @@ def normalize_contrast(rgb: np.ndarray, std: float) -> np.ndarray:
     only the global contrast changes. Real car cameras give grey-level deviations of 60-85 (of 255)
     where the renderer's images have ~50 (docs/training.md, "Contrast"): a model with
     ``ModelConfig.rgb_contrast_std`` sees every image, synthetic or real, in training and in
-    inference, at that one contrast. An image of one grey level (deviation < 1) is returned as it is.
+    inference, at that one contrast. ``std`` 0 (the field's "off") and an image of one grey level
+    (deviation < 1) return ``rgb`` as it is.
     """
+    if not std:
+        return rgb
     grey = cv2.transform(rgb, GREY_WEIGHTS)  # the mean of the three channels, rounded (uint8)
     mean, deviation = (float(v[0, 0]) for v in cv2.meanStdDev(grey))
     if deviation < 1.0:

@@ -39,6 +39,14 @@ def test_normalize_contrast_sets_the_grey_deviation_and_keeps_mean_and_colours()
     assert normalize_contrast(flat, 50.0) is flat
 
 
+def test_normalize_contrast_off_and_on_a_flat_image_returns_the_image_itself():
+    rgb = _smooth_rgb()
+    assert normalize_contrast(rgb, 0.0) is rgb  # the field's "off": no work, no copy
+    flat = np.full((8, 8, 3), 120, np.uint8)
+    assert normalize_contrast(flat, 50.0) is flat
+    assert not np.array_equal(normalize_contrast(rgb, 50.0), rgb)
+
+
 def test_the_same_scene_at_two_contrasts_is_one_input():
     rgb = _smooth_rgb()
     mean = rgb.astype(np.float32).mean()

@@ -161,7 +161,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
         raise DataError(f"{MAX_DRAWS} frames in a row could not be read (last: {sample.rgb}); check the dataset")
     sparse = _eq2_sparse(sources, frame, rng, on_bad_file) if is_synthetic else frame.sparse_m
     crop_h, crop_w = crop_hw
-    seen = normalize_contrast(frame.rgb, contrast_std) if contrast_std else frame.rgb
+    seen = normalize_contrast(frame.rgb, contrast_std)
     rgb_frame, sparse, dense, valid = pad_to_crop(seen, sparse, frame.dense_m, frame.dense_valid, crop_hw,
                                                   pad_limit, sample.rgb)
     shape = dense.shape

@@ -50,8 +50,7 @@ def validate(model: DepthModel, val: dict[str, list[DepthSample]], sources: Trai
                         if sources.lidar_masks else simulated_scan_mask(frame.dense_m.shape, rng))
                 lidar = synthetic_sparse(frame.dense_m, mask, frame.sky)
             gt = np.where(frame.sky, 0.0, frame.dense_m) if frame.sky is not None else frame.dense_m
-            seen = (normalize_contrast(frame.rgb, model.config.rgb_contrast_std) if model.config.rgb_contrast_std
-                    else frame.rgb)  # as inference sees it
+            seen = normalize_contrast(frame.rgb, model.config.rgb_contrast_std)  # as inference sees it
             rgb, gt, lidar = (bottom_centre_crop(a, height, width) for a in (seen, gt, lidar))
             pred = model.estimate(rgb_to_tensor([rgb]).to(device))[0, 0].float().cpu().numpy()
             estimate.add(estimation_metrics(gt, pred))
