@@ -122,7 +122,7 @@ def test_adv_start_trains_the_discriminators_only_from_that_step(tmp_path, trees
 
 
 def test_an_unknown_sg_loss_is_refused(tmp_path):
-    with pytest.raises(DataError, match="--sg-loss"):
+    with pytest.raises(DataError, match="sg_loss must be one of"):
         config(tmp_path, sg_loss="everywhere")
 
 
@@ -447,3 +447,24 @@ def test_real_scale_invariant_changes_real_samples_only(tmp_path, trees):
     assert not all(torch.equal(real[0][k], real[1][k]) for k in real[0])
     with pytest.raises(DataError, match="real_scale_invariant"):
         config(tmp_path / "x", real_scale_invariant="yes")
+
+
+def test_real_validation_frames_from_a_raw_tree_elsewhere_via_real_val_root(tmp_path, trees):
+    from tests.helpers import make_eigen
+
+    split = make_eigen(tmp_path / "elsewhere" / "raw", frames=((1, 5),))
+    (tmp_path / "lists").mkdir()
+    (tmp_path / "lists" / "split.txt").write_text(split.read_text())  # no kitti_raw/ beside the list
+    common = ["train", "--kitti-root", str(trees.kitti_root), "--kitti-raw-root", str(trees.kitti_raw_root),
+              "--data", "kitti", "--config-preset", "tiny", "--crop", "32x64", "--steps", "2", "-b", "1",
+              "--workers", "0", "--device", "cpu", "--real-val", str(tmp_path / "lists" / "split.txt")]
+    runner = CliRunner()
+    options = options_file(tmp_path, val_every=2, val_frames=1)
+    result = runner.invoke(main, common + ["--config", str(options), "--out", str(tmp_path / "no_root")])
+    assert result.exit_code != 0 and "give it as real_val_root in the --config file" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "no_root").exists()  # refused before any work
+    out = tmp_path / "run"
+    options.write_text(json.dumps({**json.loads(options.read_text()), "real_val_root": str(tmp_path / "elsewhere" / "raw")}))
+    result = runner.invoke(main, common + ["--config", str(options), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "val step 2 real: estimate_abs_rel" in result.output

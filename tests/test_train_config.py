@@ -124,3 +124,17 @@ def test_the_transfer_example_is_the_run_that_made_the_default():
         steps=800, lr=2e-4, lr_schedule="cosine", adv_start=100000, augment=True, style_photos="PHOTOS",
         style_prob=0.5, detail_prob=0.5, seed=0, log_every=10, val_every=100, val_frames=12, ckpt_every=100,
         workers=1, device="cpu", real_val="LIST", select_by="real_abs_rel")
+
+
+def test_refusals_name_the_flag_where_there_is_one_and_the_config_field_otherwise():
+    params = {p.name for p in train_cmd.train_cmd.params}
+    flagged = {train_cmd._TO_FIELD.get(name, (name,))[0] for name in params}
+    assert TrainConfig.CONFIG_ONLY == {f.name for f in dataclasses.fields(TrainConfig)} - flagged
+    with pytest.raises(DataError, match=r"^sg_loss must be one of returns, all, got 'x'$"):
+        TrainConfig.from_dict({"out": "run", "sg_loss": "x"})
+    with pytest.raises(DataError, match=r"^on_bad_file must be one of stop, skip"):
+        TrainConfig.from_dict({"out": "run", "on_bad_file": "never"})
+    with pytest.raises(DataError, match=r"^--lr-schedule must be one of constant, cosine"):
+        TrainConfig.from_dict({"out": "run", "lr_schedule": "linear"})
+    with pytest.raises(DataError, match=r"^synthetic_ratio must be in \[0, 1\], got 1.5$"):
+        TrainConfig.from_dict({"out": "run", "synthetic_ratio": 1.5})

@@ -116,18 +116,23 @@ class TrainConfig(RunConfig):
     level_vkitti_cameras: bool = False
     real_scale_invariant: bool = False
 
+    #: the fields ``depthmt train`` has no flag for (set in the ``--config`` file): messages name
+    #: them as the field, the others as the flag (tests/test_train_config.py keeps it in step)
+    CONFIG_ONLY: ClassVar[frozenset[str]] = frozenset({
+        "beta1", "beta2", "ckpt_every", "detail_prob", "dg_sparse_weight", "flip", "level_vkitti_cameras",
+        "log_every", "on_bad_file", "real_scale_invariant", "real_val_root", "sg_loss", "style_prob", "synthetic_ratio",
+        "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
+
     def __post_init__(self) -> None:
-        check_fields(self, RANGES, DataError)  # types first: "steps": "two" or "flip": "no" end here
+        check_fields(self, RANGES, DataError)  # types and ranges first: "steps": "two" or "flip": "no" end here
         choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("lr_schedule", LR_SCHEDULES),
                    ("on_bad_file", ON_BAD_FILE), ("freeze", FREEZE_CHOICES))
         for name, allowed in choices:
             if getattr(self, name) not in allowed:
-                raise DataError(f"--{name.replace('_', '-')} must be one of {', '.join(allowed)}, "
-                                f"got '{getattr(self, name)}'")
+                option = name if name in self.CONFIG_ONLY else f"--{name.replace('_', '-')}"
+                raise DataError(f"{option} must be one of {', '.join(allowed)}, got '{getattr(self, name)}'")
         if not self.data or any(d not in DATA_CHOICES for d in self.data):
             raise DataError(f"--data must be kitti, vkitti or kitti,vkitti, got '{','.join(self.data)}'")
-        if not 0.0 <= self.synthetic_ratio <= 1.0:
-            raise DataError(f"--synthetic-ratio must be in [0, 1], got {self.synthetic_ratio}")
         if self.amp not in (None, *AMP_CHOICES):
             raise DataError(f"--amp must be bf16 or fp16, got '{self.amp}'")
         if self.adv_start < 0:
