@@ -464,7 +464,8 @@ def test_real_validation_frames_from_a_raw_tree_elsewhere_via_real_val_root(tmp_
     assert result.exit_code != 0 and "give it as real_val_root in the --config file" in result.output
     assert "Traceback" not in result.output and not (tmp_path / "no_root").exists()  # refused before any work
     out = tmp_path / "run"
-    options.write_text(json.dumps({**json.loads(options.read_text()), "real_val_root": str(tmp_path / "elsewhere" / "raw")}))
+    fields = {**json.loads(options.read_text()), "real_val_root": str(tmp_path / "elsewhere" / "raw")}
+    options.write_text(json.dumps(fields))
     result = runner.invoke(main, common + ["--config", str(options), "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert "val step 2 real: estimate_abs_rel" in result.output
