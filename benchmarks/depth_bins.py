@@ -1,11 +1,12 @@
 """Monocular depth on the real frames, by ground-truth distance: where the error is.
 
     python ../shared/realval/build.py SETS
-    python benchmarks/depth_bins.py SETS [--weights NAME|PATH]
+    python benchmarks/depth_bins.py SETS [--weights NAME|PATH] [--split-file LIST]
 
 For the pixels the Eigen protocol scores (velodyne ground truth, Garg crop, 1e-3 < gt < 80 m),
 grouped by ground-truth depth: the median and the 10th / 90th percentiles of predicted / true
-depth, and Abs Rel, pooled over the frames (> 1 = predicted too far).
+depth, and Abs Rel, pooled over the frames (> 1 = predicted too far). ``--split-file`` scores only the
+frames of an Eigen-style list over SETS/estimation/kitti_raw (e.g. those a model was not fitted to).
 """
 
 from __future__ import annotations
@@ -27,10 +28,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sets", type=Path)
     parser.add_argument("--weights", default=None)
+    parser.add_argument("--split-file", type=Path, default=None,
+                        help="an Eigen-style list of some of the frames [SETS/estimation/split.txt]")
     parser.add_argument("--no-road-ceiling", action="store_true", help="the networks' answer, without the road ceiling")
     args = parser.parse_args()
     raw = args.sets / "estimation" / "kitti_raw"
-    items, _ = index_eigen(read_eigen_list(args.sets / "estimation" / "split.txt"), raw)
+    items, _ = index_eigen(read_eigen_list(args.split_file or args.sets / "estimation" / "split.txt"), raw)
     predictor = load_model(args.weights, device="cpu", precision="fp32")
     pairs = []
     for item in items:
