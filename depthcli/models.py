@@ -162,7 +162,7 @@ class Trunk(nn.Module):
 class SparseGenerator(Trunk):
     """SG: ``B x 3 x H x W`` RGB in [0, 1] -> ``B x 1 x H x W`` depth in metres, DG's input.
 
-    Trained against the sparse target ``y_s`` (paper eq. 1); with ``--sg-loss returns`` (the
+    Trained against the sparse target ``y_s`` (paper eq. 1); with ``sg_loss`` ``returns`` (the
     default) only where the scan has returns, so it answers a depth at every pixel.
     """
 

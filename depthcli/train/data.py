@@ -85,7 +85,7 @@ _REPORTED_BAD: set[str] = set()
 
 
 class BadFileWarning(UserWarning):
-    """A training file could not be read and its frame was skipped (``--on-bad-file skip``)."""
+    """A training file could not be read and its frame was skipped (``on_bad_file`` ``"skip"``)."""
 
 
 def _bad_file(exc: DataError, on_bad_file: str) -> None:
@@ -94,7 +94,7 @@ def _bad_file(exc: DataError, on_bad_file: str) -> None:
     message = str(exc)
     if message not in _REPORTED_BAD:  # once per file and process
         _REPORTED_BAD.add(message)
-        warnings.warn(f"{message}; skipped (--on-bad-file skip)", BadFileWarning, stacklevel=3)
+        warnings.warn(f"{message}; skipped (on_bad_file 'skip')", BadFileWarning, stacklevel=3)
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,7 @@ def real_val_items(split_file: str | Path, raw_root: str | Path | None) -> tuple
     root = Path(raw_root) if raw_root else split_file.parent / "kitti_raw"
     if not root.is_dir():
         raise DataError(f"{root}: KITTI raw root of the real validation frames not found; put their raw tree "
-                        f"there or give it as real_val_root in the --config file")
+                        "there or give it as real_val_root in the --config file")
     items, _ = index_eigen(read_eigen_list(split_file), root)
     return items, root
 
