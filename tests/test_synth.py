@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from depthcli import io
 from depthcli.cli import main
-from depthcli.synth import generate, lidar, pipeline, rig
+from depthcli.synth import generate, lidar, pipeline, rig, writer
 
 SMALL = (248, 75)  # 1/5 of KITTI's 1242 x 375
 VARIATIONS = ("clone", "fog")
@@ -36,6 +36,7 @@ def test_same_seed_gives_identical_files_whatever_the_worker_count(run, tmp_path
     first, second = _files(out), _files(tmp_path)
     assert sorted(first) == sorted(second)
     assert [k for k in first if first[k] != second[k]] == []
+    assert json.loads((tmp_path / "stats.json").read_text())["tree_sha256"] == run[1]["tree_sha256"]
 
 
 def test_other_seed_gives_other_images(run, tmp_path):
@@ -175,6 +176,22 @@ def test_lidar_agrees_with_dense_depth_where_it_sees_the_same_surface():
     assert np.mean(error < 3 * lidar.RANGE_NOISE_M + 0.01 * frame.depth_m[same]) > 0.9
     occluded = hit & ~same
     assert occluded.any()  # see-through / parallax artefacts exist, as in real velodyne_raw
+
+
+def test_tree_sha256_follows_the_layouts_contents_only(run, tmp_path):
+    out, stats = run
+    assert writer.tree_sha256(out) == stats["tree_sha256"]
+    for name, data in _files(out).items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes(data)
+    (tmp_path / "stats.json").write_text("{}")
+    (tmp_path / "notes.txt").write_text("outside the layouts")
+    assert writer.tree_sha256(tmp_path) == stats["tree_sha256"]
+    bin_file = next((tmp_path / "kitti_raw").rglob("*.bin"))
+    data = bytearray(bin_file.read_bytes())
+    data[0] ^= 1
+    bin_file.write_bytes(bytes(data))
+    assert writer.tree_sha256(tmp_path) != stats["tree_sha256"]
 
 
 def test_stats_are_measured_and_written(run):

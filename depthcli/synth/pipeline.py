@@ -442,6 +442,7 @@ def generate(out, scenes: int, frames: int, seed: int = 0, layout: str = "both",
     if preview:
         writer.write_preview(settings, out / "preview.png")
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
+    stats["tree_sha256"] = writer.tree_sha256(out)
     atomic_write(out / "stats.json", (json.dumps(stats, indent=2) + "\n").encode(), overwrite=True)
     return stats
 

@@ -6,6 +6,7 @@ KITTI 2); ``tests/test_synth.py`` reads every file back with the loaders of real
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Optional
 
@@ -85,6 +86,21 @@ class VkittiPaths:
 
     def extrinsic(self, variation: str) -> Path:
         return self.root / variation / "extrinsic.txt"
+
+
+def tree_sha256(out: Path, names: tuple = ("kitti", "kitti_raw", "vkitti")) -> str:
+    """One sha256 over every file of the written layouts (path and contents, in path order).
+
+    Names the tree for model cards and reports: ``stats.json`` itself records wall time, so its
+    own hash differs between two runs that wrote the same frames.
+    """
+    digest = hashlib.sha256()
+    for name in names:
+        root = out / name
+        for path in sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else ():
+            digest.update(path.relative_to(out).as_posix().encode() + b"\0")
+            digest.update(hashlib.sha256(path.read_bytes()).digest())
+    return digest.hexdigest()
 
 
 def write(path: Path, data: bytes) -> None:
