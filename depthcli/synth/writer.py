@@ -88,7 +88,7 @@ class VkittiPaths:
         return self.root / variation / "extrinsic.txt"
 
 
-def tree_sha256(out: Path, names: tuple = ("kitti", "kitti_raw", "vkitti")) -> str:
+def tree_sha256(out: Path, names: tuple[str, ...] = ("kitti", "kitti_raw", "vkitti")) -> str:
     """One sha256 over every file of the written layouts (path and contents, in path order).
 
     Names the tree for model cards and reports: ``stats.json`` itself records wall time, so its
@@ -97,7 +97,9 @@ def tree_sha256(out: Path, names: tuple = ("kitti", "kitti_raw", "vkitti")) -> s
     digest = hashlib.sha256()
     for name in names:
         root = out / name
-        for path in sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else ():
+        if not root.is_dir():
+            continue
+        for path in sorted(p for p in root.rglob("*") if p.is_file()):
             digest.update(path.relative_to(out).as_posix().encode() + b"\0")
             digest.update(hashlib.sha256(path.read_bytes()).digest())
     return digest.hexdigest()
