@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import io
 from ..atomic import atomic_write
+from ..weights import sha256_file
 
 TMP_DIR = ".synth_tmp"  #: dense depth of pass 1 for pass 2 (removed at the end of a run)
 PREVIEW_MAX_WIDTH = 800  #: wider previews are halved
@@ -101,7 +102,7 @@ def tree_sha256(out: Path, names: tuple[str, ...] = ("kitti", "kitti_raw", "vkit
             continue
         for path in sorted(p for p in root.rglob("*") if p.is_file()):
             digest.update(path.relative_to(out).as_posix().encode() + b"\0")
-            digest.update(hashlib.sha256(path.read_bytes()).digest())
+            digest.update(sha256_file(path).encode() + b"\n")
     return digest.hexdigest()
 
 
