@@ -22,6 +22,30 @@ def test_masked_l1_ignores_zero_ground_truth():
     assert losses.l1_all(pred, target, 80.0).item() == pytest.approx((2 + 99 + 0 + 7) / 4 / 80.0)
 
 
+def test_log_l1_is_a_relative_error_over_the_valid_pixels():
+    pred = torch.tensor([[[[6.0, 99.0], [60.0, 0.0]]]])
+    target = torch.tensor([[[[5.0, 0.0], [50.0, 20.0]]]])
+    value = losses.log_l1_masked(pred, target, target > 0, min_depth_m=0.5)
+    # 1 m off at 5 m costs what 10 m off at 50 m does; the 0 prediction counts as min_depth_m
+    expected = (2 * math.log(1.2) + math.log(20.0 / 0.5)) / 3
+    assert value.item() == pytest.approx(expected, rel=1e-6)
+    assert losses.depth_error("log", pred, target, target > 0, 0.5, 80.0).item() == pytest.approx(expected, rel=1e-6)
+    assert losses.depth_error("l1", pred, target, target > 0, 0.5, 80.0).item() == pytest.approx((1 + 10 + 20) / 3 / 80)
+
+
+def test_log_l1_weighs_a_near_pixel_over_a_far_one_where_l1_weighs_them_alike():
+    target = torch.tensor([[[[5.0, 50.0]]]])
+    pred = torch.tensor([[[[7.0, 40.0]]]], requires_grad=True)
+    losses.log_l1_masked(pred, target, target > 0, 0.5).backward()
+    near, far = pred.grad[0, 0, 0].tolist()
+    assert near > 0 > far and near == pytest.approx(-far * 40.0 / 7.0)  # |d log p| = 1 / p
+    pred.grad = None
+    losses.l1_masked(pred, target, target > 0, 80.0).backward()
+    assert pred.grad[0, 0, 0].tolist() == pytest.approx([1 / 160, -1 / 160])
+    empty = torch.zeros_like(target, dtype=torch.bool)
+    assert losses.log_l1_masked(pred, target, empty, 0.5).item() == 0.0
+
+
 def test_scale_aligned_scales_only_the_samples_asked_by_their_median_ratio():
     target = torch.tensor([[[[10.0, 20.0], [40.0, 0.0]]], [[[10.0, 20.0], [40.0, 0.0]]]])
     pred = torch.tensor([[[[5.0, 10.0], [20.0, 99.0]]], [[[5.0, 10.0], [20.0, 99.0]]]], requires_grad=True)

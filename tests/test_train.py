@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import socket
 import subprocess
@@ -119,6 +120,19 @@ def test_adv_start_trains_the_discriminators_only_from_that_step(tmp_path, trees
     assert all(record["loss_d"] > 0 for record in log[3:])
     with pytest.raises(DataError, match="--adv-start"):
         config(tmp_path, adv_start=-1)
+
+
+def test_depth_loss_log_scores_sg_dg_and_dg_on_lidar_by_log_depth(tmp_path, trees, monkeypatch):
+    calls = {"log": 0, "l1": 0}
+    for kind, name in (("log", "log_l1_masked"), ("l1", "l1_masked")):
+        def counted(*args, _f=getattr(losses, name), _kind=kind):
+            calls[_kind] += 1
+            return _f(*args)
+        monkeypatch.setattr(losses, name, counted)
+    train(config(tmp_path / "run", steps=2, depth_loss="log", ckpt_every=1000), PRESETS["tiny"], trees)
+    assert calls == {"log": 2 * 3, "l1": 0}  # sg, dg and dg_sparse, each step
+    records = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert all(math.isfinite(r["loss_dg"]) and r["loss_dg"] > 0 for r in records if "loss_dg" in r)
 
 
 def test_an_unknown_sg_loss_is_refused(tmp_path):

@@ -132,6 +132,10 @@ def test_refusals_name_the_flag_where_there_is_one_and_the_config_field_otherwis
     assert TrainConfig.CONFIG_ONLY == {f.name for f in dataclasses.fields(TrainConfig)} - flagged
     with pytest.raises(DataError, match=r"^sg_loss must be one of returns, all, got 'x'$"):
         TrainConfig.from_dict({"out": "run", "sg_loss": "x"})
+    with pytest.raises(DataError, match=r"^depth_loss must be one of l1, log, got 'l2'$"):
+        TrainConfig.from_dict({"out": "run", "depth_loss": "l2"})
+    with pytest.raises(DataError, match=r'^depth_loss "log" needs sg_loss "returns"'):
+        TrainConfig.from_dict({"out": "run", "depth_loss": "log", "sg_loss": "all"})
     with pytest.raises(DataError, match=r"^on_bad_file must be one of stop, skip"):
         TrainConfig.from_dict({"out": "run", "on_bad_file": "never"})
     with pytest.raises(DataError, match=r"^--lr-schedule must be one of constant, cosine"):

@@ -17,6 +17,7 @@ from ..fields import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, Range, chec
 
 LOSS_SETS = ("l1", "l1+adv", "all")
 SG_LOSSES = ("returns", "all")
+DEPTH_LOSSES = ("l1", "log")
 LR_SCHEDULES = ("constant", "cosine")
 DATA_CHOICES = ("kitti", "vkitti")
 AMP_CHOICES = ("bf16", "fp16")
@@ -49,7 +50,10 @@ class TrainConfig(RunConfig):
     output with ``y_s``: ``"returns"`` (default) only at pixels where the scan has a return,
     ``"all"`` at every pixel, as eq. 1 is printed. With random real scan masks the target is 0 at
     ~95 % of pixels, so under ``"all"`` the per-pixel L1 optimum is 0 and SG collapses to ~0
-    output, leaving DG nothing to estimate from. ``dg_sparse_weight`` > 0 (default 100) adds an
+    output, leaving DG nothing to estimate from. ``depth_loss`` ``"l1"`` (the paper) compares
+    depths in metres / ``max_depth_m``; ``"log"`` compares their logarithms (a relative error, as
+    Abs Rel counts it; :func:`depthcli.train.losses.log_l1_masked`) in the SG, DG and
+    ``dg_sparse_weight`` terms. ``dg_sparse_weight`` > 0 (default 100) adds an
     L1 term ``|DG(y_s) - y_d|`` (masked), training DG on the LiDAR-like input it gets in
     ``depthmt complete``; 0 keeps the paper's recipe (DG trained only through SG's output).
 
@@ -84,6 +88,7 @@ class TrainConfig(RunConfig):
     synthetic_ratio: float = 0.5
     losses: str = "all"
     sg_loss: str = "returns"
+    depth_loss: str = "l1"
     w_sg: float = 150.0
     w_dg: float = 100.0
     w_adv: float = 10.0
@@ -119,13 +124,13 @@ class TrainConfig(RunConfig):
     #: the fields ``depthmt train`` has no flag for (set in the ``--config`` file): messages name
     #: them as the field, the others as the flag (tests/test_train_config.py keeps it in step)
     CONFIG_ONLY: ClassVar[frozenset[str]] = frozenset({
-        "beta1", "beta2", "ckpt_every", "detail_prob", "dg_sparse_weight", "flip", "level_vkitti_cameras",
+        "beta1", "beta2", "ckpt_every", "depth_loss", "detail_prob", "dg_sparse_weight", "flip", "level_vkitti_cameras",
         "log_every", "on_bad_file", "real_scale_invariant", "real_val_root", "sg_loss", "style_prob",
         "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
 
     def __post_init__(self) -> None:
         check_fields(self, RANGES, DataError)  # types and ranges first: "steps": "two" or "flip": "no" end here
-        choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("lr_schedule", LR_SCHEDULES),
+        choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("depth_loss", DEPTH_LOSSES), ("lr_schedule", LR_SCHEDULES),
                    ("on_bad_file", ON_BAD_FILE), ("freeze", FREEZE_CHOICES))
         for name, allowed in choices:
             if getattr(self, name) not in allowed:
@@ -133,6 +138,9 @@ class TrainConfig(RunConfig):
                 raise DataError(f"{option} must be one of {', '.join(allowed)}, got '{getattr(self, name)}'")
         if not self.data or any(d not in DATA_CHOICES for d in self.data):
             raise DataError(f"--data must be kitti, vkitti or kitti,vkitti, got '{','.join(self.data)}'")
+        if self.depth_loss == "log" and self.sg_loss == "all":
+            raise DataError('depth_loss "log" needs sg_loss "returns": under "all" most SG targets are 0, '
+                            'which has no logarithm')
         if self.amp not in (None, *AMP_CHOICES):
             raise DataError(f"--amp must be bf16 or fp16, got '{self.amp}'")
         if self.adv_start < 0:

@@ -205,9 +205,10 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
     if cfg.real_scale_invariant:  # real samples teach the shape of the depth map, synthetic ones its scale
         scored_dense = losses.scale_aligned(dense, dense_target, dense_valid, 1.0 - synthetic)
         scored_sparse = losses.scale_aligned(sparse, sparse_target, sparse_target > 0, 1.0 - synthetic)
-    terms = {"dg": losses.l1_masked(scored_dense, dense_target, dense_valid, max_depth_m)}
+    depth_range = (state.model.config.min_depth_m, max_depth_m)
+    terms = {"dg": losses.depth_error(cfg.depth_loss, scored_dense, dense_target, dense_valid, *depth_range)}
     if nets.full:  # the SN ablation has no separate sparse stage to supervise
-        terms["sg"] = (losses.l1_masked(scored_sparse, sparse_target, sparse_target > 0, max_depth_m)
+        terms["sg"] = (losses.depth_error(cfg.depth_loss, scored_sparse, sparse_target, sparse_target > 0, *depth_range)
                        if cfg.sg_loss == "returns" else losses.l1_all(scored_sparse, sparse_target, max_depth_m))
     if adversarial:
         with nets.autocast():
@@ -216,7 +217,7 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
     if cfg.use_smooth:
         terms["smooth"] = losses.smoothness(dense, rgb, max_depth_m)
     if nets.use_lidar_term:
-        terms["dg_sparse"] = losses.l1_masked(completed, dense_target, dense_valid, max_depth_m)
+        terms["dg_sparse"] = losses.depth_error(cfg.depth_loss, completed, dense_target, dense_valid, *depth_range)
     loss = losses.weighted_sum(terms, {"sg": cfg.w_sg, "dg": cfg.w_dg, "adv": cfg.w_adv, "smooth": cfg.w_smooth,
                                        "dg_sparse": cfg.dg_sparse_weight})
 

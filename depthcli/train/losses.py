@@ -35,6 +35,27 @@ def l1_masked(pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor,
     return ((pred_m - target_m).abs() * weight).sum() / (weight.sum().clamp_min(1.0) * max_depth_m)
 
 
+def log_l1_masked(pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor, min_depth_m: float) -> torch.Tensor:
+    """Mean over pixels where ``valid`` of ``|log pred - log target|`` (``"depth_loss": "log"``).
+
+    A relative error: 1 m off at 5 m costs what 10 m off at 50 m does, as Abs Rel counts it, where the
+    L1 terms weigh every metre alike (so the many far pixels of a driving scene dominate). Depths are
+    clamped to ``min_depth_m`` first. Returns 0 (with a gradient path) when nothing is valid.
+    """
+    weight = valid.to(pred_m.dtype)
+    error = (pred_m.clamp_min(min_depth_m).log() - target_m.clamp_min(min_depth_m).log()).abs()
+    return (error * weight).sum() / weight.sum().clamp_min(1.0)
+
+
+def depth_error(kind: str, pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor,
+                min_depth_m: float, max_depth_m: float) -> torch.Tensor:
+    """The SG / DG depth term of ``"depth_loss"`` ``kind``: ``"l1"`` (:func:`l1_masked`, the paper's)
+    or ``"log"`` (:func:`log_l1_masked`), over the pixels where ``valid``."""
+    if kind == "log":
+        return log_l1_masked(pred_m, target_m, valid, min_depth_m)
+    return l1_masked(pred_m, target_m, valid, max_depth_m)
+
+
 def scale_aligned(pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor, align: torch.Tensor) -> torch.Tensor:
     """``pred_m`` with each sample where ``align`` (``B``, 1 = yes) scaled by its median of target / pred.
 
