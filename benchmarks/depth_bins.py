@@ -1,12 +1,17 @@
 """Monocular depth on the real frames, by ground-truth distance: where the error is.
 
     python ../shared/realval/build.py SETS
-    python benchmarks/depth_bins.py SETS [--weights NAME|PATH] [--split-file LIST]
+    python benchmarks/depth_bins.py SETS [--weights NAME|PATH] [--split-file LIST] [--by-surface]
 
 For the pixels the Eigen protocol scores (velodyne ground truth, Garg crop, 1e-3 < gt < 80 m),
 grouped by ground-truth depth: the median and the 10th / 90th percentiles of predicted / true
 depth, and Abs Rel, pooled over the frames (> 1 = predicted too far). ``--split-file`` scores only the
 frames of an Eigen-style list over SETS/estimation/kitti_raw (e.g. those a model was not fitted to).
+
+``--by-surface`` splits each bin into *road* pixels (the truth within 15 % of the depth at which a
+flat road would be seen in that row by the frame's calibrated camera, 1.65 m high) and *the rest*
+(whatever stands above the road: cars, walls, hedges), with each part's share of the frames' summed
+absolute relative error: which kind of pixel the error is in.
 """
 
 from __future__ import annotations
@@ -20,8 +25,31 @@ from depthcli.eigen import index_eigen, read_eigen_gt, read_eigen_list
 from depthcli.inference import load_model
 from depthcli.io import read_rgb
 from depthcli.metrics import EIGEN_MAX_DEPTH_M, EIGEN_MIN_DEPTH_M, crop_mask
+from depthcli.projection import read_calib_camera
+from depthcli.road import CAMERA_HEIGHT_M, road_depth
 
 BINS_M = ((0, 8), (8, 15), (15, 25), (25, 40), (40, 80))
+#: ``--by-surface``: a pixel is road where its truth is within this fraction of the flat road's depth
+ROAD_TOLERANCE = 0.15
+
+
+def on_road(gt: np.ndarray, fx: float, cy: float) -> np.ndarray:
+    """``H x W`` bool: where ``gt`` (metres) is within :data:`ROAD_TOLERANCE` of a flat road's depth
+    in its row, for a camera of focal length ``fx`` (square pixels) and principal row ``cy``."""
+    road = road_depth(gt.shape[0], fx, cy, CAMERA_HEIGHT_M)[:, None]  # inf at and above the horizon
+    with np.errstate(invalid="ignore"):
+        return np.abs(gt / road - 1.0) < ROAD_TOLERANCE
+
+
+def row(label: str, pred: np.ndarray, gt: np.ndarray, total_error: float | None = None) -> str:
+    """One table row: pixels, median / p10 / p90 of pred / gt, Abs Rel (and its share of ``total_error``)."""
+    if not len(gt):
+        return f"| {label} | 0 | - | - | - | - |" + (" - |" if total_error is not None else "")
+    ratio = pred / gt
+    error = np.abs(ratio - 1)
+    cells = (f"| {label} | {len(gt)} | {np.median(ratio):.2f} | {np.quantile(ratio, 0.1):.2f} | "
+             f"{np.quantile(ratio, 0.9):.2f} | {error.mean():.3f} |")
+    return cells + (f" {error.sum() / total_error:.2f} |" if total_error is not None else "")
 
 
 def main() -> None:
@@ -31,6 +59,8 @@ def main() -> None:
     parser.add_argument("--split-file", type=Path, default=None,
                         help="an Eigen-style list of some of the frames [SETS/estimation/split.txt]")
     parser.add_argument("--no-road-ceiling", action="store_true", help="the networks' answer, without the road ceiling")
+    parser.add_argument("--by-surface", action="store_true",
+                        help="split each bin into road pixels and the rest, with each part's share of the error")
     args = parser.parse_args()
     raw = args.sets / "estimation" / "kitti_raw"
     items, _ = index_eigen(read_eigen_list(args.split_file or args.sets / "estimation" / "split.txt"), raw)
@@ -40,18 +70,26 @@ def main() -> None:
         gt = read_eigen_gt(item, raw)
         pred = predictor.estimate([read_rgb(item.rgb)], road_ceiling=not args.no_road_ceiling)[0]
         valid = (gt > EIGEN_MIN_DEPTH_M) & (gt < EIGEN_MAX_DEPTH_M) & crop_mask(gt.shape, "garg")
-        pairs.append(np.stack([np.clip(pred[valid], EIGEN_MIN_DEPTH_M, EIGEN_MAX_DEPTH_M), gt[valid]], 1))
-    pred, gt = np.concatenate(pairs).T
+        road = on_road(gt, *read_calib_camera(raw / item.frame.date, item.frame.camera)) if args.by_surface else valid
+        pairs.append(np.stack([np.clip(pred[valid], EIGEN_MIN_DEPTH_M, EIGEN_MAX_DEPTH_M), gt[valid], road[valid]], 1))
+    pred, gt, road = np.concatenate(pairs).T
+    road = road > 0
     label = f"{args.weights or 'default weights'}{', no road ceiling' if args.no_road_ceiling else ''}"
     print(f"{label}: predicted / true depth by true depth, {len(items)} frames\n")
-    print("| true depth | pixels | median | p10 | p90 | Abs Rel |")
-    print("|---|---|---|---|---|---|")
+    if not args.by_surface:
+        print("| true depth | pixels | median | p10 | p90 | Abs Rel |")
+        print("|---|---|---|---|---|---|")
+        for low, high in BINS_M:
+            k = (gt >= low) & (gt < high)
+            print(row(f"{low}-{high} m", pred[k], gt[k]))
+        return
+    total = float(np.abs(pred / gt - 1).sum())
+    print("| true depth, surface | pixels | median | p10 | p90 | Abs Rel | share of all error |")
+    print("|---|---|---|---|---|---|---|")
     for low, high in BINS_M:
         k = (gt >= low) & (gt < high)
-        ratio = pred[k] / gt[k]
-        print(f"| {low}-{high} m | {k.sum()} | {np.median(ratio):.2f} | {np.quantile(ratio, 0.1):.2f} | "
-              f"{np.quantile(ratio, 0.9):.2f} | {np.mean(np.abs(ratio - 1)):.3f} |")
-
+        for name, part in (("road", k & road), ("the rest", k & ~road)):
+            print(row(f"{low}-{high} m, {name}", pred[part], gt[part], total))
 
 if __name__ == "__main__":
     main()
