@@ -91,5 +91,6 @@ def main() -> None:
         for name, part in (("road", k & road), ("the rest", k & ~road)):
             print(row(f"{low}-{high} m, {name}", pred[part], gt[part], total))
 
+
 if __name__ == "__main__":
     main()

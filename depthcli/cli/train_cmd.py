@@ -134,7 +134,7 @@ def train_cmd(out, config_file, roots_file, kitti_root, kitti_raw_root, vkitti_r
       depthmt train --weights small-synth-fill --freeze dg --style-photos PHOTOS ...   fine-tune SG
       torchrun --nproc-per-node 4 -m depthcli train ...       data-parallel (rank 0 logs and saves)
 
-    Loss weights (w_sg, w_dg, w_smooth, dg_sparse_weight), sg_loss, synthetic_ratio, flip,
+    Loss weights (w_sg, w_dg, w_smooth, dg_sparse_weight), sg_loss, depth_loss, synthetic_ratio, flip,
     on_bad_file, log_every / val_every / ckpt_every, val_frames and Adam's betas are set in the
     --config file; docs/training.md lists every option.
     """

@@ -124,14 +124,14 @@ class TrainConfig(RunConfig):
     #: the fields ``depthmt train`` has no flag for (set in the ``--config`` file): messages name
     #: them as the field, the others as the flag (tests/test_train_config.py keeps it in step)
     CONFIG_ONLY: ClassVar[frozenset[str]] = frozenset({
-        "beta1", "beta2", "ckpt_every", "depth_loss", "detail_prob", "dg_sparse_weight", "flip", "level_vkitti_cameras",
-        "log_every", "on_bad_file", "real_scale_invariant", "real_val_root", "sg_loss", "style_prob",
-        "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
+        "beta1", "beta2", "ckpt_every", "depth_loss", "detail_prob", "dg_sparse_weight", "flip",
+        "level_vkitti_cameras", "log_every", "on_bad_file", "real_scale_invariant", "real_val_root", "sg_loss",
+        "style_prob", "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
 
     def __post_init__(self) -> None:
         check_fields(self, RANGES, DataError)  # types and ranges first: "steps": "two" or "flip": "no" end here
-        choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("depth_loss", DEPTH_LOSSES), ("lr_schedule", LR_SCHEDULES),
-                   ("on_bad_file", ON_BAD_FILE), ("freeze", FREEZE_CHOICES))
+        choices = (("losses", LOSS_SETS), ("sg_loss", SG_LOSSES), ("depth_loss", DEPTH_LOSSES),
+                   ("lr_schedule", LR_SCHEDULES), ("on_bad_file", ON_BAD_FILE), ("freeze", FREEZE_CHOICES))
         for name, allowed in choices:
             if getattr(self, name) not in allowed:
                 option = name if name in self.CONFIG_ONLY else f"--{name.replace('_', '-')}"
