@@ -70,7 +70,7 @@ def main() -> None:
         gt = read_eigen_gt(item, raw)
         pred = predictor.estimate([read_rgb(item.rgb)], road_ceiling=not args.no_road_ceiling)[0]
         valid = (gt > EIGEN_MIN_DEPTH_M) & (gt < EIGEN_MAX_DEPTH_M) & crop_mask(gt.shape, "garg")
-        road = on_road(gt, *read_calib_camera(raw / item.frame.date, item.frame.camera)) if args.by_surface else valid
+        road = on_road(gt, *read_calib_camera(raw / item.frame.date, item.frame.camera))
         pairs.append(np.stack([np.clip(pred[valid], EIGEN_MIN_DEPTH_M, EIGEN_MAX_DEPTH_M), gt[valid], road[valid]], 1))
     pred, gt, road = np.concatenate(pairs).T
     road = road > 0

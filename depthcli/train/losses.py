@@ -31,8 +31,13 @@ def l1_masked(pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor,
     Pixels outside ``valid`` (zeros of a real ground truth) contribute nothing, not even to the
     denominator. Returns 0 (with a gradient path) when nothing is valid.
     """
-    weight = valid.to(pred_m.dtype)
-    return ((pred_m - target_m).abs() * weight).sum() / (weight.sum().clamp_min(1.0) * max_depth_m)
+    return masked_mean((pred_m - target_m).abs(), valid) / max_depth_m
+
+
+def masked_mean(error: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Mean of ``error`` over the pixels where ``valid``; 0 (with a gradient path) when none is."""
+    weight = valid.to(error.dtype)
+    return (error * weight).sum() / weight.sum().clamp_min(1.0)
 
 
 def log_l1_masked(pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor, min_depth_m: float) -> torch.Tensor:
@@ -42,9 +47,7 @@ def log_l1_masked(pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Ten
     L1 terms weigh every metre alike (so the many far pixels of a driving scene dominate). Depths are
     clamped to ``min_depth_m`` first. Returns 0 (with a gradient path) when nothing is valid.
     """
-    weight = valid.to(pred_m.dtype)
-    error = (pred_m.clamp_min(min_depth_m).log() - target_m.clamp_min(min_depth_m).log()).abs()
-    return (error * weight).sum() / weight.sum().clamp_min(1.0)
+    return masked_mean((pred_m.clamp_min(min_depth_m).log() - target_m.clamp_min(min_depth_m).log()).abs(), valid)
 
 
 def depth_error(kind: str, pred_m: torch.Tensor, target_m: torch.Tensor, valid: torch.Tensor,
