@@ -252,11 +252,57 @@ def row_bracket(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BR
         sparse: ``B x 1 x H x W`` metres, 0 = none (the input of the completion).
         dense: the completion of ``sparse``, same shape.
     """
+    close, value = _bracket(sparse, max_span_px, max_disagreement)
+    return torch.where(close, value, dense)
+
+
+def _bracket(sparse: torch.Tensor, max_span_px: int, max_disagreement: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`row_bracket`'s pixels (a bool map) and their row fill."""
     rows = line_neighbours(sparse, -1)
     near = torch.minimum(rows.low, rows.high).clamp(min=1e-6)
     agree = (rows.high - rows.low).abs() <= max_disagreement * near
     close = rows.inside & ~rows.valid & (rows.span <= max_span_px) & agree
-    return torch.where(close, rows.low + (rows.high - rows.low) * rows.weight, dense)
+    return close, rows.low + (rows.high - rows.low) * rows.weight
+
+
+#: :func:`row_reach`'s defaults: how far along its row a pixel looks for returns, and how closely they
+#: must agree (chosen on realval's 5 fitted frames' random 50 % / 20 % inputs, docs/evaluation.md)
+REACH_PX = 4
+REACH_DISAGREEMENT = 0.1
+
+
+def row_reach(sparse: torch.Tensor, dense: torch.Tensor, reach_px: int = REACH_PX,
+              max_disagreement: float = REACH_DISAGREEMENT) -> torch.Tensor:
+    """``dense`` with the returns of the row nearby wherever they all agree: one side is enough.
+
+    A pixel without a return whose row holds at least one return within ``reach_px`` pixels
+    (left or right), all of those within ``max_disagreement`` of each other
+    (``(max - min) / min``), takes their mean weighted by 1 / distance**2 in pixels: on a thinned
+    laser ring the nearest returns of the ring are the best guess of what lies between them,
+    better than a network's smooth answer, also at the end of a run of returns where
+    :func:`row_bracket` has no second return. Every other pixel, and every return, keeps ``dense``.
+
+    Args:
+        sparse: ``B x 1 x H x W`` metres, 0 = none (the input of the completion).
+        dense: the completion of ``sparse``, same shape.
+    """
+    width = sparse.shape[-1]
+    padded = F.pad(sparse, [reach_px, reach_px])
+    total = torch.zeros_like(sparse)
+    weights = torch.zeros_like(sparse)
+    low = torch.full_like(sparse, float("inf"))
+    high = torch.zeros_like(sparse)
+    for offset in range(1, reach_px + 1):
+        for start in (reach_px - offset, reach_px + offset):  # the return ``offset`` px left, then right
+            value = padded[..., start:start + width]
+            seen = value > 0
+            weight = seen.to(sparse.dtype) / float(offset * offset)
+            total = total + value * weight
+            weights = weights + weight
+            low = torch.where(seen, torch.minimum(low, value), low)
+            high = torch.maximum(high, value)
+    agree = (weights > 0) & (high - low <= max_disagreement * low)
+    return torch.where(agree & (sparse <= 0), total / weights.clamp(min=1e-12), dense)
 
 
 #: :func:`looks_like_scan`'s thresholds: a raw scan's rings put most returns next to another in
@@ -265,6 +311,24 @@ def row_bracket(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BR
 #: apart: at most 0.016; 0.12-0.23 in a random quarter of annotated depth; docs/evaluation.md)
 SCAN_ROW_NEIGHBOURS = 0.5
 SCAN_COLUMN_NEIGHBOURS = 0.1
+
+
+def _neighbour_shares(sparse: torch.Tensor, row_px: int = 2) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per map: the share of returns with another within ``row_px`` px in their row, the share with
+    one directly above or below, and the count of returns (each a ``B`` tensor)."""
+    valid = (sparse > 0).to(sparse.dtype)
+    rows = F.pad(valid, [row_px, row_px])
+    width = valid.shape[-1]
+    row = torch.zeros_like(valid)
+    for offset in range(1, row_px + 1):
+        row = torch.maximum(row, torch.maximum(rows[..., row_px - offset:row_px - offset + width],
+                                               rows[..., row_px + offset:row_px + offset + width]))
+    columns = F.pad(valid, [0, 0, 1, 1])
+    height = valid.shape[-2]
+    column = torch.maximum(columns[..., 0:height, :], columns[..., 2:height + 2, :])
+    count = valid.sum(dim=(1, 2, 3))
+    returns = count.clamp(min=1.0)
+    return (valid * row).sum(dim=(1, 2, 3)) / returns, (valid * column).sum(dim=(1, 2, 3)) / returns, count
 
 
 def looks_like_scan(sparse: torch.Tensor, row_neighbours: float = SCAN_ROW_NEIGHBOURS,
@@ -277,22 +341,46 @@ def looks_like_scan(sparse: torch.Tensor, row_neighbours: float = SCAN_ROW_NEIGH
     returns have another within 2 px in their row and fewer than ``column_neighbours`` one
     directly above or below. A map without returns is taken as a scan. Returns a ``B`` bool tensor.
     """
-    valid = (sparse > 0).to(sparse.dtype)
-    rows = F.pad(valid, [2, 2])
-    width = valid.shape[-1]
-    row = torch.maximum(torch.maximum(rows[..., 0:width], rows[..., 1:width + 1]),
-                        torch.maximum(rows[..., 3:width + 3], rows[..., 4:width + 4]))
-    columns = F.pad(valid, [0, 0, 1, 1])
-    height = valid.shape[-2]
-    column = torch.maximum(columns[..., 0:height, :], columns[..., 2:height + 2, :])
-    count = valid.sum(dim=(1, 2, 3))
-    returns = count.clamp(min=1.0)
-    row_share = (valid * row).sum(dim=(1, 2, 3)) / returns
-    column_share = (valid * column).sum(dim=(1, 2, 3)) / returns
+    row_share, column_share, count = _neighbour_shares(sparse)
     return ((row_share >= row_neighbours) & (column_share < column_neighbours)) | (count == 0)
 
 
+#: :func:`thinned_rings`' thresholds. On laser rings, a scan's or a random subset of one, returns with a
+#: row neighbour within 2 px outnumber those with one directly above or below 36-700 times (realval's
+#: and synthetic HDL-64E, VLP-16, VLP-32C and OS1-128-like scans, 5-100 % of them); in a random 5-50 %
+#: of annotated depth 1.7-5.1 times. Within 3 px in its row, 0.75-0.97 of a raw scan's returns have
+#: another (its rings are whole), at most 0.66 of a random half or less of one (docs/evaluation.md).
+RINGS_ROW_OVER_COLUMN = 8.0
+WHOLE_RING_NEIGHBOURS_3PX = 0.7
+
+
+def thinned_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_COLUMN,
+                  whole_rings: float = WHOLE_RING_NEIGHBOURS_3PX) -> torch.Tensor:
+    """Per map, whether its returns are a random subset of a scan: they lie on laser rings (at least
+    ``row_over_column`` times as many of them have another within 2 px in their row as directly
+    above or below; not annotated or accumulated depth, which fills the rows between the rings)
+    whose runs are broken (fewer than ``whole_rings`` of them have another within 3 px in their
+    row; not a raw scan). A ``B`` bool tensor; False for a map without returns."""
+    row_share, column_share, count = _neighbour_shares(sparse, 2)
+    whole, _, _ = _neighbour_shares(sparse, 3)
+    return (row_share >= row_over_column * column_share) & (whole < whole_rings) & (count > 0)
+
+
+def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
+              max_disagreement: float = BRACKET_DISAGREEMENT) -> torch.Tensor:
+    """:func:`row_bracket`, then, on each map whose returns are :func:`thinned_rings`, :func:`row_reach`
+    on the pixels no bracket took: the rows' own fills in place of DG's answer where they are surer.
+
+    The reach stays off on annotated or accumulated depth, where a pixel's row neighbours on one
+    side are no surer than the rows above and below it, and on a raw scan, whose gaps within a
+    ring are dropouts and depth edges, not holes punched into a measured surface (docs/evaluation.md).
+    """
+    close, value = _bracket(sparse, max_span_px, max_disagreement)
+    rings = thinned_rings(sparse).view(-1, 1, 1, 1)
+    return torch.where(close, value, torch.where(rings, row_reach(sparse, dense), dense))
+
+
 def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
-    """:func:`row_bracket` on each map of the batch that does not :func:`looks_like_scan`; the others as they are."""
+    """:func:`row_fills` on each map of the batch that does not :func:`looks_like_scan`; the others as they are."""
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
-    return torch.where(scan, dense, row_bracket(sparse, dense))
+    return torch.where(scan, dense, row_fills(sparse, dense))

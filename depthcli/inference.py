@@ -20,7 +20,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
-from .fills import looks_like_scan, row_bracket
+from .fills import looks_like_scan, row_fills
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
@@ -216,12 +216,14 @@ class DepthPredictor:
             keep_input: the output holds the measured depth wherever the input has a return
                 (a return is a measurement; DG's answer there is an estimate of it). False
                 returns DG's own output everywhere.
-            bracket: between two returns of a row at most 32 px apart that agree within 10 %,
-                the row's linear fill of the two instead of DG's answer
-                (:func:`depthcli.fills.row_bracket`). Better where the input is a random subset
-                of denser depth, worse on raw LiDAR scans (docs/evaluation.md). None (the
-                default): on for each map whose returns do not lie as a raw scan's rings do
-                (:func:`depthcli.fills.looks_like_scan`).
+            bracket: the rows' own fills instead of DG's answer where they are surer
+                (:func:`depthcli.fills.row_fills`): between two returns of a row at most 32 px
+                apart that agree within 10 %, their linear fill; and where the input is a random
+                subset of a scan (:func:`depthcli.fills.thinned_rings`), within 4 px of returns of
+                the row that agree within 10 %, their mean. Better where the input is a
+                random subset of denser depth, worse on raw LiDAR scans (docs/evaluation.md).
+                None (the default): on for each map whose returns do not lie as a raw scan's
+                rings do (:func:`depthcli.fills.looks_like_scan`).
         """
         if not self.can_complete:
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
@@ -244,8 +246,8 @@ def _as_map(depth: np.ndarray) -> torch.Tensor:
 
 
 def _bracketed(sparse: torch.Tensor, dense: np.ndarray) -> np.ndarray:
-    """:func:`depthcli.fills.row_bracket` of one map (``sparse`` from :func:`_as_map`) and its completion."""
-    return row_bracket(sparse, _as_map(dense))[0, 0].numpy()
+    """:func:`depthcli.fills.row_fills` of one map (``sparse`` from :func:`_as_map`) and its completion."""
+    return row_fills(sparse, _as_map(dense))[0, 0].numpy()
 
 
 def _camera(height: int, fx: float | None, cy: float | None) -> tuple[float, float] | None:

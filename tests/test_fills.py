@@ -81,3 +81,24 @@ def test_row_bracket_takes_lines_one_pixel_long():
         dense = torch.full_like(sparse, 5.0)
         out = row_bracket(sparse, dense)
         assert out.shape == dense.shape and torch.equal(out, dense)  # no pixel lies between two returns
+
+
+def test_row_reach_takes_agreeing_returns_of_the_row_even_on_one_side():
+    from depthcli.fills import REACH_PX, row_reach
+
+    assert REACH_PX == 4  # the figures below are for the default reach
+    sparse = torch.zeros(1, 1, 3, 40)
+    sparse[0, 0, 0, 10], sparse[0, 0, 0, 11] = 10.0, 10.5  # within 5 %: they agree
+    sparse[0, 0, 1, 5], sparse[0, 0, 1, 8] = 10.0, 15.0  # an edge: they disagree
+    dense = torch.full_like(sparse, 50.0)
+    out = row_reach(sparse, dense)
+    torch.testing.assert_close(out[0, 0, 0, 12], torch.tensor((10.5 + 10.0 / 4) / 1.25))  # weights 1 / distance**2
+    torch.testing.assert_close(out[0, 0, 0, 15], torch.tensor(10.5))  # 4 px from the nearer return, 5 from the other
+    assert out[0, 0, 0, 16] == 50.0 and out[0, 0, 0, 5] == 50.0 and out[0, 0, 0, 7] < 50.0  # out of reach; both
+    assert (out[0, 0, 1, 4:10] == 50.0).all()  # every pixel that sees both returns of row 1
+    torch.testing.assert_close(out[0, 0, 1, 1:4], torch.full((3,), 10.0))  # only the 10 m return within 4 px
+    torch.testing.assert_close(out[0, 0, 1, 10:13], torch.full((3,), 15.0))  # only the 15 m one
+    assert out[0, 0, 1, 0] == 50.0 and out[0, 0, 1, 13] == 50.0
+    assert (out[0, 0, 2] == 50.0).all() and (out[sparse > 0] == 50.0).all()  # no returns; the returns themselves
+    assert row_reach(sparse, dense, reach_px=2)[0, 0, 0, 14] == 50.0
+    torch.testing.assert_close(row_reach(sparse, dense, max_disagreement=0.6)[0, 0, 1, 6], torch.tensor(11.0))

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from depthcli import complete, io
-from depthcli.fills import bracket_unless_scan, looks_like_scan, row_bracket
+from depthcli.fills import bracket_unless_scan, looks_like_scan, row_bracket, row_fills, thinned_rings
 from depthcli.synth import generate
 
 VAL = "kitti/depth_selection/val_selection_cropped"
@@ -56,4 +56,43 @@ def test_bracket_unless_scan_decides_per_map_of_a_batch(scan_and_truth):
     dense = torch.full_like(sparse, 7.0)
     out = bracket_unless_scan(sparse, dense)
     assert torch.equal(out[0], dense[0])
-    assert torch.equal(out[1], row_bracket(sparse[1:], dense[1:])[0]) and not torch.equal(out[1], dense[1])
+    assert torch.equal(out[1], row_fills(sparse[1:], dense[1:])[0]) and not torch.equal(out[1], dense[1])
+
+
+def _surface(like: np.ndarray) -> np.ndarray:
+    """Depth at every pixel (a slanted plane, 10-30 m): a random share of it stands for denser-than-scan depth
+    (the fixture's annotated depth, from one frame, has nothing to accumulate: it lies on the scan's rings)."""
+    return np.broadcast_to(np.linspace(10.0, 30.0, like.shape[1], dtype=np.float32), like.shape).copy()
+
+
+def test_random_subsets_of_a_scan_are_thinned_rings_and_the_scan_or_denser_depth_are_not(scan_and_truth):
+    scan, _ = scan_and_truth
+    dense = _surface(scan)
+    maps = torch.from_numpy(np.stack([scan, _share(scan, 0.5), _share(scan, 0.2), _share(dense, 0.25),
+                                      _share(dense, 0.05), np.zeros_like(scan)]))[:, None]
+    assert thinned_rings(maps).tolist() == [False, True, True, False, False, False]
+
+
+def test_row_fills_reach_along_thinned_rings_only(scan_and_truth):
+    scan, _ = scan_and_truth
+    for depth, reach in ((_share(scan, 0.5), True), (_share(_surface(scan), 0.25), False)):
+        sparse = torch.from_numpy(depth)[None, None]
+        dense = torch.full_like(sparse, 7.0)
+        bracketed = row_bracket(sparse, dense)
+        out = row_fills(sparse, dense)
+        assert torch.equal(out[bracketed != dense], bracketed[bracketed != dense])  # the brackets first
+        assert (not torch.equal(out, bracketed)) is reach
+
+
+def test_row_fills_on_a_thinned_scan_are_nearer_the_held_out_returns(scan_and_truth):
+    """Where the reach replaces a smooth answer (each row's mean, a stand-in for DG's), its error is smaller."""
+    scan, _ = scan_and_truth
+    half = _share(scan, 0.5)
+    held = np.where(half > 0, 0, scan)
+    sparse = torch.from_numpy(half)[None, None]
+    rows = half.sum(axis=1, keepdims=True) / np.maximum((half > 0).sum(axis=1, keepdims=True), 1)
+    dense = torch.from_numpy(np.broadcast_to(rows, half.shape).astype(np.float32).copy())[None, None]
+    out = row_fills(sparse, dense)[0, 0].numpy()
+    reached = (out != row_bracket(sparse, dense)[0, 0].numpy()) & (held > 0)
+    assert reached.sum() > 100
+    assert np.abs(out - held)[reached].mean() < 0.5 * np.abs(dense[0, 0].numpy() - held)[reached].mean()
