@@ -28,7 +28,10 @@ def _inputs(task: str, height: int, width: int, seed: int = 0) -> list[np.ndarra
     rings = np.zeros_like(sparse[1])  # the second map lies as a scan's rings: no row brackets on it
     rings[::4, ::2] = sparse[0][::4, ::2] + 2
     sparse[1] = rings
-    return list(sparse)
+    thinned = np.zeros_like(rings)  # the third: a random fifth of such a ring pattern: brackets and the row reach
+    ring = thinned[1::4, ::2]
+    thinned[1::4, ::2] = np.where(rng.uniform(size=ring.shape) < 0.2, rng.uniform(20, 21, ring.shape), 0)
+    return list(sparse) + [thinned]
 
 
 def _as_tensor(task: str, arrays: list[np.ndarray]) -> torch.Tensor:
@@ -61,7 +64,7 @@ def test_torchscript_matches_pytorch_at_any_size(tmp_path, tiny_model, tiny_weig
         arrays = _inputs(task, height, width)
         with torch.no_grad():
             got = module(_as_tensor(task, arrays)).numpy()
-        assert got.shape == (2, 1, height, width)
+        assert got.shape == (len(arrays), 1, height, width)
         np.testing.assert_allclose(got, _reference(tiny_model, task, arrays), rtol=1e-4, atol=1e-4)
 
 
@@ -76,7 +79,7 @@ def test_onnx_matches_pytorch_at_any_size(tmp_path, tiny_model, tiny_weights, ta
     for height, width in SIZES:
         arrays = _inputs(task, height, width, seed=1)
         (got,) = session.run(None, {feed.name: _as_tensor(task, arrays).numpy()})
-        assert got.shape == (2, 1, height, width)
+        assert got.shape == (len(arrays), 1, height, width)
         np.testing.assert_allclose(got, _reference(tiny_model, task, arrays), rtol=1e-4, atol=1e-4)
 
 
@@ -146,3 +149,11 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input):
             arrays = _inputs(task, height, width, seed=2)
             np.testing.assert_allclose(run(_as_tensor(task, arrays)), _reference(model, task, arrays),
                                        rtol=1e-4, atol=1e-4)
+
+
+def test_the_complete_inputs_cover_scans_random_returns_and_thinned_rings():
+    from depthcli.fills import looks_like_scan, thinned_rings
+
+    maps = torch.from_numpy(np.stack(_inputs("complete", *SIZES[0])))[:, None]
+    assert looks_like_scan(maps).tolist() == [False, True, False]
+    assert thinned_rings(maps).tolist() == [False, False, True]
