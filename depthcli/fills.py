@@ -266,7 +266,8 @@ def _bracket(sparse: torch.Tensor, max_span_px: int, max_disagreement: float) ->
 
 
 #: :func:`row_reach`'s defaults: how far along its row a pixel looks for returns, and how closely they
-#: must agree (chosen on realval's 5 fitted frames' random 50 % / 20 % inputs, docs/evaluation.md)
+#: must agree. 4 px: the longest reach whose cost between the rings of thinned synthetic scans stays
+#: within 2 % RMSE; longer reaches gain more on realval's 5 fitted frames (docs/evaluation.md)
 REACH_PX = 4
 REACH_DISAGREEMENT = 0.1
 
@@ -346,10 +347,11 @@ def looks_like_scan(sparse: torch.Tensor, row_neighbours: float = SCAN_ROW_NEIGH
 
 
 #: :func:`thinned_rings`' thresholds. On laser rings, a scan's or a random subset of one, returns with a
-#: row neighbour within 2 px outnumber those with one directly above or below 36-700 times (realval's
-#: and synthetic HDL-64E, VLP-16, VLP-32C and OS1-128-like scans, 5-100 % of them); in a random 5-50 %
-#: of annotated depth 1.7-5.1 times. Within 3 px in its row, 0.75-0.97 of a raw scan's returns have
-#: another (its rings are whole), at most 0.66 of a random half or less of one (docs/evaluation.md).
+#: row neighbour within 2 px outnumber those with one directly above or below at least 36 times
+#: (realval's scans and synthetic HDL-64E, VLP-16 and VLP-32C scans, 5-100 % of them); in a random
+#: 5-50 % of their annotated depth 0.9-5.1 times. Within 3 px in its row, 0.75-0.97 of a raw scan's
+#: returns have another (its rings are whole), at most 0.66 of a random half or less of one
+#: (docs/evaluation.md).
 RINGS_ROW_OVER_COLUMN = 8.0
 WHOLE_RING_NEIGHBOURS_3PX = 0.7
 
