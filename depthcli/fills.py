@@ -369,7 +369,7 @@ def thinned_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_
 
 
 def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
-              max_disagreement: float = BRACKET_DISAGREEMENT) -> torch.Tensor:
+              max_disagreement: float = BRACKET_DISAGREEMENT, reach_px: int = REACH_PX) -> torch.Tensor:
     """:func:`row_bracket`, then, on each map whose returns are :func:`thinned_rings`, :func:`row_reach`
     on the pixels no bracket took: the rows' own fills in place of DG's answer where they are surer.
 
@@ -379,7 +379,7 @@ def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRAC
     """
     close, value = _bracket(sparse, max_span_px, max_disagreement)
     rings = thinned_rings(sparse).view(-1, 1, 1, 1)
-    return torch.where(close, value, torch.where(rings, row_reach(sparse, dense), dense))
+    return torch.where(close, value, torch.where(rings, row_reach(sparse, dense, reach_px), dense))
 
 
 def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
