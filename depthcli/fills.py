@@ -382,7 +382,105 @@ def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRAC
     return torch.where(close, value, torch.where(rings, row_reach(sparse, dense, reach_px), dense))
 
 
+
+
+def nearest_return(sparse: torch.Tensor) -> torch.Tensor:
+    """Every pixel the depth of the return nearest to it in the image (Euclidean pixel distance).
+
+    Jump flooding (Rong and Tan, 2006) with one extra pass at step 1: each pixel keeps the
+    position of the nearest return it has seen and looks at what its neighbours ``k`` pixels
+    away keep, for ``k`` = half the image size, then half of that, down to 1. Nearly exact (on
+    a random 1-25 % of a map the same distance as an exact transform for all but a few pixels in a
+    million); every size comes from the input.
+
+    Args:
+        sparse: ``B x 1 x H x W`` metres, 0 = none.
+
+    Returns:
+        ``B x 1 x H x W`` metres; 0 everywhere in a map without returns.
+    """
+    height, width = sparse.shape[-2], sparse.shape[-1]
+    rows = _positions(sparse, -2).to(torch.float32).expand_as(sparse)
+    cols = _positions(sparse, -1).to(torch.float32).expand_as(sparse)
+    far = float(4 * (height + width) + 4)
+    seed_r = torch.where(sparse > 0, rows, torch.full_like(rows, -far))
+    seed_c = torch.where(sparse > 0, cols, torch.full_like(cols, -far))
+    steps: list[int] = []
+    step = 1
+    while step < max(height, width):
+        steps.insert(0, step)
+        step *= 2
+    steps.append(1)
+    for step in steps:
+        best = (seed_r - rows) ** 2 + (seed_c - cols) ** 2
+        padded_r = F.pad(seed_r, [step, step, step, step], value=-far)
+        padded_c = F.pad(seed_c, [step, step, step, step], value=-far)
+        for dy in (0, step, 2 * step):
+            for dx in (0, step, 2 * step):
+                cand_r = padded_r[..., dy:dy + height, dx:dx + width]
+                cand_c = padded_c[..., dy:dy + height, dx:dx + width]
+                dist = (cand_r - rows) ** 2 + (cand_c - cols) ** 2
+                better = dist < best
+                seed_r = torch.where(better, cand_r, seed_r)
+                seed_c = torch.where(better, cand_c, seed_c)
+                best = torch.where(better, dist, best)
+    found = seed_r >= 0
+    index = (seed_r.clamp(min=0) * width + seed_c.clamp(min=0)).to(torch.int64).flatten(-2)
+    value = torch.gather(sparse.flatten(-2), -1, index).view_as(sparse)
+    return torch.where(found, value, torch.zeros_like(value))
+
+
+def line_blend(sparse: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
+    """The row's and the column's linear fills, each weighted by 1 / the span between its two returns.
+
+    A pixel between two returns of its row and two of its column takes both fills, the line whose
+    returns are closer counting more; one line alone gives its fill; neither, ``fallback``. A
+    separable stand-in for a triangulated linear fill, in tensors.
+    """
+    rows, columns = line_neighbours(sparse, -1), line_neighbours(sparse, -2)
+    row, column = _linear(rows, sparse), _linear(columns, sparse)
+    row_weight = torch.where(row > 0, 1.0 / rows.span, 0.0)
+    column_weight = torch.where(column > 0, 1.0 / columns.span, 0.0)
+    total = row_weight + column_weight
+    return torch.where(total > 0, (row * row_weight + column * column_weight) / total.clamp(min=1e-12), fallback)
+
+
+def median_of_three(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    """Per element, the middle one of three values."""
+    return torch.maximum(torch.minimum(a, b), torch.minimum(torch.maximum(a, b), c))
+
+
+def denser_than_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_COLUMN) -> torch.Tensor:
+    """Per map, whether its returns fill the rows between laser rings (annotated or accumulated depth,
+    any random share of a measured surface): fewer than ``row_over_column`` times as many of them have
+    another within 2 px in their row as directly above or below (see :func:`thinned_rings`). A ``B``
+    bool tensor; False for a map without returns."""
+    row_share, column_share, count = _neighbour_shares(sparse, 2)
+    return (row_share < row_over_column * column_share) & (count > 0)
+
+
+def median_fill(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
+    """Per pixel, the middle one of ``dense``, :func:`line_blend` and :func:`nearest_return`.
+
+    On depth denser than a scan each of the three is wrong in its own places: the network smooths
+    depth edges, the line fills cut corners, the nearest return is a step. Their median takes the
+    nearest return where the other two straddle it, and the smoother of the two where they agree.
+    Returns keep ``dense``'s value (``keep_input`` decides them).
+    """
+    nearest = nearest_return(sparse)
+    middle = median_of_three(dense, line_blend(sparse, dense), torch.where(nearest > 0, nearest, dense))
+    return torch.where(sparse > 0, dense, middle)
+
+
+def classical_fills(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
+    """What ``complete --bracket`` puts on DG's answer ``dense``: :func:`row_fills`, then, on each map
+    whose returns are :func:`denser_than_rings`, :func:`median_fill` of that."""
+    filled = row_fills(sparse, dense)
+    denser = denser_than_rings(sparse).view(-1, 1, 1, 1)
+    return torch.where(denser, median_fill(sparse, filled), filled)
+
+
 def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
-    """:func:`row_fills` on each map of the batch that does not :func:`looks_like_scan`; the others as they are."""
+    """:func:`classical_fills` on each map of the batch that does not :func:`looks_like_scan`; the others as they are."""
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
-    return torch.where(scan, dense, row_fills(sparse, dense))
+    return torch.where(scan, dense, classical_fills(sparse, dense))

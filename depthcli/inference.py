@@ -20,7 +20,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
-from .fills import looks_like_scan, row_fills
+from .fills import classical_fills, looks_like_scan
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
@@ -246,8 +246,8 @@ def _as_map(depth: np.ndarray) -> torch.Tensor:
 
 
 def _bracketed(sparse: torch.Tensor, dense: np.ndarray) -> np.ndarray:
-    """:func:`depthcli.fills.row_fills` of one map (``sparse`` from :func:`_as_map`) and its completion."""
-    return row_fills(sparse, _as_map(dense))[0, 0].numpy()
+    """:func:`depthcli.fills.classical_fills` of one map (``sparse`` from :func:`_as_map`) and its completion."""
+    return classical_fills(sparse, _as_map(dense))[0, 0].numpy()
 
 
 def _camera(height: int, fx: float | None, cy: float | None) -> tuple[float, float] | None:

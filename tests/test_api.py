@@ -71,12 +71,12 @@ def test_complete_keeps_the_measured_returns_unless_asked_not_to(tiny_weights, t
 
 
 def test_complete_bracket_changes_only_bracketed_pixels(tiny_weights, tmp_path):
-    from depthcli.fills import row_fills
+    from depthcli.fills import classical_fills
     import torch
 
     sparse_m = write_sparse_png(tmp_path / "s.png", 24, 40, density=0.5)
     plain = complete(sparse_m, weights=str(tiny_weights), device="cpu", bracket=False)
     bracketed = complete(sparse_m, weights=str(tiny_weights), device="cpu", bracket=True)
-    expected = row_fills(torch.from_numpy(sparse_m)[None, None], torch.from_numpy(plain)[None, None])[0, 0].numpy()
+    expected = classical_fills(torch.from_numpy(sparse_m)[None, None], torch.from_numpy(plain)[None, None])[0, 0].numpy()
     np.testing.assert_array_equal(bracketed, expected)
     assert (bracketed != plain).any() and (bracketed[sparse_m > 0] == sparse_m[sparse_m > 0]).all()

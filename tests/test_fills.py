@@ -102,3 +102,50 @@ def test_row_reach_takes_agreeing_returns_of_the_row_even_on_one_side():
     assert (out[0, 0, 2] == 50.0).all() and (out[sparse > 0] == 50.0).all()  # no returns; the returns themselves
     assert row_reach(sparse, dense, reach_px=2)[0, 0, 0, 14] == 50.0
     torch.testing.assert_close(row_reach(sparse, dense, max_disagreement=0.6)[0, 0, 1, 6], torch.tensor(11.0))
+
+
+def test_nearest_return_is_as_near_as_an_exact_distance_transform():
+    import numpy as np
+    from scipy.ndimage import distance_transform_edt
+
+    from depthcli.fills import nearest_return
+
+    rng = np.random.default_rng(3)
+    for share, shape in ((0.2, (40, 70)), (0.01, (33, 90)), (0.0005, (64, 64))):
+        returns = rng.random(shape) < share
+        returns[0, 0] = True
+        ids = np.zeros(shape, dtype=np.float32)
+        ids[returns] = np.arange(1, returns.sum() + 1)  # each return's depth names it
+        got = nearest_return(torch.from_numpy(ids)[None, None])[0, 0].numpy().astype(np.int64)
+        ys, xs = np.nonzero(returns)  # in id order
+        rows, cols = np.mgrid[0:shape[0], 0:shape[1]]
+        distance = (ys[got - 1] - rows) ** 2 + (xs[got - 1] - cols) ** 2
+        np.testing.assert_allclose(distance, distance_transform_edt(~returns) ** 2, atol=1e-6)
+    assert (nearest_return(torch.zeros(1, 1, 5, 7)) == 0).all()
+
+
+def test_line_blend_weights_each_line_by_how_close_its_returns_are():
+    from depthcli.fills import line_blend
+
+    sparse = torch.zeros(1, 1, 9, 9)
+    sparse[0, 0, 4, 3], sparse[0, 0, 4, 5] = 10.0, 12.0  # the row: 2 px apart, 11 m at (4, 4)
+    sparse[0, 0, 0, 4], sparse[0, 0, 8, 4] = 20.0, 20.0  # the column: 8 px apart, 20 m
+    out = line_blend(sparse, torch.full_like(sparse, -1.0))
+    torch.testing.assert_close(out[0, 0, 4, 4], torch.tensor((11.0 / 2 + 20.0 / 8) / (1 / 2 + 1 / 8)))
+    assert out[0, 0, 2, 4] == 20.0 and out[0, 0, 4, 3] == 10.0  # the column alone; a return
+    assert out[0, 0, 1, 1] == -1.0  # neither line reaches: the fallback
+
+
+def test_median_fill_takes_the_middle_answer_and_leaves_returns_to_dense():
+    from depthcli.fills import median_fill, median_of_three
+
+    a, b, c = torch.tensor([1.0, 5.0, 3.0]), torch.tensor([2.0, 4.0, 9.0]), torch.tensor([3.0, 1.0, 6.0])
+    assert median_of_three(a, b, c).tolist() == [2.0, 4.0, 6.0]
+    sparse = torch.zeros(1, 1, 1, 9)
+    sparse[0, 0, 0, 0], sparse[0, 0, 0, 8] = 10.0, 30.0
+    dense = torch.full_like(sparse, 50.0)
+    out = median_fill(sparse, dense)[0, 0, 0]
+    assert out[0] == 50.0 and out[8] == 50.0  # returns: dense's value (keep_input decides them)
+    # near the 10 m return the row fill lies between it and dense's 50 m; near the 30 m one the return does
+    torch.testing.assert_close(out[1:4], torch.tensor([12.5, 15.0, 17.5]))
+    torch.testing.assert_close(out[5:8], torch.full((3,), 30.0))

@@ -96,3 +96,17 @@ def test_row_fills_on_a_thinned_scan_are_nearer_the_held_out_returns(scan_and_tr
     reached = (out != row_bracket(sparse, dense)[0, 0].numpy()) & (held > 0)
     assert reached.sum() > 100
     assert np.abs(out - held)[reached].mean() < 0.5 * np.abs(dense[0, 0].numpy() - held)[reached].mean()
+
+
+def test_only_depth_denser_than_rings_gets_the_median_fill(scan_and_truth):
+    from depthcli.fills import classical_fills, denser_than_rings, median_fill
+
+    scan, _ = scan_and_truth
+    dense_share = _share(_surface(scan), 0.25)
+    maps = torch.from_numpy(np.stack([scan, _share(scan, 0.5), dense_share, np.zeros_like(scan)]))[:, None]
+    assert denser_than_rings(maps).tolist() == [False, False, True, False]
+    answer = torch.full_like(maps, 7.0)
+    out = classical_fills(maps, answer)
+    assert torch.equal(out[1:2], row_fills(maps[1:2], answer[1:2]))
+    assert torch.equal(out[2:3], median_fill(maps[2:3], row_fills(maps[2:3], answer[2:3])))
+    assert not torch.equal(out[2:3], row_fills(maps[2:3], answer[2:3]))
