@@ -425,7 +425,7 @@ def nearest_return(sparse: torch.Tensor) -> torch.Tensor:
                 seed_c = torch.where(better, cand_c, seed_c)
                 best = torch.where(better, dist, best)
     found = seed_r >= 0
-    index = (seed_r.clamp(min=0) * width + seed_c.clamp(min=0)).to(torch.int64).flatten(-2)
+    index = (seed_r.clamp(min=0).to(torch.int64) * width + seed_c.clamp(min=0).to(torch.int64)).flatten(-2)
     value = torch.gather(sparse.flatten(-2), -1, index).view_as(sparse)
     return torch.where(found, value, torch.zeros_like(value))
 
