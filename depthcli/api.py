@@ -119,10 +119,11 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
         keep_input: keep the measured depth at the input's returns (default); False gives
             DG's own output there too.
         bracket: the rows' own fills instead of DG's answer where they are surer
-            (:func:`depthcli.fills.row_fills`): between two returns of a row at most 32 px apart
+            (:func:`depthcli.fills.classical_fills`): between two returns of a row at most 32 px apart
             that agree within 10 %, their linear fill; on a random subset of a scan
             (:func:`depthcli.fills.thinned_rings`), also the mean of the row's returns within 4 px
-            where they agree within 10 %. Better
+            where they agree within 10 %; on depth denser than a scan, the per-pixel median of
+            that, a row/column linear fill and the nearest return. Better
             where the input is a random subset of denser depth, worse on raw LiDAR scans
             (docs/evaluation.md). None (default): on for each input whose returns do not lie
             as a raw scan's rings do (:func:`depthcli.fills.looks_like_scan`); True / False

@@ -217,10 +217,12 @@ class DepthPredictor:
                 (a return is a measurement; DG's answer there is an estimate of it). False
                 returns DG's own output everywhere.
             bracket: the rows' own fills instead of DG's answer where they are surer
-                (:func:`depthcli.fills.row_fills`): between two returns of a row at most 32 px
+                (:func:`depthcli.fills.classical_fills`): between two returns of a row at most 32 px
                 apart that agree within 10 %, their linear fill; and where the input is a random
                 subset of a scan (:func:`depthcli.fills.thinned_rings`), within 4 px of returns of
-                the row that agree within 10 %, their mean. Better where the input is a
+                the row that agree within 10 %, their mean; on depth denser than a scan, the
+                per-pixel median of that, a row/column linear fill and the nearest return
+                (:func:`depthcli.fills.median_fill`). Better where the input is a
                 random subset of denser depth, worse on raw LiDAR scans (docs/evaluation.md).
                 None (the default): on for each map whose returns do not lie as a raw scan's
                 rings do (:func:`depthcli.fills.looks_like_scan`).
