@@ -389,7 +389,8 @@ def nearest_return(sparse: torch.Tensor) -> torch.Tensor:
 
     Jump flooding (Rong and Tan, 2006) with one extra pass at step 1: each pixel keeps the
     position of the nearest return it has seen and looks at what its neighbours ``k`` pixels
-    away keep, for ``k`` = half the image size, then half of that, down to 1. Nearly exact (on
+    away keep, for ``k`` = the largest power of two below the longer side, then half of that,
+    down to 1. Nearly exact (on
     a random 1-25 % of a map the same distance as an exact transform for all but a few pixels in a
     million); every size comes from the input.
 
@@ -463,8 +464,9 @@ def median_fill(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
     """Per pixel, the middle one of ``dense``, :func:`line_blend` and :func:`nearest_return`.
 
     On depth denser than a scan each of the three is wrong in its own places: the network smooths
-    depth edges, the line fills cut corners, the nearest return is a step. Their median takes the
-    nearest return where the other two straddle it, and the smoother of the two where they agree.
+    depth edges, the line fills cut corners, the nearest return is a step. Where the network's and
+    the line fill's answers lie on either side of the nearest return, the median is that return;
+    elsewhere it is whichever of the two is nearer to it.
     Returns keep ``dense``'s value (``keep_input`` decides them).
     """
     nearest = nearest_return(sparse)
