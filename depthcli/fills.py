@@ -349,10 +349,9 @@ def looks_like_scan(sparse: torch.Tensor, row_neighbours: float = SCAN_ROW_NEIGH
 #: :func:`thinned_rings`' thresholds. On laser rings, a scan's or a random subset of one, returns with a
 #: row neighbour within 2 px outnumber those with one directly above or below at least 36 times, or
 #: neither kind exists (realval's scans and synthetic HDL-64E, VLP-16 and VLP-32C scans, 5-100 % of
-#: them); in a random
-#: 5-50 % of their annotated depth 0.9-5.1 times. Within 3 px in its row, 0.75-0.97 of a raw scan's
-#: returns have another (its rings are whole), at most 0.66 of a random half or less of one
-#: (docs/evaluation.md).
+#: them); in a random 5-50 % of their annotated depth 0.9-5.1 times. Within 3 px in its row,
+#: 0.75-0.97 of a raw scan's returns have another (its rings are whole), at most 0.66 of a random
+#: half or less of one (docs/evaluation.md).
 RINGS_ROW_OVER_COLUMN = 8.0
 WHOLE_RING_NEIGHBOURS_3PX = 0.7
 
