@@ -19,6 +19,7 @@ bracket=False)``), the row brackets alone (reach 0) and each reach of ``depthcli
 from __future__ import annotations
 
 import argparse
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,12 @@ def frames(val_dir: Path, chosen: set[str] | None) -> list[tuple[np.ndarray, np.
             scan = val_dir / "velodyne_raw" / truth.name.replace("groundtruth_depth", "velodyne_raw")
             out.append((read_kitti_depth(scan), read_kitti_depth(truth)))
     return out
+
+
+def forced_reach(sparse: torch.Tensor, dense: torch.Tensor, reach_px: int) -> torch.Tensor:
+    """The row brackets, then the reach on every other pixel, whatever kind of input ``sparse`` is."""
+    bracketed = row_bracket(sparse, dense)
+    return torch.where(bracketed != dense, bracketed, row_reach(sparse, dense, reach_px))
 
 
 def score(outputs: list[np.ndarray], truths: list[np.ndarray]) -> str:
@@ -82,7 +89,7 @@ def main() -> None:
         if reach == 0:
             fill = row_bracket
         elif args.annotated:  # the reach forced on where row_fills' kind test would keep it off
-            fill = lambda s, d, r=reach: torch.where(row_bracket(s, d) != d, row_bracket(s, d), row_reach(s, d, r))
+            fill = functools.partial(forced_reach, reach_px=reach)
         else:
             fill = lambda s, d, r=reach: row_fills(s, d, reach_px=r)
         name = "brackets only" if reach == 0 else f"reach {reach} px"

@@ -369,19 +369,22 @@ def thinned_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_
 
 
 def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
-              max_disagreement: float = BRACKET_DISAGREEMENT, reach_px: int = REACH_PX) -> torch.Tensor:
+              max_disagreement: float = BRACKET_DISAGREEMENT, reach_px: int = REACH_PX,
+              skip_unused: bool = False) -> torch.Tensor:
     """:func:`row_bracket`, then, on each map whose returns are :func:`thinned_rings`, :func:`row_reach`
     on the pixels no bracket took: the rows' own fills in place of DG's answer where they are surer.
 
     The reach stays off on annotated or accumulated depth, where a pixel's row neighbours on one
     side are no surer than the rows above and below it, and on a raw scan, whose gaps within a
     ring are dropouts and depth edges, not holes punched into a measured surface (docs/evaluation.md).
+    ``skip_unused``: do not compute the reach when no map of the batch takes it (eager calls; a
+    traced graph must not depend on the data, so exports leave it False).
     """
     close, value = _bracket(sparse, max_span_px, max_disagreement)
     rings = thinned_rings(sparse).view(-1, 1, 1, 1)
-    return torch.where(close, value, torch.where(rings, row_reach(sparse, dense, reach_px), dense))
-
-
+    if not skip_unused or bool(rings.any()):
+        dense = torch.where(rings, row_reach(sparse, dense, reach_px), dense)
+    return torch.where(close, value, dense)
 
 
 def nearest_return(sparse: torch.Tensor) -> torch.Tensor:
@@ -392,7 +395,9 @@ def nearest_return(sparse: torch.Tensor) -> torch.Tensor:
     away keep, for ``k`` = the largest power of two below the longer side, then half of that,
     down to 1. Nearly exact (on
     a random 1-25 % of a map the same distance as an exact transform for all but a few pixels in a
-    million); every size comes from the input.
+    million); every size comes from the input. An ONNX export (traced) fixes the jumps at its example
+    input's size (up to 256 px for the shipped models): there a pixel more than 511 px from every
+    return finds none and keeps ``dense``'s answer in :func:`median_fill`.
 
     Args:
         sparse: ``B x 1 x H x W`` metres, 0 = none.
@@ -474,12 +479,15 @@ def median_fill(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
     return torch.where(sparse > 0, dense, middle)
 
 
-def classical_fills(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
+def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool = False) -> torch.Tensor:
     """What ``complete --bracket`` puts on DG's answer ``dense``: :func:`row_fills`, then, on each map
-    whose returns are :func:`denser_than_rings`, :func:`median_fill` of that."""
-    filled = row_fills(sparse, dense)
+    whose returns are :func:`denser_than_rings`, :func:`median_fill` of that. ``skip_unused``: as
+    :func:`row_fills`', for the reach and the median (~0.4 s a map)."""
+    filled = row_fills(sparse, dense, skip_unused=skip_unused)
     denser = denser_than_rings(sparse).view(-1, 1, 1, 1)
-    return torch.where(denser, median_fill(sparse, filled), filled)
+    if not skip_unused or bool(denser.any()):
+        filled = torch.where(denser, median_fill(sparse, filled), filled)
+    return filled
 
 
 def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:

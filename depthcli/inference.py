@@ -249,7 +249,7 @@ def _as_map(depth: np.ndarray) -> torch.Tensor:
 
 def _bracketed(sparse: torch.Tensor, dense: np.ndarray) -> np.ndarray:
     """:func:`depthcli.fills.classical_fills` of one map (``sparse`` from :func:`_as_map`) and its completion."""
-    return classical_fills(sparse, _as_map(dense))[0, 0].numpy()
+    return classical_fills(sparse, _as_map(dense), skip_unused=True)[0, 0].numpy()
 
 
 def _camera(height: int, fx: float | None, cy: float | None) -> tuple[float, float] | None:
