@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from depthcli.baselines import BASELINES
+from depthcli.errors import DataError, main_reporting_errors
 from depthcli.inference import load_model
 from depthcli.io import read_kitti_depth
 from depthcli.metrics import MetricAverager, completion_metrics
@@ -36,6 +37,9 @@ def main() -> None:
         gt = read_kitti_depth(path)
         keep = (gt > 0) & (rng.random(gt.shape) < args.share)
         pairs.append((np.where(keep, gt, 0).astype(np.float32), np.where(keep, 0, gt)))
+    if not pairs:
+        raise DataError(f"{args.val_dir}/groundtruth_depth: no PNGs; VAL_DIR is a folder in the "
+                        "val_selection_cropped layout")
     methods = dict(BASELINES)
     for name in args.weights or [None]:
         predictor = load_model(name, "cpu", "fp32")
@@ -53,4 +57,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main_reporting_errors(main)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from depthcli.eigen import index_eigen, read_eigen_gt, read_eigen_list
+from depthcli.errors import main_reporting_errors
 from depthcli.inference import load_model
 from depthcli.io import read_rgb
 from depthcli.metrics import EIGEN_MAX_DEPTH_M, EIGEN_MIN_DEPTH_M, crop_mask
@@ -93,4 +94,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main_reporting_errors(main)

@@ -29,6 +29,7 @@ import numpy as np
 from depthcli.baselines import BASELINES
 from depthcli.data import index_val_selection
 from depthcli.eigen import index_eigen, read_eigen_list
+from depthcli.errors import main_reporting_errors
 from depthcli.evaluate import evaluate_completion, evaluate_estimation, ground_plane_estimator, mean_depth_estimator
 
 PROTOCOLS = ("rings_even_odd", "rings_1of4", "rand50", "rand20")
@@ -137,4 +138,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main_reporting_errors(main)

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from depthcli.errors import DataError, main_reporting_errors
 from depthcli.fills import row_bracket, row_fills, row_reach
 from depthcli.inference import load_model
 from depthcli.io import read_kitti_depth
@@ -38,6 +39,9 @@ def frames(val_dir: Path, chosen: set[str] | None) -> list[tuple[np.ndarray, np.
         if chosen is None or truth.name.split("_groundtruth_depth")[0] in chosen:
             scan = val_dir / "velodyne_raw" / truth.name.replace("groundtruth_depth", "velodyne_raw")
             out.append((read_kitti_depth(scan), read_kitti_depth(truth)))
+    if not out:
+        raise DataError(f"{val_dir}/groundtruth_depth: no PNGs{' of the --frames given' if chosen else ''}; "
+                        "VAL_DIR is a folder in the val_selection_cropped layout")
     return out
 
 
@@ -108,4 +112,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main_reporting_errors(main)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from depthcli.errors import main_reporting_errors
 from depthcli.io import read_kitti_depth, read_velodyne_points
 from depthcli.train.scans import load_scan, scan_rings
 
@@ -88,4 +89,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main_reporting_errors(main)

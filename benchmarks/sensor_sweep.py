@@ -23,6 +23,7 @@ from pathlib import Path
 
 from depthcli.baselines import BASELINES
 from depthcli.data import index_val_selection
+from depthcli.errors import main_reporting_errors
 from depthcli.evaluate import evaluate_completion
 from depthcli.sensors import LIDAR_HEIGHT_M, LIDARS
 from depthcli.synth import generate
@@ -118,4 +119,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main_reporting_errors(main)

@@ -22,6 +22,7 @@ import torch
 from depthcli.config import PRESETS
 from depthcli.data import DataRoots
 from depthcli.atomic import atomic_write
+from depthcli.errors import main_reporting_errors
 from depthcli.io import encode_vkitti_depth, write_kitti_depth, write_rgb
 from depthcli.train import TrainConfig, train
 
@@ -90,4 +91,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main_reporting_errors(main)

@@ -7,6 +7,9 @@ The CLI prints that line; anything else reaching the user is a bug.
 
 from __future__ import annotations
 
+import sys
+from typing import Callable
+
 
 class DepthmtError(Exception):
     """Base class of the package's expected, user-facing errors."""
@@ -26,3 +29,16 @@ class ManifestError(WeightsError):
 
 class DataError(DepthmtError):
     """A dataset root is missing or does not have the expected layout."""
+
+
+def main_reporting_errors(main: Callable[[], None]) -> None:
+    """Run a script's ``main``; an expected failure prints its one line to stderr and exits with 2.
+
+    For the scripts under ``benchmarks/``, which parse their own arguments: a missing weights
+    file or dataset there says what is wrong as the ``depthmt`` commands do, without a traceback.
+    """
+    try:
+        main()
+    except DepthmtError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
