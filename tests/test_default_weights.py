@@ -37,7 +37,7 @@ def test_default_runs_on_the_examples(tmp_path):
     hit = sparse_m > 0
     np.testing.assert_array_equal(complete(lidar, device="cpu")[hit], sparse_m[hit])  # returns kept
     # DG's own answer at the returns stays close to the measurement (small-synth: ~6 %; small-synth-fill
-    # ~1.3 %; small-scanfit 0.6-0.8 %, 7-8 cm; this default 0.13-0.14 %, 16-18 mm median on the three example scans)
+    # ~1.3 %; small-scanfit 0.6-0.8 %, 7-8 cm; small-between 0.004-0.005 %, 0.5-0.6 mm median on the three example scans)
     dense_m = complete(lidar, device="cpu", keep_input=False)
     assert np.median(np.abs(dense_m[hit] - sparse_m[hit]) / sparse_m[hit]) < 0.005
     assert np.median(np.abs(dense_m[hit] - sparse_m[hit])) < 0.05  # the 5 cm
