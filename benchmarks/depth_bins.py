@@ -1,7 +1,7 @@
 """Monocular depth on the real frames, by ground-truth distance: where the error is.
 
     python ../shared/realval/build.py SETS
-    python benchmarks/depth_bins.py SETS [--weights NAME|PATH] [--split-file LIST] [--by-surface]
+    python benchmarks/depth_bins.py SETS [--weights NAME|PATH] [--split-file LIST] [--by-surface | --by-prediction]
 
 For the pixels the Eigen protocol scores (velodyne ground truth, Garg crop, 1e-3 < gt < 80 m),
 grouped by ground-truth depth: the median and the 10th / 90th percentiles of predicted / true
@@ -12,6 +12,11 @@ frames of an Eigen-style list over SETS/estimation/kitti_raw (e.g. those a model
 flat road would be seen in that row by the frame's calibrated camera, 1.65 m high) and *the rest*
 (whatever stands above the road: cars, walls, hedges), with each part's share of the frames' summed
 absolute relative error: which kind of pixel the error is in.
+
+``--by-prediction`` groups the same pixels by *predicted* depth instead: the median and the 10th / 90th
+percentiles of true / predicted (> 1 = the truth is farther) and Abs Rel, then the smallest prediction
+and the share of the truth nearer than it: whether a remapping of the answers could help (a median off
+1 in some bin), and how near the model ever answers.
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ from depthcli.projection import read_calib_camera
 from depthcli.road import CAMERA_HEIGHT_M, road_depth
 
 BINS_M = ((0, 8), (8, 15), (15, 25), (25, 40), (40, 80))
+#: ``--by-prediction``'s bins of predicted depth
+PREDICTED_BINS_M = ((0, 5), (5, 8), (8, 15), (15, 25), (25, 40), (40, 80))
 #: ``--by-surface``: a pixel is road where its truth is within this fraction of the flat road's depth
 ROAD_TOLERANCE = 0.15
 
@@ -62,7 +69,11 @@ def main() -> None:
     parser.add_argument("--no-road-ceiling", action="store_true", help="the networks' answer, without the road ceiling")
     parser.add_argument("--by-surface", action="store_true",
                         help="split each bin into road pixels and the rest, with each part's share of the error")
+    parser.add_argument("--by-prediction", action="store_true",
+                        help="bin by predicted depth: true / predicted per bin, and the smallest prediction")
     args = parser.parse_args()
+    if args.by_surface and args.by_prediction:
+        parser.error("--by-surface and --by-prediction are two tables: give one")
     raw = args.sets / "estimation" / "kitti_raw"
     items, _ = index_eigen(read_eigen_list(args.split_file or args.sets / "estimation" / "split.txt"), raw)
     predictor = load_model(args.weights, device="cpu", precision="fp32")
@@ -76,6 +87,21 @@ def main() -> None:
     pred, gt, road = np.concatenate(pairs).T
     road = road > 0
     label = f"{args.weights or 'default weights'}{', no road ceiling' if args.no_road_ceiling else ''}"
+    if args.by_prediction:
+        print(f"{label}: true / predicted depth by predicted depth, {len(items)} frames\n")
+        print("| predicted depth | pixels | median true / predicted | p10 | p90 | Abs Rel |")
+        print("|---|---|---|---|---|---|")
+        for low, high in PREDICTED_BINS_M:
+            k = (pred >= low) & (pred < high)
+            if not k.any():
+                print(f"| {low}-{high} m | 0 | - | - | - | - |")
+                continue
+            ratio = gt[k] / pred[k]
+            print(f"| {low}-{high} m | {int(k.sum())} | {np.median(ratio):.2f} | {np.quantile(ratio, 0.1):.2f} | "
+                  f"{np.quantile(ratio, 0.9):.2f} | {np.mean(np.abs(pred[k] - gt[k]) / gt[k]):.3f} |")
+        nearest = float(pred.min())
+        print(f"\nsmallest prediction {nearest:.2f} m; {np.mean(gt < nearest):.1%} of the true depths are nearer")
+        return
     print(f"{label}: predicted / true depth by true depth, {len(items)} frames\n")
     if not args.by_surface:
         print("| true depth | pixels | median | p10 | p90 | Abs Rel |")

@@ -52,3 +52,23 @@ def test_by_surface_prints_each_bin_in_two_parts_whose_shares_sum_to_one(tmp_pat
     assert sum(shares) == pytest.approx(1.0, abs=0.02)
     counts = {r.split(" | ")[0][2:]: int(r.split(" | ")[1]) for r in rows}
     assert counts["8-15 m, the rest"] > counts["8-15 m, road"] > 0  # the wall, and the rows it meets the road
+
+
+def test_by_prediction_bins_by_the_answer_and_names_the_smallest(tmp_path):
+    raw = tmp_path / "sets" / "estimation" / "kitti_raw"
+    make_raw_drive(raw, frames=((1, 5),), wall_m=12.0)
+    split = tmp_path / "list.txt"
+    split.write_text(f"{DATE}/{drive_name(1)} 0000000005 l\n")
+    command = [sys.executable, str(SCRIPT), str(tmp_path / "sets"), "--split-file", str(split)]
+    done = subprocess.run(command + ["--by-prediction"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    rows = [line.strip("| ").split(" | ") for line in done.stdout.splitlines() if line.startswith("| ") and " m |" in line]
+    assert [cells[0] for cells in rows] == ["0-5 m", "5-8 m", "8-15 m", "15-25 m", "25-40 m", "40-80 m"]
+    pixels = sum(int(cells[1]) for cells in rows)
+    by_truth = subprocess.run(command, capture_output=True, text=True)
+    assert pixels == sum(int(line.split(" | ")[1]) for line in by_truth.stdout.splitlines()
+                         if line.startswith("| ") and " m |" in line)  # the same pixels, binned otherwise
+    smallest = [line for line in done.stdout.splitlines() if line.startswith("smallest prediction ")]
+    assert len(smallest) == 1 and "of the true depths are nearer" in smallest[0]
+    both = subprocess.run(command + ["--by-prediction", "--by-surface"], capture_output=True, text=True)
+    assert both.returncode == 2 and "give one" in both.stderr
