@@ -125,6 +125,13 @@ def test_weights_list_and_verify(tiny_weights):
     assert run("weights", "verify").exit_code == 0
 
 
+def test_weights_list_shows_whole_millimetres_as_they_are():
+    from depthcli.cli.weights_cmd import _metrics
+
+    shown = _metrics({"complete": {"rmse_mm": 3286, "mae_mm": 734}, "estimate": {"abs_rel": 0.1504, "split": "x"}})
+    assert shown == "complete: rmse_mm 3286, mae_mm 734; estimate: abs_rel 0.15, split x"
+
+
 def test_help_does_not_import_torch():
     code = ("import sys; from click.testing import CliRunner; from depthcli.cli import main; "
             "r = CliRunner().invoke(main, ['--help']); assert r.exit_code == 0, r.output; "

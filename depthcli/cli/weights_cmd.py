@@ -16,11 +16,18 @@ def _size(n: int | None) -> str:
     return "-" if n is None else f"{n / 1e6:.1f} MB"
 
 
+def _value(name: str, value: object) -> str:
+    """``name value``: a whole number as it is (3286 mm, not 3.29e+03), a fraction to 3 significant digits."""
+    if isinstance(value, float):
+        return f"{name} {value:.3g}"
+    return f"{name} {value}"
+
+
 def _metrics(metrics: dict) -> str:
     parts = []
     for task, values in metrics.items():
         if isinstance(values, dict):
-            shown = ", ".join(f"{k} {v:.3g}" if isinstance(v, (int, float)) else f"{k} {v}" for k, v in list(values.items())[:4])
+            shown = ", ".join(_value(k, v) for k, v in list(values.items())[:4])
             parts.append(f"{task}: {shown}")
     return "; ".join(parts) or "-"
 
