@@ -19,6 +19,7 @@ import numpy as np
 
 from depthcli.baselines import BASELINES
 from depthcli.errors import DataError, main_reporting_errors
+from depthcli.evaluate import denser_input
 from depthcli.inference import load_model
 from depthcli.io import read_kitti_depth
 from depthcli.metrics import MetricAverager, completion_metrics
@@ -32,11 +33,8 @@ def main() -> None:
     parser.add_argument("--bracket", action="store_true", help="also score each model with bracket=False and =True")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
-    pairs = []
-    for path in sorted((args.val_dir / "groundtruth_depth").glob("*.png")):
-        gt = read_kitti_depth(path)
-        keep = (gt > 0) & (rng.random(gt.shape) < args.share)
-        pairs.append((np.where(keep, gt, 0).astype(np.float32), np.where(keep, 0, gt)))
+    pairs = [denser_input(read_kitti_depth(path), args.share, rng)
+             for path in sorted((args.val_dir / "groundtruth_depth").glob("*.png"))]
     if not pairs:
         raise DataError(f"{args.val_dir}/groundtruth_depth: no PNGs; VAL_DIR is a folder in the "
                         "val_selection_cropped layout")

@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from .fields import AT_LEAST_ONE, check_fields
+from .fields import AT_LEAST_ONE, NON_NEGATIVE, check_fields
 
 #: KITTI evaluation caps depth at 80 m; the networks' output range is (min_depth_m, max_depth_m]
 #: (a completion of returns beyond it may reach their fill, see DenseGenerator).
@@ -19,7 +19,7 @@ DEFAULT_MAX_DEPTH_M = 80.0
 DEFAULT_MIN_DEPTH_M = 1e-3
 #: layer counts and widths; the other fields' ranges are checked in ``ModelConfig.__post_init__``
 MODEL_RANGES = {"base_width": AT_LEAST_ONE, "max_width": AT_LEAST_ONE, "disc_width": AT_LEAST_ONE,
-                "disc_layers": AT_LEAST_ONE}
+                "disc_layers": AT_LEAST_ONE, "dg_choice": NON_NEGATIVE}
 #: the DG designs (``ModelConfig.dg_input``; each one's parts: ``depthcli.models.DG_DESIGNS``)
 DG_INPUTS = ("sparse", "fill", "snap")
 #: the architectures: SG -> DG (the paper's model) or one SG-shaped network (its SN ablation)
@@ -51,6 +51,10 @@ class ModelConfig:
         rgb_contrast_std: 0, or the grey-level standard deviation (of 255) that every image is
             brought to before SG, in training and inference alike
             (:func:`depthcli.transforms.normalize_contrast`, on the whole frame before any crop).
+        dg_choice: 0, or the width of DG's learned per-pixel choice among its answer and the
+            classical fills on depth denser than a scan (``models.FillChoice``, trained by
+            ``depthmt train-dg --fill-choice``); 0 leaves the median fill there
+            (``fills.median_fill``). Estimation and scans never use it.
     """
 
     base_width: int = 16
@@ -63,6 +67,7 @@ class ModelConfig:
     arch: str = "full"
     dg_input: str = "sparse"
     rgb_contrast_std: float = 0.0
+    dg_choice: int = 0
 
     def __post_init__(self) -> None:
         check_fields(self, MODEL_RANGES)  # a JSON file's 16.5 or "16" is refused here, not in a layer

@@ -165,14 +165,31 @@ def score_estimation_folders(pred_dir: Path, gt_dir: Path, crop: str | None = No
 # ----------------------------------------------------------------------------- completion
 
 
+def denser_input(gt: np.ndarray, share: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``(input, target)``: a random ``share`` of ``gt``'s depth pixels (metres, 0 = none) as a
+    completion's input, denser than a scan, and the rest of them as its target."""
+    keep = (gt > 0) & (rng.random(gt.shape) < share)
+    return np.where(keep, gt, 0).astype(np.float32), np.where(keep, 0, gt).astype(np.float32)
+
+
 def evaluate_completion(complete: CompleteFn, samples: list[DepthSample],
-                        progress: ProgressFn | None = None, split: str = "val_selection_cropped") -> EvalResult:
-    """KITTI devkit metrics of ``complete`` run on each sample's velodyne_raw input."""
+                        progress: ProgressFn | None = None, split: str = "val_selection_cropped",
+                        denser_share: float | None = None) -> EvalResult:
+    """KITTI devkit metrics of ``complete`` run on each sample's velodyne_raw input.
+
+    ``denser_share``: instead, a random share of each frame's ground truth in and the rest
+    scored (:func:`denser_input`, one generator seeded 0 over the samples in order: the split of
+    ``benchmarks/dense_input.py``).
+    """
     average = MetricAverager(COMPLETION_METRICS)
+    rng = np.random.default_rng(0)
     for number, sample in enumerate(samples):
         try:
-            sparse = read_kitti_depth(sample.sparse)
             gt = read_kitti_depth(sample.dense)
+            if denser_share is None:
+                sparse = read_kitti_depth(sample.sparse)
+            else:
+                sparse, gt = denser_input(gt, denser_share, rng)
         except InputError as exc:
             raise DataError(str(exc)) from None
         pred = complete([sparse])[0]

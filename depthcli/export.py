@@ -60,6 +60,7 @@ class PaddedTask(nn.Module):
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
         nets = [model.dg] if task == "complete" else [model.sg] + ([model.dg] if model.dg is not None else [])
         self.nets = nn.Sequential(*nets)
+        self.choice = model.dg.choice if task == "complete" else None  # DG's fill choice on depth denser than a scan
         self.stride = model.config.stride
         self.replicate = task == "estimate"
         self.contrast_std = model.config.rgb_contrast_std if task == "estimate" else 0.0
@@ -77,7 +78,10 @@ class PaddedTask(nn.Module):
         out = self.nets(x)[:, :, :height, :width]
         if not self.replicate:  # complete: row brackets off scans, the measured returns kept, as DepthPredictor
             x = x[:, :, :height, :width]
-            out = torch.where(x > 0, x, bracket_unless_scan(x, out))
+            choice: list[torch.Tensor] | None = None
+            if self.choice is not None:
+                choice = self.choice.weight_list()
+            out = torch.where(x > 0, x, bracket_unless_scan(x, out, choice))
         return out
 
 

@@ -226,9 +226,9 @@ def _nearest(lines: LineNeighbours, depth: torch.Tensor) -> torch.Tensor:
     return _on_line(lines, torch.where(lines.weight <= 0.5, lines.low, lines.high))
 
 
-def _span(lines: LineNeighbours) -> torch.Tensor:
-    """``log1p(span) / log1p(SPAN_SCALE_PX)`` between two measurements, 0 at one and outside them."""
-    span = torch.log1p(lines.span) / math.log1p(SPAN_SCALE_PX)
+def _span(lines: LineNeighbours, scale_px: float = SPAN_SCALE_PX) -> torch.Tensor:
+    """``log1p(span) / log1p(scale_px)`` between two measurements, 0 at one and outside them."""
+    span = torch.log1p(lines.span) / math.log1p(scale_px)
     return torch.where(lines.inside & ~lines.valid, span, 0.0)
 
 
@@ -479,18 +479,91 @@ def median_fill(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
     return torch.where(sparse > 0, dense, middle)
 
 
-def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool = False) -> torch.Tensor:
+#: :func:`choice_inputs`: the candidates a learned choice weighs per pixel and the channels it sees
+CHOICE_CANDIDATES = 7
+CHOICE_FEATURES = 12
+#: the depth the choice's absolute-depth channel is centred on (``(ln d - ln this) / 4``)
+CHOICE_DEPTH_M = 16.0
+
+
+def _pooled_range(sparse: torch.Tensor, size: int) -> torch.Tensor:
+    """``ln(largest / smallest)`` return within a ``size`` x ``size`` window (0 where none), up to 2."""
+    pad = size // 2
+    largest = F.max_pool2d(sparse, size, 1, pad)
+    smallest = -F.max_pool2d(torch.where(sparse > 0, -sparse, torch.full_like(sparse, -1e3)), size, 1, pad)
+    spread = torch.log(largest.clamp(min=0.5)) - torch.log(smallest.clamp(min=0.5))
+    return torch.where(largest > 0, spread, 0.0).clamp(0.0, 2.0)
+
+
+def choice_inputs(sparse: torch.Tensor, dense: torch.Tensor, span_scale_px: float = SPAN_SCALE_PX,
+                  centre_m: float = CHOICE_DEPTH_M) -> tuple[torch.Tensor, torch.Tensor]:
+    """What a learned per-pixel choice (:class:`depthcli.models.FillChoice`) weighs, and what it sees.
+
+    On depth denser than a scan each answer is wrong in its own places (the network smooths
+    depth edges, the line fills cut corners, the nearest return is a step); which one is right
+    shows in the returns around the pixel: how far apart they lie, how much they disagree.
+
+    Args:
+        sparse: ``B x 1 x H x W`` metres, 0 = none. dense: its completion (> 0), same shape.
+
+    Returns:
+        ``(candidates B x 7 x H x W metres: dense, :func:`line_blend`, :func:`nearest_return`,
+        the row linear and nearer-return fills, the column ones (each ``dense`` where it does not
+        reach); features B x 12 x H x W: ln(candidate / dense) of the six others (within +-1),
+        the row and column spans of :func:`line_channels`, the share of returns in the 5 x 5
+        window, ln(largest / smallest) return in the 5 x 5 and 9 x 9 windows (up to 2), and
+        (ln dense - ln ``centre_m``) / 4)``. The two constants are arguments so that TorchScript
+        compiles them as such.
+    """
+    rows, columns = line_neighbours(sparse, -1), line_neighbours(sparse, -2)
+    row, column = _linear(rows, sparse), _linear(columns, sparse)
+    row_weight = torch.where(row > 0, 1.0 / rows.span, 0.0)
+    column_weight = torch.where(column > 0, 1.0 / columns.span, 0.0)
+    total = row_weight + column_weight
+    blend = torch.where(total > 0, (row * row_weight + column * column_weight) / total.clamp(min=1e-12), dense)
+    nearest = nearest_return(sparse)
+    fills = [blend, torch.where(nearest > 0, nearest, dense)]
+    fills += [torch.where(value > 0, value, dense)
+              for value in (row, _nearest(rows, sparse), column, _nearest(columns, sparse))]
+    log_dense = torch.log(dense.clamp(min=0.5))
+    relative = [(torch.log(fill.clamp(min=0.5)) - log_dense).clamp(-1.0, 1.0) for fill in fills]
+    share = F.avg_pool2d((sparse > 0).to(sparse.dtype), 5, 1, 2, count_include_pad=True)
+    features = relative + [_span(rows, span_scale_px), _span(columns, span_scale_px), share,
+                           _pooled_range(sparse, 5), _pooled_range(sparse, 9), (log_dense - math.log(centre_m)) / 4.0]
+    return torch.cat([dense] + fills, dim=1), torch.cat(features, dim=1)
+
+
+def chosen_fill(sparse: torch.Tensor, dense: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
+    """Per pixel, :func:`choice_inputs`' candidates weighted by a small network's softmax answer.
+
+    ``weights``: the network's six tensors (:class:`depthcli.models.FillChoice` holds them): a
+    3 x 3 convolution of the 12 features, a 3 x 3 one dilated by 2 (a 9 x 9 view in all), each
+    with a LeakyReLU(0.1), and a 1 x 1 one to the 7 candidates' logits, each with its bias.
+    The returns keep ``dense``'s value. Weights as tensors, not a module: the fills stay plain
+    functions that TorchScript compiles.
+    """
+    candidates, features = choice_inputs(sparse, dense)
+    x = F.leaky_relu(F.conv2d(features, weights[0], weights[1], padding=1), 0.1)
+    x = F.leaky_relu(F.conv2d(x, weights[2], weights[3], padding=2, dilation=2), 0.1)
+    chosen = (torch.softmax(F.conv2d(x, weights[4], weights[5]), dim=1) * candidates).sum(dim=1, keepdim=True)
+    return torch.where(sparse > 0, dense, chosen)
+
+
+def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool = False,
+                    choice: list[torch.Tensor] | None = None) -> torch.Tensor:
     """What ``complete --bracket`` puts on DG's answer ``dense``: :func:`row_fills`, then, on each map
-    whose returns are :func:`denser_than_rings`, :func:`median_fill` of that. ``skip_unused``: as
-    :func:`row_fills`', for the reach and the median (~0.4 s a map)."""
+    whose returns are :func:`denser_than_rings`, :func:`chosen_fill` of that with DG's learned fill
+    choice (``choice``: its weights) or, without one, :func:`median_fill`. ``skip_unused``: as
+    :func:`row_fills`', for the reach and the denser maps' fill (~0.4 s a map)."""
     filled = row_fills(sparse, dense, skip_unused=skip_unused)
     denser = denser_than_rings(sparse).view(-1, 1, 1, 1)
     if not skip_unused or bool(denser.any()):
-        filled = torch.where(denser, median_fill(sparse, filled), filled)
+        denser_fill = median_fill(sparse, filled) if choice is None else chosen_fill(sparse, filled, choice)
+        filled = torch.where(denser, denser_fill, filled)
     return filled
 
 
-def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
+def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None) -> torch.Tensor:
     """:func:`classical_fills` on each map of the batch that does not :func:`looks_like_scan`; the others as they are."""
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
-    return torch.where(scan, dense, classical_fills(sparse, dense))
+    return torch.where(scan, dense, classical_fills(sparse, dense, choice=choice))

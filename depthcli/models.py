@@ -31,7 +31,8 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
-from .fills import LineNeighbours, carry_up, line_channels, line_neighbours, pyramid_fill, rowcol_fill
+from .fills import (CHOICE_CANDIDATES, CHOICE_FEATURES, LineNeighbours, carry_up, chosen_fill, line_channels,
+                    line_neighbours, pyramid_fill, rowcol_fill)
 from .layers import Parts, layout_of, split_conv, stack_channels
 
 LEAKY_SLOPE = 0.2
@@ -371,6 +372,37 @@ DG_DESIGNS: dict[str, DGDesign] = {
 }
 
 
+class FillChoice(nn.Module):
+    """DG's learned per-pixel choice on depth denser than a scan: ``(sparse, dense) -> dense``.
+
+    Three small convolutions (a 3 x 3, a dilated 3 x 3, a 1 x 1: a 9 x 9 view of the returns)
+    read :func:`~depthcli.fills.choice_inputs`' features and answer a softmax weight per
+    candidate (DG's answer, the line blend, the nearest return, the four line fills); the
+    output is their weighted sum, the measured returns keep ``dense``'s value
+    (:func:`~depthcli.fills.chosen_fill`). The last layer starts at zero (equal weights). Runs
+    in fp32 whatever the rest of the model's precision: its inputs are the fills' fp32 maps.
+    ``classical_fills`` takes its :meth:`weight_list` in place of the median fill.
+    """
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.features = nn.Conv2d(CHOICE_FEATURES, width, 3, padding=1)
+        self.context = nn.Conv2d(width, width, 3, padding=2, dilation=2)
+        self.weights = nn.Conv2d(width, CHOICE_CANDIDATES, 1)
+        nn.init.zeros_(self.weights.weight)
+        nn.init.zeros_(self.weights.bias)
+
+    def weight_list(self) -> list[torch.Tensor]:
+        """Its six tensors in fp32, as :func:`~depthcli.fills.chosen_fill` takes them."""
+        first, second, last = self.features.bias, self.context.bias, self.weights.bias
+        assert first is not None and second is not None and last is not None  # (TorchScript: Optional refined)
+        return [self.features.weight.float(), first.float(), self.context.weight.float(), second.float(),
+                self.weights.weight.float(), last.float()]
+
+    def forward(self, sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
+        return chosen_fill(sparse.float(), dense.float(), self.weight_list())
+
+
 class DenseGenerator(Trunk):
     """DG: ``B x 1 x H x W`` sparse depth in metres (0 = none) -> dense depth in metres.
 
@@ -391,6 +423,8 @@ class DenseGenerator(Trunk):
         self.dg_input = config.dg_input
         self.encoder = design.encoder(config)
         self.head = design.head(self.feature_channels, config)
+        #: the learned fill choice on depth denser than a scan (``config.dg_choice``), or None
+        self.choice = FillChoice(config.dg_choice) if config.dg_choice else None
 
     def forward(self, sparse: torch.Tensor, dense: bool = False) -> torch.Tensor:
         """``dense=True``: ``sparse`` has a depth > 0 at every pixel (SG's answer); the encoder then

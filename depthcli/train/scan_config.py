@@ -24,6 +24,10 @@ SCAN_LOSSES = ("l1+rmse", "l1")
 DENSE_TARGETS = ("returns", "input")
 #: the DG designs train-dg trains (the paper's sparse DG it grows into a fill DG)
 TRAINED_DG_INPUTS = tuple(d for d in DG_INPUTS if d != "sparse")
+#: channels of the fill choice ``--fill-choice`` adds to weights that have none (``ModelConfig.dg_choice``)
+FILL_CHOICE_WIDTH = 12
+#: the share of each val folder's ground truth a fill-choice run is scored with as the input
+FILL_CHOICE_VAL_SHARE = 0.25
 #: allowed values of ScanConfig's numeric fields (each element of a tuple)
 SCAN_RANGES = {"steps": AT_LEAST_ONE, "batch_size": AT_LEAST_ONE, "lr": POSITIVE, "crop_hw": AT_LEAST_ONE,
                "crop_band": AT_LEAST_ONE, "ring_steps": AT_LEAST_ONE, "keep_range": FRACTION, "full_rings": FRACTION,
@@ -58,6 +62,12 @@ class ScanConfig(RunConfig):
         annotated_target: share of the ring / point splits of frames with annotated ground
         truth whose target is that ground truth wherever the input has no return (between the
         rings too) instead of the held-out returns alone.
+        fill_choice: train DG's learned fill choice on depth denser than a scan
+        (``models.FillChoice``, added with ``FILL_CHOICE_WIDTH`` channels if the starting weights
+        have none) and nothing else: DG stays as it was, and every sample is an
+        ``accumulated_keep`` share of a frame's annotated depth in, the rest the target. In-loop
+        validation then scores a seeded 25 % of each val folder's ground truth in, the rest
+        out (``benchmarks/dense_input.py``'s protocol), not its scans.
     """
 
 
@@ -83,6 +93,7 @@ class ScanConfig(RunConfig):
     loss: str = "l1+rmse"
     dense_target: str = "returns"
     annotated_target: float = 0.0
+    fill_choice: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self, SCAN_RANGES, DataError)  # types (JSON can hold anything) and ranges

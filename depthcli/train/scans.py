@@ -42,6 +42,7 @@ import torch
 from ..config import ModelConfig
 from ..data import DepthSample, index_val_selection
 from ..eigen import project_points, projection_matrix
+from ..fills import row_fills
 from ..errors import DataError, InputError
 from ..evaluate import evaluate_completion
 from ..inference import DepthPredictor, build_model, pick_device
@@ -52,7 +53,7 @@ from ..transforms import crop_to, pad_to_stride, rgb_to_tensor
 from ..weights import load_resolved, save_checkpoint
 from . import losses
 from . import run_folder as run
-from .scan_config import SCAN_CONFIG_NAME, ScanConfig
+from .scan_config import FILL_CHOICE_VAL_SHARE, FILL_CHOICE_WIDTH, SCAN_CONFIG_NAME, ScanConfig
 
 #: SG answers kept for SG-output samples (a frame's answer is reused; beyond this many, the oldest go)
 SG_CACHE_FRAMES = 512
@@ -209,17 +210,22 @@ def _annotated_depth(scan: Scan, cache: dict) -> np.ndarray:
     """``scan``'s annotated depth (metres), read once."""
     if scan.annotated not in cache:
         try:
-            cache[scan.annotated] = read_kitti_depth(scan.annotated)
+            depth = read_kitti_depth(scan.annotated)
         except InputError as exc:
             raise DataError(str(exc)) from None
+        if depth.shape != scan.shape:
+            raise DataError(f"{scan.annotated}: annotated depth is {depth.shape[0]}x{depth.shape[1]} but its scan's "
+                            f"image is {scan.shape[0]}x{scan.shape[1]}; give the --annotated root of this raw tree")
+        cache[scan.annotated] = depth
     return cache[scan.annotated]
 
 
 def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_cache: dict) -> tuple[np.ndarray, np.ndarray]:
-    """One training pair of ``scan``: accumulated, SG-dense or ring/point split, by the fractions in ``cfg``."""
+    """One training pair of ``scan``: accumulated, SG-dense or ring/point split, by the fractions in
+    ``cfg`` (a fill-choice run: always accumulated)."""
     ground_truth = None
     if scan.annotated is not None:
-        if rng.random() < cfg.accumulated_fraction:
+        if cfg.fill_choice or rng.random() < cfg.accumulated_fraction:
             return split_scan(scan, cfg, rng, accumulated=_annotated_depth(scan, gt_cache))
         # with annotated_target 0 no number is drawn: a seed gives the samples it gave before the option
         if cfg.annotated_target > 0 and rng.random() < cfg.annotated_target:
@@ -230,12 +236,14 @@ def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_c
 
 
 def score_dirs(model: DepthModel, dirs: list[Path], samples_of: Callable[[Path], list[DepthSample]],
-               device: torch.device) -> dict[str, dict[str, float]]:
-    """Devkit RMSE / MAE (mm) of ``depthmt complete`` with ``model`` on each val_selection-layout folder."""
+               device: torch.device, denser_share: float | None = None) -> dict[str, dict[str, float]]:
+    """Devkit RMSE / MAE (mm) of ``depthmt complete`` with ``model`` on each val_selection-layout
+    folder: on its scans, or with ``denser_share`` on that share of its ground truth (the rest scored)."""
     predictor = DepthPredictor(model, device, "fp32")  # an eval-mode copy: the inference path itself
     results = {}
     for folder in dirs:
-        metrics = evaluate_completion(predictor.complete, samples_of(folder), split=folder.name).metrics
+        metrics = evaluate_completion(predictor.complete, samples_of(folder), split=folder.name,
+                                      denser_share=denser_share).metrics
         results[folder.name] = {"rmse_mm": metrics["rmse_mm"], "mae_mm": metrics["mae_mm"]}
     return results
 
@@ -256,11 +264,41 @@ def starting_model(init: str | None, dg_input: str | None = None) -> tuple[Depth
     return convert_dg(config, state, dg_input), str(resolved.path)
 
 
+def with_fill_choice(model: DepthModel, width: int = FILL_CHOICE_WIDTH) -> DepthModel:
+    """``model`` itself if its DG has a learned fill choice, else a copy with a new one of ``width``
+    channels (every other weight as it was)."""
+    if model.dg.choice is not None:
+        return model
+    grown = DepthModel(dataclasses.replace(model.config, dg_choice=width))
+    missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
+    assert not unexpected and all(key.startswith("dg.choice.") for key in missing), (missing, unexpected)
+    return grown
+
+
+def _shared_parts(a: Path, b: Path) -> int:
+    """How many leading path components the two folders share (after resolving them)."""
+    count = 0
+    for x, y in zip(a.resolve().parts, b.resolve().parts):
+        if x != y:
+            break
+        count += 1
+    return count
+
+
 def load_scans(raw_roots: tuple[Path, ...], annotated: tuple[Path, ...]) -> list[Scan]:
-    """Every scan under ``raw_roots``, projected once, with its frame's annotated depth from ``annotated`` if any."""
-    return [dataclasses.replace(load_scan(velodyne, date_dir), annotated=next(
-                (a for a in (annotated_depth(k, velodyne) for k in annotated) if a is not None), None))
-            for root in raw_roots for velodyne, date_dir in index_scans(root)]
+    """Every scan under ``raw_roots``, projected once, with its frame's annotated depth from ``annotated`` if any.
+
+    Where several ``annotated`` roots hold a frame of that drive and number (``depthmt synth``
+    trees all name their drives alike), the one nearest to the scan's raw root in the file tree
+    is taken (``OUT/kitti`` for ``OUT/kitti_raw``); ties in the order given.
+    """
+    scans = []
+    for root in raw_roots:
+        ordered = sorted(annotated, key=lambda k: -_shared_parts(root, k))  # stable: ties keep their order
+        for velodyne, date_dir in index_scans(root):
+            found = next((a for a in (annotated_depth(k, velodyne) for k in ordered) if a is not None), None)
+            scans.append(dataclasses.replace(load_scan(velodyne, date_dir), annotated=found))
+    return scans
 
 
 @dataclass
@@ -300,10 +338,13 @@ def _start(cfg: ScanConfig, init: str | None, checkpoint: dict | None, where: to
         init_path = str(checkpoint.get("meta", {}).get("scan_training", {}).get("init", "the resumed checkpoint"))
     else:
         model, init_path = starting_model(init, cfg.dg_input)
-    model = model.to(where).train()
+        model = with_fill_choice(model) if cfg.fill_choice else model
+    # a fill-choice run leaves DG as it is: eval mode, so that its BatchNorm statistics stay too
+    model = model.to(where).train(not cfg.fill_choice)
     if cfg.crop_hw[0] % model.config.stride or cfg.crop_hw[1] % model.config.stride:
         raise DataError(f"--crop must be a multiple of the network stride {model.config.stride}")
-    state = ScanRun(model, torch.optim.Adam(model.dg.parameters(), lr=cfg.lr), rng)
+    trained = model.dg.choice if cfg.fill_choice else model.dg
+    state = ScanRun(model, torch.optim.Adam(trained.parameters(), lr=cfg.lr), rng)
     return state, init_path, state.load(checkpoint, where) if checkpoint is not None else 0
 
 
@@ -314,7 +355,12 @@ def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.n
         group["lr"] = cfg.lr_at(step)
     source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(device)
     target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(device)
-    loss = losses.scan_loss(state.model.complete(source), source, target, cfg.input_weight, cfg.loss)
+    if cfg.fill_choice:  # DG's answer with the row fills, as complete gives it to the choice
+        with torch.no_grad():
+            answer = row_fills(source, state.model.complete(source))
+        loss = losses.scan_loss(state.model.dg.choice(source, answer), source, target, 0.0, cfg.loss)
+    else:
+        loss = losses.scan_loss(state.model.complete(source), source, target, cfg.input_weight, cfg.loss)
     if loss is not None and not torch.isfinite(loss):
         raise DataError(f"non-finite loss at step {step + 1} ({loss.item():.4g}); stopped before that update, the last "
                         f"checkpoint ({run.CHECKPOINT_NAME}) is kept; try a lower --lr")
@@ -350,6 +396,11 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     run.claim(out, checkpoint is not None, overwrite, resume is not None)  # a run is never replaced unasked
     where = pick_device(device)
     scans = load_scans(raw_roots, annotated)
+    if cfg.fill_choice:
+        scans = [scan for scan in scans if scan.annotated is not None]
+        if not scans:
+            raise DataError("--fill-choice trains on annotated depth: no scan under --scans has a frame in an "
+                            "--annotated root; give the KITTI depth-completion root(s) of those frames")
     if any(s.shape[0] < cfg.crop_hw[0] or s.shape[1] < cfg.crop_hw[1] for s in scans):
         raise DataError(f"--crop {cfg.crop_hw[0]}x{cfg.crop_hw[1]} is larger than some scans' images")
     state, init_path, start_step = _start(cfg, init, checkpoint, where)
@@ -368,7 +419,8 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
                                           "scans": len(scans), "val": val}}
     emit("start", {"scans": len(scans), "annotated": sum(s.annotated is not None for s in scans), "init": init_path,
                    "device": str(where), "start_step": start_step})
-    val = score_dirs(state.model, list(val_dirs), samples_of, where) if val_dirs and start_step == 0 else {}
+    share = FILL_CHOICE_VAL_SHARE if cfg.fill_choice else None
+    val = score_dirs(state.model, list(val_dirs), samples_of, where, share) if val_dirs and start_step == 0 else {}
     if val:
         emit("val", {"step": 0, "val": val})
     # -- the loop: split, complete, loss on the held-out returns
@@ -386,7 +438,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
                 log(record)
                 emit("step", record)
             if val_dirs and (done % cfg.val_every == 0 or done == cfg.steps):
-                val = score_dirs(state.model, list(val_dirs), samples_of, where)
+                val = score_dirs(state.model, list(val_dirs), samples_of, where, share)
                 log({"step": done, "val": val})
                 emit("val", {"step": done, "val": val})
             if done % cfg.ckpt_every == 0 or done == cfg.steps:

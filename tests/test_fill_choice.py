@@ -1,0 +1,158 @@
+"""DG's learned fill choice on depth denser than a scan: its inputs, where it applies, train-dg --fill-choice."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from depthcli.cli import main
+from depthcli.config import PRESETS, ModelConfig
+from depthcli.fills import (CHOICE_CANDIDATES, CHOICE_FEATURES, choice_inputs, chosen_fill, classical_fills,
+                            line_blend, median_fill, nearest_return, row_fills)
+from depthcli.io import write_kitti_depth
+from depthcli.models import DepthModel, FillChoice
+from depthcli.weights import read_checkpoint, read_sidecar, save_checkpoint
+from tests.helpers import HEIGHT, WIDTH, drive_name, make_eigen, make_val_selection
+
+
+def _denser(seed: int = 0, share: float = 0.3, height: int = 32, width: int = 64) -> torch.Tensor:
+    """A random ``share`` of a two-plane scene (a near box on a far wall): depth denser than a scan."""
+    rng = np.random.default_rng(seed)
+    truth = np.full((height, width), 30.0, np.float32)
+    truth[8:24, 20:40] = 8.0
+    keep = rng.random(truth.shape) < share
+    return torch.from_numpy(np.where(keep, truth, 0.0).astype(np.float32))[None, None]
+
+
+def test_choice_inputs_are_dg_answer_and_the_classical_fills_with_their_features():
+    sparse = _denser()
+    dense = torch.full_like(sparse, 20.0)
+    candidates, features = choice_inputs(sparse, dense)
+    assert candidates.shape[1] == CHOICE_CANDIDATES and features.shape[1] == CHOICE_FEATURES
+    assert torch.equal(candidates[:, 0:1], dense)
+    assert torch.equal(candidates[:, 1:2], line_blend(sparse, dense))  # the same blend, from shared neighbours
+    nearest = nearest_return(sparse)
+    assert torch.equal(candidates[:, 2:3], torch.where(nearest > 0, nearest, dense))
+    # ln(candidate / dense) within +-1, and 0 where a candidate is DG's answer
+    assert features[:, :6].abs().max() <= 1.0
+    assert torch.allclose(features[:, 0:1], (torch.log(candidates[:, 1:2]) - np.log(20.0)).clamp(-1, 1))
+    # the 5 x 5 spread of returns: ln(30 / 8) next to the box's edge, 0 inside a plane
+    spread = features[0, 9]
+    assert spread[16, 20].item() == pytest.approx(np.log(30 / 8), abs=1e-5) and spread[16, 30].item() == 0.0
+    share = features[0, 8]
+    assert 0.15 < share.mean().item() < 0.45
+
+
+def test_fill_choice_starts_with_equal_weights_and_keeps_the_returns():
+    sparse = _denser(seed=1)
+    dense = torch.full_like(sparse, 20.0)
+    choice = FillChoice(4)
+    out = choice(sparse, dense)
+    candidates, _ = choice_inputs(sparse, dense)
+    measured = sparse > 0
+    assert torch.equal(out[measured], dense[measured])
+    assert torch.allclose(out[~measured], candidates.mean(dim=1, keepdim=True)[~measured], rtol=1e-5)
+    # bf16 weights (a model loaded at reduced precision): the choice still computes in fp32
+    out16 = FillChoice(4).to(torch.bfloat16)(sparse, dense)
+    assert out16.dtype == torch.float32
+
+
+def test_the_choice_replaces_the_median_fill_on_denser_depth_only():
+    torch.manual_seed(0)
+    choice = FillChoice(4)
+    for conv in (choice.features, choice.context, choice.weights):
+        torch.nn.init.normal_(conv.weight, std=0.3)
+    weights = choice.weight_list()
+    denser = _denser(seed=2)
+    rings = torch.zeros_like(denser)
+    rings[..., ::4, :] = 12.0  # a scan's rings: row fills only, no choice, no median
+    rings[..., 8::4, 30:34] = 0.0
+    maps, answer = torch.cat([denser, rings]), torch.full((2, 1, 32, 64), 20.0)
+    out = classical_fills(maps, answer, choice=weights)
+    with torch.no_grad():
+        assert torch.allclose(out[0:1], chosen_fill(denser, row_fills(denser, answer[0:1]), weights), rtol=1e-5)
+        assert not torch.allclose(out[0:1], median_fill(denser, row_fills(denser, answer[0:1])), rtol=1e-3)
+    assert torch.equal(out[1:2], classical_fills(rings, answer[1:2]))  # without a choice, the same
+    assert torch.allclose(classical_fills(maps, answer, skip_unused=True, choice=weights), out)
+
+
+def test_a_model_with_a_fill_choice_completes_denser_depth_with_it(tmp_path):
+    from depthcli.inference import load_model
+
+    config = dataclasses.replace(PRESETS["tiny"], dg_input="snap", dg_choice=4)
+    torch.manual_seed(0)
+    model = DepthModel(config)
+    torch.nn.init.normal_(model.dg.choice.weights.weight, std=0.5)
+    save_checkpoint(tmp_path / "w.pt", config, model.state_dict())
+    predictor = load_model(str(tmp_path / "w.pt"), "cpu", "fp32")
+    sparse = _denser(seed=3, height=HEIGHT, width=WIDTH)[0, 0].numpy()
+    plain = predictor.complete([sparse], bracket=False, keep_input=False)[0]
+    out = predictor.complete([sparse])[0]
+    answer = row_fills(torch.from_numpy(sparse)[None, None], torch.from_numpy(plain)[None, None])
+    expected = chosen_fill(torch.from_numpy(sparse)[None, None], answer, model.dg.choice.weight_list())
+    np.testing.assert_allclose(out, expected[0, 0].detach().numpy(), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="dg_choice"):
+        ModelConfig(dg_choice=-1)
+
+
+def _annotated_tree(root, value: float) -> None:
+    """A raw tree with two frames and the annotated depth of both (every pixel ``value`` m) beside it."""
+    make_eigen(root / "kitti_raw", frames=((1, 5), (1, 6)))
+    gt_dir = root / "kitti" / "data_depth_annotated" / "train" / drive_name(1) / "proj_depth" / "groundtruth" / "image_02"
+    gt_dir.mkdir(parents=True)
+    for frame in (5, 6):
+        write_kitti_depth(gt_dir / f"{frame:010d}.png", np.full((HEIGHT, WIDTH), value, np.float32))
+
+
+def test_train_dg_fill_choice_trains_the_choice_alone(tmp_path):
+    config = dataclasses.replace(PRESETS["tiny"], dg_input="snap")
+    torch.manual_seed(0)
+    start = DepthModel(config).state_dict()
+    save_checkpoint(tmp_path / "snap.pt", config, start)
+    _annotated_tree(tmp_path / "tree", 9.0)
+    make_val_selection(tmp_path / "val", count=1)
+    val = tmp_path / "val" / "depth_selection" / "val_selection_cropped"
+    run = tmp_path / "run"
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path / "tree" / "kitti_raw"), "--annotated",
+                                       str(tmp_path / "tree" / "kitti"), "--weights", str(tmp_path / "snap.pt"), "--fill-choice",
+                                       "--steps", "4", "-b", "2", "--crop", "16x32", "--lr", "1e-2", "--val-dir", str(val),
+                                       "--val-every", "4", "--out", str(run), "--device", "cpu"])
+    assert result.exit_code == 0, result.output
+    assert "val step 4: val_selection_cropped RMSE" in result.output
+    trained = read_checkpoint(run / "final.pt", read_sidecar(run / "final.pt"))
+    assert trained["config"]["dg_choice"] == 12
+    assert all(torch.equal(trained["model"][k], start[k]) for k in start)  # SG and DG, BatchNorm statistics too
+    choice = [k for k in trained["model"] if k.startswith("dg.choice.")]
+    assert len(choice) == 6 and trained["model"]["dg.choice.weights.weight"].abs().sum() > 0  # it stepped
+    # again from the result: its choice continues (no new one)
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path / "tree" / "kitti_raw"), "--annotated",
+                                       str(tmp_path / "tree" / "kitti"), "--weights", str(run / "final.pt"),
+                                       "--fill-choice", "--steps", "1", "-b", "1", "--crop", "16x32",
+                                       "--out", str(tmp_path / "again"), "--device", "cpu", "-q"])
+    assert result.exit_code == 0, result.output
+    again = read_checkpoint(tmp_path / "again" / "final.pt", read_sidecar(tmp_path / "again" / "final.pt"))["model"]
+    assert not torch.equal(again["dg.choice.weights.weight"], trained["model"]["dg.choice.weights.weight"])
+
+
+def test_train_dg_fill_choice_without_annotated_depth_is_refused_before_any_work(tmp_path, tiny_weights):
+    make_eigen(tmp_path / "raw")
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path / "raw"), "--weights", str(tiny_weights),
+                                       "--fill-choice", "--out", str(tmp_path / "run")])
+    assert result.exit_code == 2 and "--fill-choice trains on annotated depth" in result.output
+    assert not (tmp_path / "run").exists()
+
+
+def test_each_scan_takes_the_annotated_depth_of_its_own_tree(tmp_path):
+    """Trees that name their drives alike (as `depthmt synth` does): a scan's frame is looked up in its own tree first."""
+    from depthcli.train.scans import load_scans
+
+    _annotated_tree(tmp_path / "a", 5.0)
+    _annotated_tree(tmp_path / "b", 7.0)
+    roots = (tmp_path / "a" / "kitti", tmp_path / "b" / "kitti")
+    for tree in ("a", "b"):
+        scans = load_scans((tmp_path / tree / "kitti_raw",), roots)
+        assert len(scans) == 2 and all(tmp_path / tree / "kitti" in s.annotated.parents for s in scans)
