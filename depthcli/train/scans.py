@@ -34,7 +34,7 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import torch
@@ -206,6 +206,66 @@ def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[s
     return dense
 
 
+#: a fill-choice run's inputs per annotated frame: each a seeded share of its annotated depth, DG's answer computed once
+CHOICE_DRAWS = 4
+#: a fill-choice sample's maps reach this far around its crop (its line fills and nearest return see past the crop)
+CHOICE_MARGIN_PX = 32
+
+
+class ChoiceSample(NamedTuple):
+    """One fill-choice training sample: crops of the input, DG's answer to the whole frame's input, and the target."""
+
+    source: np.ndarray
+    answer: np.ndarray
+    target: np.ndarray
+
+
+def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cache: dict
+               ) -> Callable[[int, Scan, np.random.Generator], ChoiceSample]:
+    """``(scan number, scan, rng) -> ChoiceSample``: a fill-choice run's samples.
+
+    Each annotated frame has ``CHOICE_DRAWS`` inputs, each an ``accumulated_keep`` share of its
+    annotated depth drawn from a generator seeded by ``(cfg.seed, scan number, draw)``, and DG
+    answers each on the whole frame (padded as ``complete`` pads it; DG is frozen): DG on a crop
+    alone would answer otherwise than ``complete`` does. Every answer is kept (~3.7 MB an
+    input at KITTI's size, both maps). A sample is a random ``crop_hw`` crop of the frame's band
+    with ``CHOICE_MARGIN_PX`` more on each side, where the frame has them: the fills the choice
+    weighs reach past a crop, so they are computed on the wider maps, and the target is the
+    crop's alone.
+    """
+    cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+    @torch.no_grad()
+    def sample(number: int, scan: Scan, rng: np.random.Generator) -> ChoiceSample:
+        draw = int(rng.integers(CHOICE_DRAWS))
+        if (number, draw) not in cache:
+            annotated = _annotated_depth(scan, gt_cache)
+            made = np.random.default_rng([cfg.seed, number, draw])
+            keep = (annotated > 0) & (made.random(annotated.shape) < made.uniform(*cfg.accumulated_keep))
+            source = np.where(keep, annotated, 0.0).astype(np.float32)
+            padded, size = pad_to_stride(torch.from_numpy(source)[None, None], model.config.stride, "zeros")
+            answer = crop_to(model.complete(padded.to(device)), size)[0, 0].float().cpu().numpy()
+            cache[number, draw] = source, answer
+        source, answer = cache[number, draw]
+        height, width = scan.shape
+        crop_h, crop_w = cfg.crop_hw
+        band = min(cfg.crop_band, height)
+        top = height - band + int(rng.integers(0, band - crop_h + 1))
+        left = int(rng.integers(0, width - crop_w + 1))
+        # the maps reach CHOICE_MARGIN_PX beyond the crop on each side (shifted to stay in the frame), so
+        # that the fills the choice weighs see what they see on the whole frame; only the crop is scored
+        outer_h, outer_w = min(crop_h + 2 * CHOICE_MARGIN_PX, height), min(crop_w + 2 * CHOICE_MARGIN_PX, width)
+        y0 = min(max(top - CHOICE_MARGIN_PX, 0), height - outer_h)
+        x0 = min(max(left - CHOICE_MARGIN_PX, 0), width - outer_w)
+        cut = (slice(y0, y0 + outer_h), slice(x0, x0 + outer_w))
+        scored = np.zeros((outer_h, outer_w), bool)
+        scored[top - y0:top - y0 + crop_h, left - x0:left - x0 + crop_w] = True
+        target = np.where(scored & (source[cut] <= 0), _annotated_depth(scan, gt_cache)[cut], 0.0).astype(np.float32)
+        return ChoiceSample(source[cut], answer[cut], target)
+
+    return sample
+
+
 def _annotated_depth(scan: Scan, cache: dict) -> np.ndarray:
     """``scan``'s annotated depth (metres), read once."""
     if scan.annotated not in cache:
@@ -221,11 +281,10 @@ def _annotated_depth(scan: Scan, cache: dict) -> np.ndarray:
 
 
 def draw_pair(scan: Scan, cfg: ScanConfig, rng: np.random.Generator, dense, gt_cache: dict) -> tuple[np.ndarray, np.ndarray]:
-    """One training pair of ``scan``: accumulated, SG-dense or ring/point split, by the fractions in
-    ``cfg`` (a fill-choice run: always accumulated)."""
+    """One training pair of ``scan``: accumulated, SG-dense or ring/point split, by the fractions in ``cfg``."""
     ground_truth = None
     if scan.annotated is not None:
-        if cfg.fill_choice or rng.random() < cfg.accumulated_fraction:
+        if rng.random() < cfg.accumulated_fraction:
             return split_scan(scan, cfg, rng, accumulated=_annotated_depth(scan, gt_cache))
         # with annotated_target 0 no number is drawn: a seed gives the samples it gave before the option
         if cfg.annotated_target > 0 and rng.random() < cfg.annotated_target:
@@ -341,24 +400,25 @@ def _start(cfg: ScanConfig, init: str | None, checkpoint: dict | None, where: to
         model = with_fill_choice(model) if cfg.fill_choice else model
     # a fill-choice run leaves DG as it is: eval mode, so that its BatchNorm statistics stay too
     model = model.to(where).train(not cfg.fill_choice)
-    if cfg.crop_hw[0] % model.config.stride or cfg.crop_hw[1] % model.config.stride:
+    if not cfg.fill_choice and (cfg.crop_hw[0] % model.config.stride or cfg.crop_hw[1] % model.config.stride):
         raise DataError(f"--crop must be a multiple of the network stride {model.config.stride}")
     trained = model.dg.choice if cfg.fill_choice else model.dg
     state = ScanRun(model, torch.optim.Adam(trained.parameters(), lr=cfg.lr), rng)
     return state, init_path, state.load(checkpoint, where) if checkpoint is not None else 0
 
 
-def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.ndarray, np.ndarray]],
+def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.ndarray, ...]],
               device: torch.device) -> torch.Tensor | None:
-    """One optimiser step of DG on ``pairs`` (input, held-out target; ``H x W`` metres); its loss or None."""
+    """One optimiser step on ``pairs`` (``H x W`` metres): of DG on (input, held-out target), or of
+    DG's fill choice on :class:`ChoiceSample`\ s. Its loss, or None."""
     for group in state.optimiser.param_groups:
         group["lr"] = cfg.lr_at(step)
     source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(device)
-    target = torch.from_numpy(np.stack([p[1] for p in pairs]))[:, None].to(device)
+    target = torch.from_numpy(np.stack([p[-1] for p in pairs]))[:, None].to(device)
     if cfg.fill_choice:  # DG's answer with the row fills, as complete gives it to the choice
-        with torch.no_grad():
-            answer = row_fills(source, state.model.complete(source))
-        loss = losses.scan_loss(state.model.dg.choice(source, answer), source, target, 0.0, cfg.loss)
+        answer = torch.from_numpy(np.stack([p.answer for p in pairs]))[:, None].to(device)
+        chosen = state.model.dg.choice(source, row_fills(source, answer))
+        loss = losses.scan_loss(chosen, source, target, 0.0, cfg.loss)
     else:
         loss = losses.scan_loss(state.model.complete(source), source, target, cfg.input_weight, cfg.loss)
     if loss is not None and not torch.isfinite(loss):
@@ -406,6 +466,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     state, init_path, start_step = _start(cfg, init, checkpoint, where)
     gt_cache: dict[Path, np.ndarray] = {}
     dense = sg_input(state.model, where)
+    choice_sample = dg_answers(state.model, where, cfg, gt_cache)
     val_samples = {folder: index_val_selection(folder, layout="folder") for folder in val_dirs}
     for folder, (samples, report) in val_samples.items():  # before the run folder is written
         if not samples:
@@ -428,8 +489,12 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     try:
         for step in range(start_step, cfg.steps):
             before = state.rng.bit_generator.state  # an interrupted step is redone from the same samples
-            pairs = [draw_pair(scans[state.rng.integers(len(scans))], cfg, state.rng, dense, gt_cache)
-                     for _ in range(cfg.batch_size)]
+            if cfg.fill_choice:
+                numbers = [int(state.rng.integers(len(scans))) for _ in range(cfg.batch_size)]
+                pairs = [choice_sample(number, scans[number], state.rng) for number in numbers]
+            else:
+                pairs = [draw_pair(scans[state.rng.integers(len(scans))], cfg, state.rng, dense, gt_cache)
+                         for _ in range(cfg.batch_size)]
             loss = scan_step(state, cfg, step, pairs, where)
             done = completed = step + 1
             if done % cfg.log_every == 0 or done == cfg.steps:
