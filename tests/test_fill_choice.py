@@ -156,3 +156,14 @@ def test_each_scan_takes_the_annotated_depth_of_its_own_tree(tmp_path):
     for tree in ("a", "b"):
         scans = load_scans((tmp_path / tree / "kitti_raw",), roots)
         assert len(scans) == 2 and all(tmp_path / tree / "kitti" in s.annotated.parents for s in scans)
+
+
+def test_annotated_depth_of_another_size_than_its_scan_is_refused_naming_the_file(tmp_path):
+    from depthcli.errors import DataError
+    from depthcli.train.scans import Scan, ScanConfig, draw_pair
+
+    scan = Scan((32, 64), np.arange(64), np.full(64, 10.0, np.float32), np.zeros(64, int), annotated=tmp_path / "gt.png")
+    write_kitti_depth(scan.annotated, np.full((40, 64), 12.0, np.float32))  # another tree's frame
+    cfg = ScanConfig(out="unused", crop_hw=(16, 32), crop_band=32, accumulated_fraction=1.0)
+    with pytest.raises(DataError, match=r"gt\.png: annotated depth is 40x64 but its scan's image is 32x64"):
+        draw_pair(scan, cfg, np.random.default_rng(0), None, {})
