@@ -122,8 +122,10 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
             (:func:`depthcli.fills.classical_fills`): between two returns of a row at most 32 px apart
             that agree within 10 %, their linear fill; on a random subset of a scan
             (:func:`depthcli.fills.thinned_rings`), also the mean of the row's returns within 4 px
-            where they agree within 10 %; on depth denser than a scan, the per-pixel median of
-            that, a row/column linear fill and the nearest return. Better
+            where they agree within 10 %; on depth denser than a scan, DG's learned per-pixel
+            choice among that and six classical fills (weights with a fill choice, as the
+            default; :class:`depthcli.models.FillChoice`), else the per-pixel median of that, a
+            row/column linear fill and the nearest return. Better
             where the input is a random subset of denser depth, worse on raw LiDAR scans
             (docs/evaluation.md). None (default): on for each input whose returns do not lie
             as a raw scan's rings do (:func:`depthcli.fills.looks_like_scan`); True / False

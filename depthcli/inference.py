@@ -220,9 +220,11 @@ class DepthPredictor:
                 (:func:`depthcli.fills.classical_fills`): between two returns of a row at most 32 px
                 apart that agree within 10 %, their linear fill; and where the input is a random
                 subset of a scan (:func:`depthcli.fills.thinned_rings`), within 4 px of returns of
-                the row that agree within 10 %, their mean; on depth denser than a scan, the
-                per-pixel median of that, a row/column linear fill and the nearest return
-                (:func:`depthcli.fills.median_fill`). Better where the input is a
+                the row that agree within 10 %, their mean; on depth denser than a scan, DG's
+                learned choice among that and six classical fills where DG has one
+                (:class:`depthcli.models.FillChoice`), else the per-pixel median of that, a
+                row/column linear fill and the nearest return (:func:`depthcli.fills.median_fill`).
+                Better where the input is a
                 random subset of denser depth, worse on raw LiDAR scans (docs/evaluation.md).
                 None (the default): on for each map whose returns do not lie as a raw scan's
                 rings do (:func:`depthcli.fills.looks_like_scan`).

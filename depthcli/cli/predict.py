@@ -307,8 +307,9 @@ def estimate_cmd(**kwargs) -> None:
 @click.option("--bracket/--no-bracket", default=None,
               help="Classical fills instead of DG's answer where they are surer: between two returns of a row "
                    "<= 32 px apart that agree within 10 %, their linear fill; on a random subset of a scan also the mean "
-                   "of agreeing returns of the row within 4 px; on denser depth the median of that, a line fill and the "
-                   "nearest return. Better on a random subset of denser depth, worse on "
+                   "of agreeing returns of the row within 4 px; on denser depth DG's learned per-pixel choice among that "
+                   "and six classical fills (the default weights; others: the median of that, a line fill and the "
+                   "nearest return). Better on a random subset of denser depth, worse on "
                    "raw scans (docs/evaluation.md). "
                    "[default: on for each input whose returns do not lie as a scan's rings do]")
 @handle_errors
