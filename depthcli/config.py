@@ -19,7 +19,8 @@ DEFAULT_MAX_DEPTH_M = 80.0
 DEFAULT_MIN_DEPTH_M = 1e-3
 #: layer counts and widths; the other fields' ranges are checked in ``ModelConfig.__post_init__``
 MODEL_RANGES = {"base_width": AT_LEAST_ONE, "max_width": AT_LEAST_ONE, "disc_width": AT_LEAST_ONE,
-                "disc_layers": AT_LEAST_ONE, "dg_choice": NON_NEGATIVE}
+                "disc_layers": AT_LEAST_ONE, "dg_choice": NON_NEGATIVE,
+                "dg_ring_choice": NON_NEGATIVE}
 #: the DG designs (``ModelConfig.dg_input``; each one's parts: ``depthcli.models.DG_DESIGNS``)
 DG_INPUTS = ("sparse", "fill", "snap")
 #: the architectures: SG -> DG (the paper's model) or one SG-shaped network (its SN ablation)
@@ -55,6 +56,9 @@ class ModelConfig:
             classical fills on depth denser than a scan (``models.FillChoice``, trained by
             ``depthmt train-dg --fill-choice``); 0 leaves the median fill there
             (``fills.median_fill``). Estimation and scans never use it.
+        dg_ring_choice: 0, or the width of a second such choice, on random subsets of a scan
+            (``fills.thinned_rings``), after the row fills (``depthmt train-dg --fill-choice rings``,
+            trained on held-out returns of real scans); 0 leaves the row fills' answer there.
     """
 
     base_width: int = 16
@@ -68,6 +72,7 @@ class ModelConfig:
     dg_input: str = "sparse"
     rgb_contrast_std: float = 0.0
     dg_choice: int = 0
+    dg_ring_choice: int = 0
 
     def __post_init__(self) -> None:
         check_fields(self, MODEL_RANGES)  # a JSON file's 16.5 or "16" is refused here, not in a layer

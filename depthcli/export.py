@@ -60,7 +60,9 @@ class PaddedTask(nn.Module):
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
         nets = [model.dg] if task == "complete" else [model.sg] + ([model.dg] if model.dg is not None else [])
         self.nets = nn.Sequential(*nets)
-        self.choice = model.dg.choice if task == "complete" else None  # DG's fill choice on depth denser than a scan
+        # DG's learned fill choices (on depth denser than a scan, on random subsets of one)
+        self.choice = model.dg.choice if task == "complete" else None
+        self.ring_choice = model.dg.ring_choice if task == "complete" else None
         self.stride = model.config.stride
         self.replicate = task == "estimate"
         self.contrast_std = model.config.rgb_contrast_std if task == "estimate" else 0.0
@@ -79,9 +81,12 @@ class PaddedTask(nn.Module):
         if not self.replicate:  # complete: row brackets off scans, the measured returns kept, as DepthPredictor
             x = x[:, :, :height, :width]
             choice: list[torch.Tensor] | None = None
+            ring_choice: list[torch.Tensor] | None = None
             if self.choice is not None:
                 choice = self.choice.weight_list()
-            out = torch.where(x > 0, x, bracket_unless_scan(x, out, choice))
+            if self.ring_choice is not None:
+                ring_choice = self.ring_choice.weight_list()
+            out = torch.where(x > 0, x, bracket_unless_scan(x, out, choice, ring_choice))
         return out
 
 

@@ -550,12 +550,19 @@ def chosen_fill(sparse: torch.Tensor, dense: torch.Tensor, weights: list[torch.T
 
 
 def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool = False,
-                    choice: list[torch.Tensor] | None = None) -> torch.Tensor:
-    """What ``complete --bracket`` puts on DG's answer ``dense``: :func:`row_fills`, then, on each map
-    whose returns are :func:`denser_than_rings`, :func:`chosen_fill` of that with DG's learned fill
-    choice (``choice``: its weights) or, without one, :func:`median_fill`. ``skip_unused``: as
-    :func:`row_fills`', for the reach and the denser maps' fill (~0.4 s a map)."""
+                    choice: list[torch.Tensor] | None = None,
+                    ring_choice: list[torch.Tensor] | None = None) -> torch.Tensor:
+    """What ``complete --bracket`` puts on DG's answer ``dense``: :func:`row_fills`; on each map whose
+    returns are :func:`thinned_rings`, :func:`chosen_fill` of that with DG's ring choice
+    (``ring_choice``: its weights) if it has one; on each map whose returns are
+    :func:`denser_than_rings`, :func:`chosen_fill` of that with DG's learned fill choice
+    (``choice``) or, without one, :func:`median_fill`. ``skip_unused``: as :func:`row_fills`', for
+    the reach and the choices (~0.4 s a map)."""
     filled = row_fills(sparse, dense, skip_unused=skip_unused)
+    if ring_choice is not None:
+        rings = thinned_rings(sparse).view(-1, 1, 1, 1)
+        if not skip_unused or bool(rings.any()):
+            filled = torch.where(rings, chosen_fill(sparse, filled, ring_choice), filled)
     denser = denser_than_rings(sparse).view(-1, 1, 1, 1)
     if not skip_unused or bool(denser.any()):
         denser_fill = median_fill(sparse, filled) if choice is None else chosen_fill(sparse, filled, choice)
@@ -563,7 +570,8 @@ def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool
     return filled
 
 
-def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None) -> torch.Tensor:
+def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None,
+                        ring_choice: list[torch.Tensor] | None = None) -> torch.Tensor:
     """:func:`classical_fills` on each map of the batch that does not :func:`looks_like_scan`; the others as they are."""
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
-    return torch.where(scan, dense, classical_fills(sparse, dense, choice=choice))
+    return torch.where(scan, dense, classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice))

@@ -233,8 +233,8 @@ class DepthPredictor:
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
         outs = self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
         if bracket is not False:
-            choice = self.model.dg.choice
-            outs = [_bracketed(sparse_t, out, choice) if bracket or not looks_like_scan(sparse_t)[0] else out
+            choices = self.model.dg.choice, self.model.dg.ring_choice
+            outs = [_bracketed(sparse_t, out, *choices) if bracket or not looks_like_scan(sparse_t)[0] else out
                     for sparse_t, out in zip(map(_as_map, sparses), outs)]
         if keep_input:
             outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
@@ -250,15 +250,16 @@ def _as_map(depth: np.ndarray) -> torch.Tensor:
     return torch.tensor(depth, dtype=torch.float32)[None, None]
 
 
-def _bracketed(sparse: torch.Tensor, dense: np.ndarray, choice: nn.Module | None = None) -> np.ndarray:
+def _bracketed(sparse: torch.Tensor, dense: np.ndarray, choice: nn.Module | None = None,
+               ring_choice: nn.Module | None = None) -> np.ndarray:
     """:func:`depthcli.fills.classical_fills` of one map (``sparse`` from :func:`_as_map`) and its
-    completion, with DG's learned fill choice (``choice``, a :class:`~depthcli.models.FillChoice`) if it has one."""
-    weights = None
-    if choice is not None:
-        weights = [w.detach() for w in choice.weight_list()]
-        sparse = sparse.to(weights[0].device)
+    completion, with DG's learned fill choices (:class:`~depthcli.models.FillChoice`) where it has them."""
+    weights = [None if c is None else [w.detach() for w in c.weight_list()] for c in (choice, ring_choice)]
+    for given in weights:
+        sparse = sparse.to(given[0].device) if given is not None else sparse
     with torch.inference_mode():
-        out = classical_fills(sparse, _as_map(dense).to(sparse.device), skip_unused=True, choice=weights)
+        out = classical_fills(sparse, _as_map(dense).to(sparse.device), skip_unused=True, choice=weights[0],
+                              ring_choice=weights[1])
     return out[0, 0].cpu().numpy()
 
 

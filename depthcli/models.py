@@ -425,6 +425,8 @@ class DenseGenerator(Trunk):
         self.head = design.head(self.feature_channels, config)
         #: the learned fill choice on depth denser than a scan (``config.dg_choice``), or None
         self.choice = FillChoice(config.dg_choice) if config.dg_choice else None
+        #: the same on random subsets of a scan (``config.dg_ring_choice``), or None
+        self.ring_choice = FillChoice(config.dg_ring_choice) if config.dg_ring_choice else None
 
     def forward(self, sparse: torch.Tensor, dense: bool = False) -> torch.Tensor:
         """``dense=True``: ``sparse`` has a depth > 0 at every pixel (SG's answer); the encoder then

@@ -120,7 +120,7 @@ def test_onnx_without_package_is_one_readable_error(monkeypatch, tiny_model):
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
 @pytest.mark.parametrize("dg_input, dg_choice", [("fill", 0), ("snap", 0), ("snap", 4)])
 def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice):
-    """The shipped kinds of model: DG's classical fills (and its learned fill choice) follow each input's size."""
+    """The shipped kinds of model: DG's classical fills (and its learned fill choices) follow each input's size."""
     import dataclasses
 
     from depthcli.config import PRESETS
@@ -129,7 +129,7 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
     if fmt == "onnx":
         pytest.importorskip("onnx", reason="ONNX export needs the optional 'onnx' package")
         ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime'")
-    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, dg_choice=dg_choice)
+    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, dg_choice=dg_choice, dg_ring_choice=dg_choice)
     torch.manual_seed(1)
     model = DepthModel(config).eval()
     for module in model.dg.modules():  # a trained DG: the residual and the snaps vary with the input

@@ -118,7 +118,7 @@ def test_train_dg_fill_choice_trains_the_choice_alone(tmp_path):
     val = tmp_path / "val" / "depth_selection" / "val_selection_cropped"
     run = tmp_path / "run"
     result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path / "tree" / "kitti_raw"), "--annotated",
-                                       str(tmp_path / "tree" / "kitti"), "--weights", str(tmp_path / "snap.pt"), "--fill-choice",
+                                       str(tmp_path / "tree" / "kitti"), "--weights", str(tmp_path / "snap.pt"), "--fill-choice", "denser",
                                        "--steps", "4", "-b", "2", "--crop", "16x32", "--lr", "1e-2", "--val-dir", str(val),
                                        "--val-every", "4", "--out", str(run), "--device", "cpu"])
     assert result.exit_code == 0, result.output
@@ -131,7 +131,7 @@ def test_train_dg_fill_choice_trains_the_choice_alone(tmp_path):
     # again from the result: its choice continues (no new one)
     result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path / "tree" / "kitti_raw"), "--annotated",
                                        str(tmp_path / "tree" / "kitti"), "--weights", str(run / "final.pt"),
-                                       "--fill-choice", "--steps", "1", "-b", "1", "--crop", "16x32",
+                                       "--fill-choice", "denser", "--steps", "1", "-b", "1", "--crop", "16x32",
                                        "--out", str(tmp_path / "again"), "--device", "cpu", "-q"])
     assert result.exit_code == 0, result.output
     again = read_checkpoint(tmp_path / "again" / "final.pt", read_sidecar(tmp_path / "again" / "final.pt"))["model"]
@@ -141,8 +141,8 @@ def test_train_dg_fill_choice_trains_the_choice_alone(tmp_path):
 def test_train_dg_fill_choice_without_annotated_depth_is_refused_before_any_work(tmp_path, tiny_weights):
     make_eigen(tmp_path / "raw")
     result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path / "raw"), "--weights", str(tiny_weights),
-                                       "--fill-choice", "--out", str(tmp_path / "run")])
-    assert result.exit_code == 2 and "--fill-choice trains on annotated depth" in result.output
+                                       "--fill-choice", "denser", "--out", str(tmp_path / "run")])
+    assert result.exit_code == 2 and "--fill-choice denser trains on annotated depth" in result.output
     assert not (tmp_path / "run").exists()
 
 
@@ -167,3 +167,55 @@ def test_annotated_depth_of_another_size_than_its_scan_is_refused_naming_the_fil
     cfg = ScanConfig(out="unused", crop_hw=(16, 32), crop_band=32, accumulated_fraction=1.0)
     with pytest.raises(DataError, match=r"gt\.png: annotated depth is 40x64 but its scan's image is 32x64"):
         draw_pair(scan, cfg, np.random.default_rng(0), None, {})
+
+
+def _thinned(seed: int = 4, height: int = 32, width: int = 64) -> torch.Tensor:
+    """A random fifth of a scan's rings (every 4th row a ring): a random subset of a scan."""
+    rng = np.random.default_rng(seed)
+    rings = np.zeros((height, width), np.float32)
+    rings[1::4, ::2] = np.where(rng.random((height // 4, width // 2)) < 0.2, rng.uniform(20, 21, (height // 4, width // 2)), 0)
+    return torch.from_numpy(rings)[None, None]
+
+
+def test_the_ring_choice_applies_to_random_subsets_of_a_scan_only():
+    from depthcli.fills import thinned_rings
+
+    torch.manual_seed(1)
+    ring = FillChoice(4)
+    torch.nn.init.normal_(ring.weights.weight, std=0.5)
+    weights = ring.weight_list()
+    thinned, denser = _thinned(), _denser(seed=5)
+    assert thinned_rings(torch.cat([thinned, denser])).tolist() == [True, False]
+    maps, answer = torch.cat([thinned, denser]), torch.full((2, 1, 32, 64), 20.0)
+    with torch.no_grad():
+        out = classical_fills(maps, answer, ring_choice=weights)
+        assert torch.allclose(out[0:1], chosen_fill(thinned, row_fills(thinned, answer[0:1]), weights), rtol=1e-5)
+        assert not torch.allclose(out[0:1], row_fills(thinned, answer[0:1]), rtol=1e-3)
+        assert torch.allclose(out[1:2], classical_fills(denser, answer[1:2]), rtol=1e-6)  # denser depth: the median
+
+
+def test_train_dg_fill_choice_rings_trains_that_choice_alone_on_held_out_returns(tmp_path):
+    config = dataclasses.replace(PRESETS["tiny"], dg_input="snap")
+    torch.manual_seed(0)
+    start = DepthModel(config).state_dict()
+    save_checkpoint(tmp_path / "snap.pt", config, start)
+    make_eigen(tmp_path / "raw", frames=((1, 5), (1, 6)))  # scans only, no ground truth
+    run = tmp_path / "run"
+    result = CliRunner().invoke(main, ["train-dg", "--scans", str(tmp_path / "raw"), "--weights", str(tmp_path / "snap.pt"),
+                                       "--fill-choice", "rings", "--steps", "3", "-b", "2", "--crop", "16x32",
+                                       "--lr", "1e-2", "--out", str(run), "--device", "cpu", "-q"])
+    assert result.exit_code == 0, result.output
+    trained = read_checkpoint(run / "final.pt", read_sidecar(run / "final.pt"))
+    assert trained["config"]["dg_ring_choice"] == 12 and trained["config"]["dg_choice"] == 0
+    assert all(torch.equal(trained["model"][k], start[k]) for k in start)
+    assert trained["model"]["dg.ring_choice.weights.weight"].abs().sum() > 0
+
+
+@pytest.mark.parametrize("fields, message", [({"fill_choice": "sometimes"}, "fill-choice must be one of"),
+                                             ({"ring_keep": [0.5, 1.0]}, "ring_keep must be")])
+def test_fill_choice_options_are_checked_in_one_line(fields, message):
+    from depthcli.errors import DataError
+    from depthcli.train.scans import ScanConfig
+
+    with pytest.raises(DataError, match=message):
+        ScanConfig(out="unused", **fields)

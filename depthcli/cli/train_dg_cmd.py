@@ -71,11 +71,12 @@ _TO_FIELD = {"crop": ("crop_hw", _crop), "ring_steps": ("ring_steps", _ints)}
               help="Share of the scan splits of frames with --annotated depth that are scored on it at every pixel "
                    "the input does not measure (between the rings too), not on the held-out returns alone. "
                    "With synthetic annotated depth it cost accuracy on real scans (docs/training.md).")
-@click.option("--fill-choice", is_flag=True, default=_DEFAULTS["fill_choice"],
-              help="Train only DG's learned per-pixel choice among its answer and the classical fills on depth "
-                   "denser than a scan (DG itself unchanged; needs --annotated): each sample a random 5-50 % of a "
-                   "frame's annotated depth in, the rest the target; --val-dir folders are then scored with 25 % "
-                   "of their ground truth in.")
+@click.option("--fill-choice", type=click.Choice(("denser", "rings")), default=None,
+              help="Train only one of DG's learned per-pixel choices among its answer and the classical fills (DG "
+                   "itself unchanged). denser: on depth denser than a scan (needs --annotated; each sample a random "
+                   "5-50 % of a frame's annotated depth in, the rest the target; --val-dir folders are then scored "
+                   "with 25 % of their ground truth in); rings: on random subsets of a scan (each sample a random "
+                   "10-70 % of a scan's returns in, the held-out returns the target).")
 @click.option("--val-dir", "val_dirs", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
               help="Folders in the val_selection_cropped layout to score (RMSE / MAE mm) during training; repeatable.")
 @click.option("--val-every", type=click.IntRange(min=1), default=_DEFAULTS["val_every"], show_default=True)
@@ -99,14 +100,14 @@ def train_dg_cmd(raw_roots, annotated, out, config_file, weights, val_dirs, devi
     \b
       depthmt train-dg --scans my_raw/ --out runs/dg --ring-steps 2,4 --steps 3000
       depthmt train-dg --scans my_raw/ --out runs/dg --resume auto     continue a run
-      depthmt train-dg --scans T/kitti_raw --annotated T/kitti --weights W --fill-choice --out runs/choice
+      depthmt train-dg --scans T/kitti_raw --annotated T/kitti --weights W --fill-choice denser --out runs/choice
       depthmt complete my_scans/ -o dense/ --weights runs/dg/final.pt
     """
     from ..train.scan_config import ScanConfig
 
     cfg = run_config(ScanConfig, config_file, out, flags, _TO_FIELD)  # checked before torch loads
-    if cfg.fill_choice and not annotated:
-        raise click.UsageError("--fill-choice trains on annotated depth: give --annotated KITTI_ROOT "
+    if cfg.fill_choice == "denser" and not annotated:
+        raise click.UsageError("--fill-choice denser trains on annotated depth: give --annotated KITTI_ROOT "
                                "(a depth-completion root with data_depth_annotated/)")
     from ..train.scans import train_dg_on_scans
 

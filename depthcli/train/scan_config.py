@@ -26,6 +26,8 @@ DENSE_TARGETS = ("returns", "input")
 TRAINED_DG_INPUTS = tuple(d for d in DG_INPUTS if d != "sparse")
 #: channels of the fill choice ``--fill-choice`` adds to weights that have none (``ModelConfig.dg_choice``)
 FILL_CHOICE_WIDTH = 12
+#: ``--fill-choice``: train DG itself (""), or its fill choice on denser depth or on random subsets of a scan
+FILL_CHOICES = ("", "denser", "rings")
 #: the share of each val folder's ground truth a fill-choice run is scored with as the input
 FILL_CHOICE_VAL_SHARE = 0.25
 #: allowed values of ScanConfig's numeric fields (each element of a tuple)
@@ -33,7 +35,7 @@ SCAN_RANGES = {"steps": AT_LEAST_ONE, "batch_size": AT_LEAST_ONE, "lr": POSITIVE
                "crop_band": AT_LEAST_ONE, "ring_steps": AT_LEAST_ONE, "keep_range": FRACTION, "full_rings": FRACTION,
                "val_every": AT_LEAST_ONE, "log_every": AT_LEAST_ONE, "ckpt_every": AT_LEAST_ONE,
                "dense_fraction": FRACTION, "accumulated_fraction": FRACTION, "accumulated_keep": FRACTION,
-               "input_weight": NON_NEGATIVE, "annotated_target": FRACTION}
+               "input_weight": NON_NEGATIVE, "annotated_target": FRACTION, "ring_keep": FRACTION}
 
 
 @dataclass(frozen=True)
@@ -62,12 +64,14 @@ class ScanConfig(RunConfig):
         annotated_target: share of the ring / point splits of frames with annotated ground
         truth whose target is that ground truth wherever the input has no return (between the
         rings too) instead of the held-out returns alone.
-        fill_choice: train DG's learned fill choice on depth denser than a scan
+        fill_choice: ``""`` (train DG), or train one of DG's learned fill choices
         (``models.FillChoice``, added with ``FILL_CHOICE_WIDTH`` channels if the starting weights
-        have none) and nothing else: DG stays as it was, and every sample is an
-        ``accumulated_keep`` share of a frame's annotated depth in, the rest the target. In-loop
-        validation then scores a seeded 25 % of each val folder's ground truth in, the rest
-        out (``benchmarks/dense_input.py``'s protocol), not its scans.
+        have none) and nothing else, DG staying as it was: ``"denser"``, the choice on depth
+        denser than a scan (every sample an ``accumulated_keep`` share of a frame's annotated
+        depth in, the rest the target; in-loop validation then scores a seeded 25 % of each val
+        folder's ground truth in, ``benchmarks/dense_input.py``'s protocol), or ``"rings"``, the
+        choice on random subsets of a scan (every sample a ``ring_keep`` share of a scan's
+        returns in, the held-out returns the target; no ground truth needed).
     """
 
 
@@ -93,7 +97,8 @@ class ScanConfig(RunConfig):
     loss: str = "l1+rmse"
     dense_target: str = "returns"
     annotated_target: float = 0.0
-    fill_choice: bool = False
+    fill_choice: str = ""
+    ring_keep: tuple[float, float] = (0.1, 0.7)
 
     def __post_init__(self) -> None:
         check_fields(self, SCAN_RANGES, DataError)  # types (JSON can hold anything) and ranges
@@ -103,7 +108,10 @@ class ScanConfig(RunConfig):
             low, high = getattr(self, name)
             if not 0.0 < low <= high:
                 raise DataError(f"{name} must be [low, high] with 0 < low <= high <= 1, got {list(getattr(self, name))}")
-        for name, allowed in (("loss", SCAN_LOSSES), ("dense_target", DENSE_TARGETS)):
+        low, high = self.ring_keep
+        if not 0.0 < low <= high < 1.0:
+            raise DataError(f"ring_keep must be [low, high] with 0 < low <= high < 1, got {list(self.ring_keep)}")
+        for name, allowed in (("loss", SCAN_LOSSES), ("dense_target", DENSE_TARGETS), ("fill_choice", FILL_CHOICES)):
             if getattr(self, name) not in allowed:
                 raise DataError(f"--{name.replace('_', '-')} must be one of {', '.join(allowed)}, "
                                 f"got {getattr(self, name)!r}")

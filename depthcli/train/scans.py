@@ -239,14 +239,20 @@ def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cach
     def sample(number: int, scan: Scan, rng: np.random.Generator) -> ChoiceSample:
         draw = int(rng.integers(CHOICE_DRAWS))
         if (number, draw) not in cache:
-            annotated = _annotated_depth(scan, gt_cache)
             made = np.random.default_rng([cfg.seed, number, draw])
-            keep = (annotated > 0) & (made.random(annotated.shape) < made.uniform(*cfg.accumulated_keep))
-            source = np.where(keep, annotated, 0.0).astype(np.float32)
+            if cfg.fill_choice == "denser":
+                truth = _annotated_depth(scan, gt_cache)
+                keep = (truth > 0) & (made.random(truth.shape) < made.uniform(*cfg.accumulated_keep))
+            else:  # a random share of the scan's returns in, the rest held out
+                truth = np.zeros(scan.shape, np.float32)
+                truth.reshape(-1)[scan.pixel] = scan.depth_m
+                keep = (truth > 0) & (made.random(truth.shape) < made.uniform(*cfg.ring_keep))
+            source = np.where(keep, truth, 0.0).astype(np.float32)
             padded, size = pad_to_stride(torch.from_numpy(source)[None, None], model.config.stride, "zeros")
             answer = crop_to(model.complete(padded.to(device)), size)[0, 0].float().cpu().numpy()
-            cache[number, draw] = source, answer
-        source, answer = cache[number, draw]
+            cache[number, draw] = source, answer, (None if cfg.fill_choice == "denser"
+                                                  else np.where(keep, 0.0, truth).astype(np.float32))
+        source, answer, held_out = cache[number, draw]
         height, width = scan.shape
         crop_h, crop_w = cfg.crop_hw
         band = min(cfg.crop_band, height)
@@ -260,7 +266,8 @@ def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cach
         cut = (slice(y0, y0 + outer_h), slice(x0, x0 + outer_w))
         scored = np.zeros((outer_h, outer_w), bool)
         scored[top - y0:top - y0 + crop_h, left - x0:left - x0 + crop_w] = True
-        target = np.where(scored & (source[cut] <= 0), _annotated_depth(scan, gt_cache)[cut], 0.0).astype(np.float32)
+        truth = _annotated_depth(scan, gt_cache)[cut] if held_out is None else held_out[cut]
+        target = np.where(scored & (source[cut] <= 0), truth, 0.0).astype(np.float32)
         return ChoiceSample(source[cut], answer[cut], target)
 
     return sample
@@ -323,14 +330,16 @@ def starting_model(init: str | None, dg_input: str | None = None) -> tuple[Depth
     return convert_dg(config, state, dg_input), str(resolved.path)
 
 
-def with_fill_choice(model: DepthModel, width: int = FILL_CHOICE_WIDTH) -> DepthModel:
-    """``model`` itself if its DG has a learned fill choice, else a copy with a new one of ``width``
-    channels (every other weight as it was)."""
-    if model.dg.choice is not None:
+def with_fill_choice(model: DepthModel, kind: str = "denser", width: int = FILL_CHOICE_WIDTH) -> DepthModel:
+    """``model`` itself if its DG has the learned fill choice ``kind`` (``"denser"`` or ``"rings"``),
+    else a copy with a new one of ``width`` channels (every other weight as it was)."""
+    field = "dg_choice" if kind == "denser" else "dg_ring_choice"
+    if getattr(model.config, field):
         return model
-    grown = DepthModel(dataclasses.replace(model.config, dg_choice=width))
+    grown = DepthModel(dataclasses.replace(model.config, **{field: width}))
     missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
-    assert not unexpected and all(key.startswith("dg.choice.") for key in missing), (missing, unexpected)
+    new = "dg.choice." if kind == "denser" else "dg.ring_choice."
+    assert not unexpected and all(key.startswith(new) for key in missing), (missing, unexpected)
     return grown
 
 
@@ -397,12 +406,12 @@ def _start(cfg: ScanConfig, init: str | None, checkpoint: dict | None, where: to
         init_path = str(checkpoint.get("meta", {}).get("scan_training", {}).get("init", "the resumed checkpoint"))
     else:
         model, init_path = starting_model(init, cfg.dg_input)
-        model = with_fill_choice(model) if cfg.fill_choice else model
+        model = with_fill_choice(model, cfg.fill_choice) if cfg.fill_choice else model
     # a fill-choice run leaves DG as it is: eval mode, so that its BatchNorm statistics stay too
     model = model.to(where).train(not cfg.fill_choice)
     if not cfg.fill_choice and (cfg.crop_hw[0] % model.config.stride or cfg.crop_hw[1] % model.config.stride):
         raise DataError(f"--crop must be a multiple of the network stride {model.config.stride}")
-    trained = model.dg.choice if cfg.fill_choice else model.dg
+    trained = {"": model.dg, "denser": model.dg.choice, "rings": model.dg.ring_choice}[cfg.fill_choice]
     state = ScanRun(model, torch.optim.Adam(trained.parameters(), lr=cfg.lr), rng)
     return state, init_path, state.load(checkpoint, where) if checkpoint is not None else 0
 
@@ -417,7 +426,8 @@ def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.n
     target = torch.from_numpy(np.stack([p[-1] for p in pairs]))[:, None].to(device)
     if cfg.fill_choice:  # DG's answer with the row fills, as complete gives it to the choice
         answer = torch.from_numpy(np.stack([p.answer for p in pairs]))[:, None].to(device)
-        chosen = state.model.dg.choice(source, row_fills(source, answer))
+        choice = state.model.dg.choice if cfg.fill_choice == "denser" else state.model.dg.ring_choice
+        chosen = choice(source, row_fills(source, answer))
         loss = losses.scan_loss(chosen, source, target, 0.0, cfg.loss)
     else:
         loss = losses.scan_loss(state.model.complete(source), source, target, cfg.input_weight, cfg.loss)
@@ -456,10 +466,10 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     run.claim(out, checkpoint is not None, overwrite, resume is not None)  # a run is never replaced unasked
     where = pick_device(device)
     scans = load_scans(raw_roots, annotated)
-    if cfg.fill_choice:
+    if cfg.fill_choice == "denser":
         scans = [scan for scan in scans if scan.annotated is not None]
         if not scans:
-            raise DataError("--fill-choice trains on annotated depth: no scan under --scans has a frame in an "
+            raise DataError("--fill-choice denser trains on annotated depth: no scan under --scans has a frame in an "
                             "--annotated root; give the KITTI depth-completion root(s) of those frames")
     if any(s.shape[0] < cfg.crop_hw[0] or s.shape[1] < cfg.crop_hw[1] for s in scans):
         raise DataError(f"--crop {cfg.crop_hw[0]}x{cfg.crop_hw[1]} is larger than some scans' images")
@@ -480,7 +490,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
                                           "scans": len(scans), "val": val}}
     emit("start", {"scans": len(scans), "annotated": sum(s.annotated is not None for s in scans), "init": init_path,
                    "device": str(where), "start_step": start_step})
-    share = FILL_CHOICE_VAL_SHARE if cfg.fill_choice else None
+    share = FILL_CHOICE_VAL_SHARE if cfg.fill_choice == "denser" else None
     val = score_dirs(state.model, list(val_dirs), samples_of, where, share) if val_dirs and start_step == 0 else {}
     if val:
         emit("val", {"step": 0, "val": val})
