@@ -1,8 +1,9 @@
 """Classical completions of a sparse depth map, in torch: the inputs of the fill and snap DGs.
 
 All take ``B x 1 x H x W`` metres with 0 = no measurement, are element-wise or pooling
-operations (no learned parameters) and export to TorchScript and ONNX: every size comes from
-the input tensors.
+operations with no learned parameters of their own (:func:`chosen_fill` is given a small
+network's weights as tensors) and export to TorchScript and ONNX: every size comes from the
+input tensors.
 """
 
 from __future__ import annotations

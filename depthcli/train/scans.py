@@ -21,6 +21,10 @@ has it; SG sees the whole frame, as in ``estimate``). Their target is every retu
 (DG learns to correct SG) or, with ``dense_target="input"``, SG's output itself (DG passes it
 through, and ``estimate`` stays SG's answer).
 
+A fill-choice run (``fill_choice`` ``"denser"`` or ``"rings"``) trains one of DG's learned fill
+choices and nothing else (:func:`dg_answers`): DG answers a few seeded inputs per frame once, on the
+whole frame, and the choice learns to weigh that answer and the classical fills per pixel.
+
 A scan's rings come from its point order: a spinning LiDAR stores each laser's turn in
 azimuth order, so the azimuth jumps back where a new ring starts (KITTI raw scans, and the ones
 ``depthmt synth`` writes). SG is copied unchanged from the starting weights (``init``), so the
@@ -206,7 +210,7 @@ def sg_input(model: DepthModel, device: torch.device) -> Callable[[Scan, tuple[s
     return dense
 
 
-#: a fill-choice run's inputs per annotated frame: each a seeded share of its annotated depth, DG's answer computed once
+#: a fill-choice run's inputs per frame (a seeded share of its annotated depth or of its scan), DG's answer computed once
 CHOICE_DRAWS = 4
 #: a fill-choice sample's maps reach this far around its crop (its line fills and nearest return see past the crop)
 CHOICE_MARGIN_PX = 32
@@ -224,16 +228,17 @@ def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cach
                ) -> Callable[[int, Scan, np.random.Generator], ChoiceSample]:
     """``(scan number, scan, rng) -> ChoiceSample``: a fill-choice run's samples.
 
-    Each annotated frame has ``CHOICE_DRAWS`` inputs, each an ``accumulated_keep`` share of its
-    annotated depth drawn from a generator seeded by ``(cfg.seed, scan number, draw)``, and DG
-    answers each on the whole frame (padded as ``complete`` pads it; DG is frozen): DG on a crop
+    Each frame has ``CHOICE_DRAWS`` inputs drawn from a generator seeded by ``(cfg.seed, scan
+    number, draw)``: for ``fill_choice="denser"`` an ``accumulated_keep`` share of its annotated
+    depth (the rest of it the target), for ``"rings"`` a ``ring_keep`` share of its scan's returns
+    (the held-out returns the target). DG answers each on the whole frame (padded as ``complete`` pads it; DG is frozen): DG on a crop
     alone would answer otherwise than ``complete`` does. Every answer is kept (~3.7 MB an
     input at KITTI's size, both maps). A sample is a random ``crop_hw`` crop of the frame's band
     with ``CHOICE_MARGIN_PX`` more on each side, where the frame has them: the fills the choice
     weighs reach past a crop, so they are computed on the wider maps, and the target is the
     crop's alone.
     """
-    cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+    cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
 
     @torch.no_grad()
     def sample(number: int, scan: Scan, rng: np.random.Generator) -> ChoiceSample:
@@ -418,8 +423,8 @@ def _start(cfg: ScanConfig, init: str | None, checkpoint: dict | None, where: to
 
 def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.ndarray, ...]],
               device: torch.device) -> torch.Tensor | None:
-    """One optimiser step on ``pairs`` (``H x W`` metres): of DG on (input, held-out target), or of
-    DG's fill choice on :class:`ChoiceSample`\ s. Its loss, or None."""
+    """One optimiser step on ``pairs`` (``H x W`` metres): of DG on (input, held-out target) pairs,
+    or of DG's fill choice on :class:`ChoiceSample` samples. Its loss, or None."""
     for group in state.optimiser.param_groups:
         group["lr"] = cfg.lr_at(step)
     source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(device)
