@@ -445,7 +445,12 @@ def line_blend(sparse: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
     separable stand-in for a triangulated linear fill, in tensors.
     """
     rows, columns = line_neighbours(sparse, -1), line_neighbours(sparse, -2)
-    row, column = _linear(rows, sparse), _linear(columns, sparse)
+    return _blend(rows, columns, _linear(rows, sparse), _linear(columns, sparse), fallback)
+
+
+def _blend(rows: LineNeighbours, columns: LineNeighbours, row: torch.Tensor, column: torch.Tensor,
+           fallback: torch.Tensor) -> torch.Tensor:
+    """:func:`line_blend` from the lines' neighbours and linear fills (0 where a line does not reach)."""
     row_weight = torch.where(row > 0, 1.0 / rows.span, 0.0)
     column_weight = torch.where(column > 0, 1.0 / columns.span, 0.0)
     total = row_weight + column_weight
@@ -518,10 +523,7 @@ def choice_inputs(sparse: torch.Tensor, dense: torch.Tensor, span_scale_px: floa
     """
     rows, columns = line_neighbours(sparse, -1), line_neighbours(sparse, -2)
     row, column = _linear(rows, sparse), _linear(columns, sparse)
-    row_weight = torch.where(row > 0, 1.0 / rows.span, 0.0)
-    column_weight = torch.where(column > 0, 1.0 / columns.span, 0.0)
-    total = row_weight + column_weight
-    blend = torch.where(total > 0, (row * row_weight + column * column_weight) / total.clamp(min=1e-12), dense)
+    blend = _blend(rows, columns, row, column, dense)  # line_blend's, from the neighbours found once
     nearest = nearest_return(sparse)
     fills = [blend, torch.where(nearest > 0, nearest, dense)]
     fills += [torch.where(value > 0, value, dense)
