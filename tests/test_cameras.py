@@ -178,3 +178,80 @@ def test_scan_returns_move_to_their_pixel_and_keep_their_depth():
     np.testing.assert_array_equal(down, [[5.0, 0, 0], [0, 0, 9.0]])
     up = move_returns(sparse, (8, 12))
     assert (up > 0).sum() == 3 and sorted(up[up > 0]) == [5.0, 7.0, 9.0]
+
+
+def _road_frame():
+    """KITTI's camera over a flat road (depth per row, 80 m above 5 px below the horizon), one scan return."""
+    from depthcli.data import Frame
+    from depthcli.road import road_depth
+    from depthcli.sensors import KITTI_CY, KITTI_FY, KITTI_HEIGHT, KITTI_WIDTH
+
+    road = np.minimum(road_depth(KITTI_HEIGHT, KITTI_FY, KITTI_CY, 1.65), 80.0).astype(np.float32)
+    dense = np.repeat(road[:, None], KITTI_WIDTH, axis=1)
+    sparse = np.zeros_like(dense)
+    sparse[250, 800] = dense[250, 800]
+    rgb = np.random.default_rng(1).integers(0, 256, (KITTI_HEIGHT, KITTI_WIDTH, 3), dtype=np.uint8)
+    return Frame(rgb, dense, np.ones(dense.shape, bool), sparse, None), road
+
+
+@pytest.mark.parametrize("scale", [0.8, 1.25, 1.6])
+def test_a_zoomed_frame_keeps_the_road_where_it_was(scale):
+    """Zoom about the principal point with depth / zoom: a flat road under the camera stays the same road
+    (each row's depth as before), a return moves to ``c + zoom * (p - c)`` at its depth / zoom, the capped
+    far range stays capped and what the zoomed-out image does not cover is not scored."""
+    from depthcli.data import zoom_frame
+    from depthcli.sensors import KITTI_CX, KITTI_CY
+
+    frame, road = _road_frame()
+    out = zoom_frame(frame, scale, 80.0)
+    assert out.rgb.shape == frame.rgb.shape and out.dense_m.shape == frame.dense_m.shape
+    rows = np.arange(230, 370)  # nearer the horizon one row is more than 3 % of depth
+    inside = out.dense_valid[rows, 600]
+    np.testing.assert_allclose(out.dense_m[rows, 600][inside], road[rows][inside], rtol=0.03)
+    assert out.dense_m[100, 600] == 80.0  # capped far range: still 80, not 80 / zoom
+    (row,), (col,) = np.nonzero(out.sparse_m)
+    assert abs(row - (KITTI_CY + scale * (250 - KITTI_CY))) <= 1 and abs(col - (KITTI_CX + scale * (800 - KITTI_CX))) <= 1
+    assert out.sparse_m[row, col] == pytest.approx(frame.sparse_m[250, 800] / scale)
+    if scale < 1:  # the image shrank: a border of edge pixels, depth 0 and not scored
+        assert not out.dense_valid[-1].any() and not out.dense_valid[:, 0].any() and (out.dense_m[-1] == 0).all()
+    else:
+        assert out.dense_valid.all()
+
+
+def test_zoom_is_drawn_only_when_asked(tmp_path):
+    """zoom_prob 0 draws no number: the samples are those of a run without zoom; with zoom_prob 1 they are
+    zoomed, still a pure function of (seed, index)."""
+    from tests.helpers import make_kitti, make_vkitti2
+    from depthcli import data
+    from depthcli.train import data as train_data
+
+    make_kitti(tmp_path / "kitti", tmp_path / "raw")
+    make_vkitti2(tmp_path / "vk", frames=2)
+    real, _ = data.index_kitti_completion(tmp_path / "kitti", tmp_path / "raw", "train")
+    synthetic, _ = data.index_vkitti(tmp_path / "vk")
+    sources = train_data.TrainSources(tuple(real), tuple(synthetic), tuple(real))
+    changed = 0
+    for index in range(6):
+        plain = train_data.draw_training_sample(sources, index, 0, (32, 64), 0.5, 80.0)
+        off = train_data.draw_training_sample(sources, index, 0, (32, 64), 0.5, 80.0, zoom_prob=0.0,
+                                              zoom_range=(1.2, 1.5))
+        on = [train_data.draw_training_sample(sources, index, 0, (32, 64), 0.5, 80.0, zoom_prob=1.0,
+                                              zoom_range=(1.2, 1.5)) for _ in range(2)]
+        for key in plain:
+            np.testing.assert_array_equal(plain[key], off[key])
+            np.testing.assert_array_equal(on[0][key], on[1][key])
+        changed += not np.array_equal(plain["dense_m"], on[0]["dense_m"])
+    assert changed >= 4
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("zoom_range", [1.5, 1.2], r"zoom_range must be \[smallest, largest\]"),
+    ("zoom_range", [0.1, 1.0], "zoom_range must be"),
+    ("zoom_prob", 1.5, "zoom_prob must be"),
+])
+def test_zoom_options_are_checked(tmp_path, field, value, match):
+    from depthcli.errors import DataError
+    from depthcli.train.config import TrainConfig
+
+    with pytest.raises(DataError, match=match):
+        TrainConfig(out=str(tmp_path / "r"), **{field: value})
