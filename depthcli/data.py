@@ -36,7 +36,7 @@ from .intrinsics import canonical_scale
 from .io import read_kitti_depth, read_rgb, read_text_lines, read_vkitti_depth
 from .projection import CAM_TO_CAM, VELO_TO_CAM, read_calib_camera, read_scan_depth
 from .road import ground_height
-from .sensors import CAMERA_HEIGHT_M, KITTI_CX, KITTI_CY, KITTI_FX, KITTI_HEIGHT, KITTI_WIDTH
+from .sensors import CAMERA_HEIGHT_M, KITTI_CY, KITTI_FX, KITTI_HEIGHT, KITTI_WIDTH
 
 ENV_ROOTS = {
     "kitti_root": "DEPTHMT_KITTI_ROOT",
@@ -365,47 +365,6 @@ def canonical_frame(frame: "Frame", fx: float, cy: float, name: Path) -> "Frame"
     return Frame(framing.window(frame.rgb), framing.window(frame.dense_m, 0.0), framing.window(frame.dense_valid, False),
                  None if frame.sparse_m is None else framing.window(frame.sparse_m, 0.0),
                  None if frame.sky is None else framing.window(frame.sky, False))
-
-
-def zoom_frame(frame: "Frame", scale: float, max_depth_m: float) -> "Frame":
-    """The frame's scene squashed along the optical axis by ``1 / scale``, as the same camera sees it.
-
-    The image is zoomed by ``scale`` about the principal point (KITTI's, relative to the image:
-    :func:`canonical_frame` has put another camera's there) and cut back to its own size, and every
-    depth is divided by ``scale``: a point ``(X, Y, Z)`` seen at pixel ``p`` moves to ``(X, Y, Z /
-    scale)``, seen at ``c + scale * (p - c)``. Heights are kept, so a flat road stays 1.65 m under
-    the camera and the row it is seen on still says how far it is; objects look ``scale`` times
-    nearer and larger. Eigen et al. (NIPS 2014) scale images and divide depths alike; about the
-    principal point the ground-plane relation holds exactly. Dense depth and masks are resized by
-    nearest neighbour and scan returns moved (never blended, as :func:`canonical_frame` does);
-    depth outside the image (``scale`` < 1) is 0 and not scored, the image's edge repeated; depth
-    at ``max_depth_m`` (the capped far range, sky) stays there.
-    """
-    height, width = frame.rgb.shape[:2]
-    cy, cx = KITTI_CY * height / KITTI_HEIGHT, KITTI_CX * width / KITTI_WIDTH
-    rgb = resize_rgb(frame.rgb, scale)
-    shape = rgb.shape[:2]
-    # the principal point's pixel in the zoomed image (pixel centres as the resize maps them) stays put
-    top = int(round((cy + 0.5) * shape[0] / height - 0.5 - cy))
-    left = int(round((cx + 0.5) * shape[1] / width - 0.5 - cx))
-
-    def window(array: np.ndarray, fill: float | bool | None) -> np.ndarray:
-        rows, cols = (max(top, 0), min(top + height, shape[0])), (max(left, 0), min(left + width, shape[1]))
-        pad = [(rows[0] - top, top + height - rows[1]), (cols[0] - left, left + width - cols[1])]
-        pad += [(0, 0)] * (array.ndim - 2)
-        inside = array[rows[0]:rows[1], cols[0]:cols[1]]
-        if fill is None:
-            return np.pad(inside, pad, mode="edge")
-        return np.pad(inside, pad, mode="constant", constant_values=fill)
-
-    def nearer(depth: np.ndarray) -> np.ndarray:
-        far = depth >= max_depth_m
-        return np.minimum(np.where(far, depth, depth / scale), max_depth_m).astype(np.float32)
-
-    return Frame(window(rgb, None), nearer(window(resize_nearest(frame.dense_m, shape), 0.0)),
-                 window(resize_nearest(frame.dense_valid, shape), False),
-                 None if frame.sparse_m is None else nearer(window(move_returns(frame.sparse_m, shape), 0.0)),
-                 None if frame.sky is None else window(resize_nearest(frame.sky, shape), False))
 
 
 def split_holdout(samples: list[DepthSample], fraction: float) -> tuple[list[DepthSample], list[DepthSample]]:

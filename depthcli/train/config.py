@@ -34,7 +34,6 @@ RANGES = {
     "dg_sparse_weight": NON_NEGATIVE, "lr": POSITIVE, "beta1": ADAM_BETA,
     "beta2": ADAM_BETA, "log_every": AT_LEAST_ONE, "val_every": AT_LEAST_ONE, "val_frames": NON_NEGATIVE,
     "ckpt_every": AT_LEAST_ONE, "workers": NON_NEGATIVE, "style_prob": FRACTION, "detail_prob": FRACTION,
-    "zoom_prob": FRACTION, "zoom_range": Range(0.5, 2.0),
 }
 
 
@@ -74,9 +73,6 @@ class TrainConfig(RunConfig):
     with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`). ``level_vkitti_cameras``
     scales each Virtual KITTI frame's depths to KITTI's 1.65 m camera height, its own fitted to its
     road (:func:`depthcli.data.level_camera`), for cameras mounted at other heights.
-    ``zoom_prob`` zooms a sample's frame, with that probability, by a factor drawn log-uniformly from
-    ``zoom_range`` about its principal point, every depth divided by it (:func:`depthcli.data.zoom_frame`:
-    the scene nearer or farther, the road where it was).
     ``real_scale_invariant`` scores each real (non-synthetic) sample's outputs after scaling them
     by their median ratio to its targets (:func:`depthcli.train.losses.scale_aligned`): real frames
     then teach shapes, synthetic ones metric scale.
@@ -124,16 +120,13 @@ class TrainConfig(RunConfig):
     detail_prob: float = 0.0
     level_vkitti_cameras: bool = False
     real_scale_invariant: bool = False
-    zoom_prob: float = 0.0
-    zoom_range: tuple[float, float] = (0.8, 1.6)
 
     #: the fields ``depthmt train`` has no flag for (set in the ``--config`` file): messages name
     #: them as the field, the others as the flag (tests/test_train_config.py keeps it in step)
     CONFIG_ONLY: ClassVar[frozenset[str]] = frozenset({
         "beta1", "beta2", "ckpt_every", "depth_loss", "detail_prob", "dg_sparse_weight", "flip",
         "level_vkitti_cameras", "log_every", "on_bad_file", "real_scale_invariant", "real_val_root", "sg_loss",
-        "style_prob", "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth", "zoom_prob",
-        "zoom_range"})
+        "style_prob", "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
 
     def __post_init__(self) -> None:
         check_fields(self, RANGES, DataError)  # types and ranges first: "steps": "two" or "flip": "no" end here
@@ -161,8 +154,6 @@ class TrainConfig(RunConfig):
         for name in ("style_prob", "detail_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise DataError(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        if len(self.zoom_range) != 2 or self.zoom_range[0] > self.zoom_range[1]:
-            raise DataError(f"zoom_range must be [smallest, largest] zoom, got {list(self.zoom_range)}")
         if len(self.crop_hw) != 2:
             raise DataError(f"crop_hw must be [height, width], got {list(self.crop_hw)}")
 

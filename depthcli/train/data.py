@@ -111,8 +111,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
                          augment: bool = False, on_bad_file: str = "stop",
                          style: augmentations.StylePhotos | None = None,
                          style_prob: float = 0.0, detail_prob: float = 0.0,
-                         pad_limit: int = 0, contrast_std: float = 0.0, zoom_prob: float = 0.0,
-                         zoom_range: tuple[float, float] = (1.0, 1.0)) -> dict[str, np.ndarray]:
+                         pad_limit: int = 0, contrast_std: float = 0.0) -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -143,9 +142,6 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     probability ``detail_prob``, a photo's fine detail (:func:`depthcli.augment.photo_detail`).
     With ``contrast_std`` (the model's ``rgb_contrast_std``), the whole frame is first brought to
     that contrast (:func:`depthcli.transforms.normalize_contrast`), as inference brings every image.
-    With ``zoom_prob``, the frame is first zoomed (:func:`depthcli.data.zoom_frame`) with that probability
-    by a factor drawn log-uniformly from ``zoom_range``; with 0 no number is drawn for it, so the samples
-    of a run without zoom are those of the code before it.
     """
     rng = np.random.default_rng([seed, index])
     if sources.real and sources.synthetic:
@@ -163,8 +159,6 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
             _bad_file(exc, on_bad_file)
     if frame is None:
         raise DataError(f"{MAX_DRAWS} frames in a row could not be read (last: {sample.rgb}); check the dataset")
-    if zoom_prob and rng.random() < zoom_prob:
-        frame = datasets.zoom_frame(frame, float(np.exp(rng.uniform(*np.log(zoom_range)))), max_depth_m)
     sparse = _eq2_sparse(sources, frame, rng, on_bad_file) if is_synthetic else frame.sparse_m
     crop_h, crop_w = crop_hw
     seen = normalize_contrast(frame.rgb, contrast_std)
@@ -322,8 +316,7 @@ class SampleDataset(torch.utils.data.Dataset):
         sample = draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
                                       self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
                                       self.cfg.augment, self.cfg.on_bad_file, self.style, self.cfg.style_prob,
-                                      self.cfg.detail_prob, self.pad_limit, self.contrast_std,
-                                      self.cfg.zoom_prob, self.cfg.zoom_range)
+                                      self.cfg.detail_prob, self.pad_limit, self.contrast_std)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 
