@@ -50,6 +50,8 @@ SNAP_INIT_LOGIT = -6.0
 SNAP_LOGIT_SCALE = 10.0
 #: a fill-input DG's residual is ``conv * max_depth_m * RESIDUAL_SCALE`` (a unit conv output = 8 m at 80 m)
 RESIDUAL_SCALE = 0.1
+#: SG's :class:`RefineBlock` blocks (``ModelConfig.sg_blocks``) follow encoder layers 3 on (1/16 of the input and coarser)
+REFINE_FROM_LEVEL = 3
 #: a column without a return of its own takes its top from the returns this many columns aside (fills.scan_top)
 SCAN_TOP_COLUMNS = 16
 
@@ -89,6 +91,21 @@ class ResidualBlock(nn.Module):
         return self.act(self.body(x) + self.shortcut(x))
 
 
+class RefineBlock(nn.Module):
+    """``x + BN(conv(LeakyReLU(BN(conv(x)))))`` at one width: a residual block with no activation after
+    the sum, whose last BatchNorm scale starts at 0, so that a new block is the identity and a trained
+    SG grown by :attr:`ModelConfig.sg_blocks` answers exactly as before (Goyal et al. 2017's zero-gamma
+    initialisation)."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.body = nn.Sequential(ConvBNAct(channels, channels), ConvBNAct(channels, channels, act=False))
+        nn.init.zeros_(self.body[1][1].weight)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.body(x)
+
+
 class DepthHead(nn.Module):
     """Last layer: features -> one depth channel bounded in (min_depth_m, max_depth_m).
 
@@ -124,14 +141,20 @@ class Trunk(nn.Module):
     Args:
         in_ch: input channels.
         residual: encoder layers are residual blocks (DG) instead of single conv layers (SG).
+        refine: :class:`RefineBlock` blocks after each encoder layer from level :data:`REFINE_FROM_LEVEL` on.
     """
 
-    def __init__(self, in_ch: int, config: ModelConfig, residual: bool):
+    def __init__(self, in_ch: int, config: ModelConfig, residual: bool, refine: int = 0):
         super().__init__()
         widths = config.widths()
         block = ResidualBlock if residual else ConvBNAct
         ins = [in_ch] + widths[:-1]
         self.down = nn.ModuleList(block(ins[i], widths[i], stride=2) for i in range(config.num_levels))
+        #: per encoder layer, the blocks after it (an empty Sequential passes its input on; no tensors)
+        self.refine = nn.ModuleList(
+            nn.Sequential(*(RefineBlock(widths[i]) for _ in range(refine if i >= REFINE_FROM_LEVEL else 0)))
+            for i in range(config.num_levels)
+        )
         self.up = nn.ModuleList(
             ConvBNAct(widths[i + 1] + widths[i], widths[i]) for i in reversed(range(config.num_levels - 1))
         )
@@ -147,8 +170,8 @@ class Trunk(nn.Module):
         """
         skips = []
         y = x
-        for layer in self.down:
-            y = layer(y)
+        for layer, refine in zip(self.down, self.refine):
+            y = refine(layer(y))
             skips.append(y)
         y = skips.pop()
         for layer in self.up:
@@ -168,7 +191,7 @@ class SparseGenerator(Trunk):
     """
 
     def __init__(self, config: ModelConfig):
-        super().__init__(3, config, residual=False)
+        super().__init__(3, config, residual=False, refine=config.sg_blocks)
         self.head = DepthHead(self.feature_channels, config.min_depth_m, config.max_depth_m,
                               INIT_DEPTH_FRACTION * config.max_depth_m)
 

@@ -118,9 +118,10 @@ def test_onnx_without_package_is_one_readable_error(monkeypatch, tiny_model):
 
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
-@pytest.mark.parametrize("dg_input, dg_choice", [("fill", 0), ("snap", 0), ("snap", 4)])
-def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice):
-    """The shipped kinds of model: DG's classical fills (and its learned fill choices) follow each input's size."""
+@pytest.mark.parametrize("dg_input, dg_choice, sg_blocks", [("fill", 0, 0), ("snap", 0, 0), ("snap", 4, 0), ("snap", 4, 1)])
+def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice, sg_blocks):
+    """The shipped kinds of model: DG's classical fills (and its learned fill choices) follow each input's
+    size; so does an SG grown by residual blocks (``sg_blocks``, on a level at 1/16)."""
     import dataclasses
 
     from depthcli.config import PRESETS
@@ -129,9 +130,13 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
     if fmt == "onnx":
         pytest.importorskip("onnx", reason="ONNX export needs the optional 'onnx' package")
         ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime'")
-    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, dg_choice=dg_choice, dg_ring_choice=dg_choice)
+    config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, dg_choice=dg_choice, dg_ring_choice=dg_choice,
+                                 sg_blocks=sg_blocks, num_levels=4 if sg_blocks else 3)
     torch.manual_seed(1)
     model = DepthModel(config).eval()
+    for name, tensor in model.sg.refine.named_parameters():  # trained blocks: no longer the identity
+        if name.endswith("body.1.1.weight"):
+            torch.nn.init.normal_(tensor, std=0.5)
     for module in model.dg.modules():  # a trained DG: the residual and the snaps vary with the input
         if isinstance(module, torch.nn.Conv2d) and not module.weight.abs().sum():
             torch.nn.init.normal_(module.weight, std=0.05)

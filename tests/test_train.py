@@ -432,6 +432,36 @@ def test_fine_tuning_from_weights_with_dg_frozen_trains_sg_only(tmp_path, trees)
     assert "Fourier style transfer" in entry["trained_on"]
 
 
+def test_sg_grown_by_blocks_starts_as_the_weights_and_trains_them(tmp_path, trees):
+    """--model-config {"sg_blocks": N} over --weights: the new blocks start as the identity (the grown SG
+    answers as the weights' did, bit for bit), then learn; DG frozen stays as it was; the result loads."""
+    from depthcli.config import ModelConfig
+    from depthcli.models import RefineBlock
+    from depthcli.train.loop import load_initial
+
+    four = ModelConfig(base_width=4, max_width=16, num_levels=4, disc_width=4, disc_layers=2)  # a level at 1/16
+    first = train(config(tmp_path / "a", steps=2), four, trees)
+    start = model_tensors(Path(first["final"]))
+    grown = DepthModel(ModelConfig.from_dict({**four.to_dict(), "sg_blocks": 2})).eval()
+    load_initial(grown, start, config(tmp_path / "x", weights=first["final"]))
+    plain = DepthModel(four).eval()
+    plain.load_state_dict(start)
+    rgb = torch.rand(1, 3, 32, 64)
+    with torch.no_grad():
+        assert torch.equal(grown.sg(rgb), plain.sg(rgb))
+    assert sum(isinstance(m, RefineBlock) for m in grown.sg.modules()) == 2  # after the 1/16 layer only
+
+    cfg = config(tmp_path / "b", steps=3, weights=first["final"], freeze="dg", lr=1e-2)
+    train(cfg, PRESETS["tiny"], trees, model_overrides={"sg_blocks": 2})
+    after = model_tensors(tmp_path / "b" / "final.pt")
+    assert all(torch.equal(start[k], after[k]) for k in start if k.startswith("dg."))
+    refine = [k for k in after if k.startswith("sg.refine.") and k.endswith("weight")]
+    assert refine and any(not torch.equal(after[k], grown.state_dict()[k]) for k in refine)
+    loaded = load_model(str(tmp_path / "b" / "final.pt"), "cpu", "fp32")
+    assert loaded.config.sg_blocks == 2
+    assert loaded.estimate([np.full((32, 64, 3), 90, np.uint8)])[0].shape == (32, 64)
+
+
 def test_freeze_and_style_options_are_checked(tmp_path, trees):
     with pytest.raises(DataError, match="freeze"):
         config(tmp_path / "x", freeze="sg")

@@ -292,9 +292,15 @@ def starting_point(cfg: TrainConfig, model_config: ModelConfig, checkpoint: dict
 
 
 def load_initial(model: DepthModel, initial: dict | None, cfg: TrainConfig) -> None:
-    """Load the fine-tuning start, if any; a model config that changed a layer's shape fails in one line."""
+    """Load the fine-tuning start, if any; a model config that changed a layer's shape fails in one line.
+
+    Blocks that ``ModelConfig.sg_blocks`` adds to SG start as the identity: the run starts from what
+    the weights answer."""
     if initial is None:
         return
+    # SG grown by ModelConfig.sg_blocks: its new blocks keep their initial values, the identity (RefineBlock)
+    grown = {k: v for k, v in model.state_dict().items() if k.startswith("sg.refine.") and k not in initial}
+    initial = {**grown, **initial}
     try:
         model.load_state_dict(initial)
     except RuntimeError as exc:
