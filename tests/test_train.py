@@ -459,6 +459,19 @@ def test_sg_grown_by_blocks_starts_as_the_weights_and_trains_them(tmp_path, tree
     assert refine and any(not torch.equal(after[k], grown.state_dict()[k]) for k in refine)
     loaded = load_model(str(tmp_path / "b" / "final.pt"), "cpu", "fp32")
     assert loaded.config.sg_blocks == 2
+    # refine_lr_scale: the blocks move that much faster, the rest of SG as before
+    moved = {}
+    for scale in (1.0, 30.0):
+        out = tmp_path / f"s{scale:g}"
+        train(config(out, steps=2, weights=first["final"], freeze="dg", lr=1e-3, refine_lr_scale=scale),
+              PRESETS["tiny"], trees, model_overrides={"sg_blocks": 2})
+        state = model_tensors(out / "final.pt")
+        moved[scale] = {  # the blocks' last BatchNorm scales start at 0, the encoder layers at the weights'
+            "sg.refine.": sum(float(state[k].abs().sum()) for k in state
+                              if k.startswith("sg.refine.") and k.endswith("body.1.1.weight")),
+            "sg.down.": sum(float((state[k] - start[k]).abs().sum()) for k in start if k.startswith("sg.down."))}
+    assert moved[30.0]["sg.refine."] > 5 * moved[1.0]["sg.refine."]
+    assert moved[30.0]["sg.down."] < 3 * moved[1.0]["sg.down."]
     assert loaded.estimate([np.full((32, 64, 3), 90, np.uint8)])[0].shape == (32, 64)
 
 

@@ -34,6 +34,7 @@ RANGES = {
     "dg_sparse_weight": NON_NEGATIVE, "lr": POSITIVE, "beta1": ADAM_BETA,
     "beta2": ADAM_BETA, "log_every": AT_LEAST_ONE, "val_every": AT_LEAST_ONE, "val_frames": NON_NEGATIVE,
     "ckpt_every": AT_LEAST_ONE, "workers": NON_NEGATIVE, "style_prob": FRACTION, "detail_prob": FRACTION,
+    "refine_lr_scale": POSITIVE,
 }
 
 
@@ -73,6 +74,8 @@ class TrainConfig(RunConfig):
     with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`). ``level_vkitti_cameras``
     scales each Virtual KITTI frame's depths to KITTI's 1.65 m camera height, its own fitted to its
     road (:func:`depthcli.data.level_camera`), for cameras mounted at other heights.
+    ``refine_lr_scale``: SG's residual refinement blocks (``ModelConfig.sg_blocks``) learn at this
+    multiple of ``lr``: blocks just added to trained weights start as the identity and have far to go.
     ``real_scale_invariant`` scores each real (non-synthetic) sample's outputs after scaling them
     by their median ratio to its targets (:func:`depthcli.train.losses.scale_aligned`): real frames
     then teach shapes, synthetic ones metric scale.
@@ -120,12 +123,13 @@ class TrainConfig(RunConfig):
     detail_prob: float = 0.0
     level_vkitti_cameras: bool = False
     real_scale_invariant: bool = False
+    refine_lr_scale: float = 1.0
 
     #: the fields ``depthmt train`` has no flag for (set in the ``--config`` file): messages name
     #: them as the field, the others as the flag (tests/test_train_config.py keeps it in step)
     CONFIG_ONLY: ClassVar[frozenset[str]] = frozenset({
         "beta1", "beta2", "ckpt_every", "depth_loss", "detail_prob", "dg_sparse_weight", "flip",
-        "level_vkitti_cameras", "log_every", "on_bad_file", "real_scale_invariant", "real_val_root", "sg_loss",
+        "level_vkitti_cameras", "log_every", "on_bad_file", "real_scale_invariant", "refine_lr_scale", "real_val_root", "sg_loss",
         "style_prob", "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
 
     def __post_init__(self) -> None:

@@ -109,7 +109,12 @@ class TrainState:
         discriminators = nn.ModuleDict({"d_s": Discriminator(model_config), "d_r": Discriminator(model_config)})
         discriminators = discriminators.to(device)
         betas = (cfg.beta1, cfg.beta2)
-        return cls(model, discriminators, torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=betas),
+        named = list(model.named_parameters())
+        refine = [p for name, p in named if name.startswith("sg.refine.")]
+        groups = [{"params": [p for name, p in named if not name.startswith("sg.refine.")]}]
+        if refine:  # SG's RefineBlocks (ModelConfig.sg_blocks) at their own multiple of the learning rate
+            groups.append({"params": refine, "lr_scale": cfg.refine_lr_scale})
+        return cls(model, discriminators, torch.optim.Adam(groups, lr=cfg.lr, betas=betas),
                    torch.optim.Adam(discriminators.parameters(), lr=cfg.lr, betas=betas))
 
     def load(self, checkpoint: dict[str, Any], device: torch.device) -> int:
@@ -183,7 +188,7 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
     dense_valid = batch["dense_valid"].to(device).unsqueeze(1)
     synthetic = batch["synthetic"].to(device).float()  # B, 1 = Virtual KITTI
     for group in (*state.opt_g.param_groups, *state.opt_d.param_groups):
-        group["lr"] = cfg.lr_at(step)
+        group["lr"] = cfg.lr_at(step) * group.get("lr_scale", 1.0)
     with nets.autocast():
         sparse, dense, completed = nets.generators(rgb, sparse_target if nets.use_lidar_term else None)
 
