@@ -50,7 +50,7 @@ SNAP_INIT_LOGIT = -6.0
 SNAP_LOGIT_SCALE = 10.0
 #: a fill-input DG's residual is ``conv * max_depth_m * RESIDUAL_SCALE`` (a unit conv output = 8 m at 80 m)
 RESIDUAL_SCALE = 0.1
-#: SG's :class:`RefineBlock` blocks (``ModelConfig.sg_blocks``) follow encoder layers 3 on (1/16 of the input and coarser)
+#: SG's :class:`RefineBlock` blocks (``ModelConfig.sg_blocks``) follow encoder layers 3 on (1/16 and coarser)
 REFINE_FROM_LEVEL = 3
 #: a column without a return of its own takes its top from the returns this many columns aside (fills.scan_top)
 SCAN_TOP_COLUMNS = 16

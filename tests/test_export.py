@@ -118,7 +118,8 @@ def test_onnx_without_package_is_one_readable_error(monkeypatch, tiny_model):
 
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
-@pytest.mark.parametrize("dg_input, dg_choice, sg_blocks", [("fill", 0, 0), ("snap", 0, 0), ("snap", 4, 0), ("snap", 4, 1)])
+@pytest.mark.parametrize("dg_input, dg_choice, sg_blocks",
+                         [("fill", 0, 0), ("snap", 0, 0), ("snap", 4, 0), ("snap", 4, 1)])
 def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice, sg_blocks):
     """The shipped kinds of model: DG's classical fills (and its learned fill choices) follow each input's
     size; so does an SG grown by residual blocks (``sg_blocks``, on a level at 1/16)."""

@@ -129,8 +129,8 @@ class TrainConfig(RunConfig):
     #: them as the field, the others as the flag (tests/test_train_config.py keeps it in step)
     CONFIG_ONLY: ClassVar[frozenset[str]] = frozenset({
         "beta1", "beta2", "ckpt_every", "depth_loss", "detail_prob", "dg_sparse_weight", "flip",
-        "level_vkitti_cameras", "log_every", "on_bad_file", "real_scale_invariant", "refine_lr_scale", "real_val_root", "sg_loss",
-        "style_prob", "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
+        "level_vkitti_cameras", "log_every", "on_bad_file", "real_scale_invariant", "real_val_root", "refine_lr_scale",
+        "sg_loss", "style_prob", "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
 
     def __post_init__(self) -> None:
         check_fields(self, RANGES, DataError)  # types and ranges first: "steps": "two" or "flip": "no" end here
