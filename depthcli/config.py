@@ -60,9 +60,9 @@ class ModelConfig:
             (``fills.thinned_rings``), after the row fills (``depthmt train-dg --fill-choice rings``,
             trained on held-out returns of real scans); 0 leaves the row fills' answer there.
         sg_blocks: residual blocks after each of SG's encoder layers at 1/16 of the input's
-            resolution and coarser (``models.RefineBlock``): depth where SG's features are about
-            objects rather than edges. A new block is the identity, so trained weights can grow
-            them and fine-tune (``depthmt train --weights W --model-config`` with this field).
+            resolution and coarser (``models.RefineBlock``): more layers where SG's features are
+            coarse. A new block is the identity, so trained weights can be grown by them and
+            fine-tuned (``depthmt train --weights W --model-config`` holding this field).
     """
 
     base_width: int = 16

@@ -455,8 +455,8 @@ def test_sg_grown_by_blocks_starts_as_the_weights_and_trains_them(tmp_path, tree
     train(cfg, PRESETS["tiny"], trees, model_overrides={"sg_blocks": 2})
     after = model_tensors(tmp_path / "b" / "final.pt")
     assert all(torch.equal(start[k], after[k]) for k in start if k.startswith("dg."))
-    refine = [k for k in after if k.startswith("sg.refine.") and k.endswith("weight")]
-    assert refine and any(not torch.equal(after[k], grown.state_dict()[k]) for k in refine)
+    scales = [after[k] for k in after if k.startswith("sg.refine.") and k.endswith("body.1.1.weight")]
+    assert len(scales) == 2 and all(s.abs().sum() > 0 for s in scales)  # the blocks' last BatchNorm scales left 0
     loaded = load_model(str(tmp_path / "b" / "final.pt"), "cpu", "fp32")
     assert loaded.config.sg_blocks == 2
     # refine_lr_scale: the blocks move that much faster, the rest of SG as before
