@@ -255,8 +255,7 @@ def _bracketed(sparse: torch.Tensor, dense: np.ndarray, choice: nn.Module | None
     """:func:`depthcli.fills.classical_fills` of one map (``sparse`` from :func:`_as_map`) and its
     completion, with DG's learned fill choices (:class:`~depthcli.models.FillChoice`) where it has them."""
     weights = [None if c is None else [w.detach() for w in c.weight_list()] for c in (choice, ring_choice)]
-    for given in weights:
-        sparse = sparse.to(given[0].device) if given is not None else sparse
+    sparse = sparse.to(next((given[0].device for given in weights if given is not None), sparse.device))
     with torch.inference_mode():
         out = classical_fills(sparse, _as_map(dense).to(sparse.device), skip_unused=True, choice=weights[0],
                               ring_choice=weights[1])

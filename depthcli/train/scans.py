@@ -335,16 +335,24 @@ def starting_model(init: str | None, dg_input: str | None = None) -> tuple[Depth
     return convert_dg(config, state, dg_input), str(resolved.path)
 
 
+#: ``--fill-choice`` kind -> (its ModelConfig field, its DenseGenerator attribute)
+CHOICE_PARTS = {"denser": ("dg_choice", "choice"), "rings": ("dg_ring_choice", "ring_choice")}
+
+
+def fill_choice_of(model: DepthModel, kind: str) -> "torch.nn.Module | None":
+    """DG's learned fill choice ``kind`` (``"denser"`` or ``"rings"``); None if it has none."""
+    return getattr(model.dg, CHOICE_PARTS[kind][1])
+
+
 def with_fill_choice(model: DepthModel, kind: str = "denser", width: int = FILL_CHOICE_WIDTH) -> DepthModel:
     """``model`` itself if its DG has the learned fill choice ``kind`` (``"denser"`` or ``"rings"``),
     else a copy with a new one of ``width`` channels (every other weight as it was)."""
-    field = "dg_choice" if kind == "denser" else "dg_ring_choice"
+    field, attribute = CHOICE_PARTS[kind]
     if getattr(model.config, field):
         return model
     grown = DepthModel(dataclasses.replace(model.config, **{field: width}))
     missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
-    new = "dg.choice." if kind == "denser" else "dg.ring_choice."
-    assert not unexpected and all(key.startswith(new) for key in missing), (missing, unexpected)
+    assert not unexpected and all(key.startswith(f"dg.{attribute}.") for key in missing), (missing, unexpected)
     return grown
 
 
@@ -416,7 +424,7 @@ def _start(cfg: ScanConfig, init: str | None, checkpoint: dict | None, where: to
     model = model.to(where).train(not cfg.fill_choice)
     if not cfg.fill_choice and (cfg.crop_hw[0] % model.config.stride or cfg.crop_hw[1] % model.config.stride):
         raise DataError(f"--crop must be a multiple of the network stride {model.config.stride}")
-    trained = {"": model.dg, "denser": model.dg.choice, "rings": model.dg.ring_choice}[cfg.fill_choice]
+    trained = fill_choice_of(model, cfg.fill_choice) if cfg.fill_choice else model.dg
     state = ScanRun(model, torch.optim.Adam(trained.parameters(), lr=cfg.lr), rng)
     return state, init_path, state.load(checkpoint, where) if checkpoint is not None else 0
 
@@ -431,8 +439,7 @@ def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.n
     target = torch.from_numpy(np.stack([p[-1] for p in pairs]))[:, None].to(device)
     if cfg.fill_choice:  # DG's answer with the row fills, as complete gives it to the choice
         answer = torch.from_numpy(np.stack([p.answer for p in pairs]))[:, None].to(device)
-        choice = state.model.dg.choice if cfg.fill_choice == "denser" else state.model.dg.ring_choice
-        chosen = choice(source, row_fills(source, answer))
+        chosen = fill_choice_of(state.model, cfg.fill_choice)(source, row_fills(source, answer))
         loss = losses.scan_loss(chosen, source, target, 0.0, cfg.loss)
     else:
         loss = losses.scan_loss(state.model.complete(source), source, target, cfg.input_weight, cfg.loss)
