@@ -28,7 +28,7 @@ from torch import nn
 
 from .errors import DepthmtError
 from .inference import _copy_eval, fold_batchnorm
-from .fills import bracket_unless_scan
+from .fills import completion_fills
 from .atomic import atomic_write
 from .models import DepthModel
 from .transforms import normalize_contrast_tensor
@@ -78,7 +78,7 @@ class PaddedTask(nn.Module):
         else:
             x = F.pad(x, [0, pad_w, 0, pad_h])
         out = self.nets(x)[:, :, :height, :width]
-        if not self.replicate:  # complete: row brackets off scans, the measured returns kept, as DepthPredictor
+        if not self.replicate:  # complete: the fills and the measured returns, as DepthPredictor
             x = x[:, :, :height, :width]
             choice: list[torch.Tensor] | None = None
             ring_choice: list[torch.Tensor] | None = None
@@ -86,7 +86,7 @@ class PaddedTask(nn.Module):
                 choice = self.choice.weight_list()
             if self.ring_choice is not None:
                 ring_choice = self.ring_choice.weight_list()
-            out = torch.where(x > 0, x, bracket_unless_scan(x, out, choice, ring_choice))
+            out = torch.where(x > 0, x, completion_fills(x, out, choice, ring_choice))
         return out
 
 

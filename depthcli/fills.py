@@ -307,6 +307,74 @@ def row_reach(sparse: torch.Tensor, dense: torch.Tensor, reach_px: int = REACH_P
     return torch.where(agree & (sparse <= 0), total / weights.clamp(min=1e-12), dense)
 
 
+#: :func:`column_bracket`'s defaults: how many rows up and down a pixel looks for the next scan line,
+#: how many columns wide that look is, and how closely returns must agree for the column's line fill.
+#: 16 rows: the gap between the rings of 16 of a HDL-64E's 64 within KITTI's crop; 3 columns: a ring
+#: has gaps between returns of a pixel or two (docs/evaluation.md, "Between the rings")
+COLUMN_BRACKET_ROWS = 16
+COLUMN_BRACKET_COLUMNS = 3
+COLUMN_BRACKET_AGREEMENT = 0.1
+
+
+def _next_line(sparse: torch.Tensor, rows: int, columns: int, below: bool
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per pixel, the nearest row above (``below=False``) or below it, at most ``rows`` rows away,
+    with a return among the ``columns`` columns centred on the pixel's: ``(found, nearest return
+    there, farthest return there, rows away)``; 0 where none is found."""
+    pad = columns // 2
+    nearest = -F.max_pool2d(-torch.where(sparse > 0, sparse, torch.full_like(sparse, float("inf"))),
+                            (1, columns), 1, (0, pad))
+    farthest = F.max_pool2d(sparse, (1, columns), 1, (0, pad))
+    found = torch.zeros_like(sparse, dtype=torch.bool)
+    low, high, away = torch.zeros_like(sparse), torch.zeros_like(sparse), torch.zeros_like(sparse)
+    for step in range(1, rows + 1):
+        # row r looks at row r - step (above) or r + step (below); the sizes follow the input
+        if below:
+            far = F.pad(farthest, [0, 0, 0, step])[..., step:, :]
+            near = F.pad(nearest, [0, 0, 0, step])[..., step:, :]
+        else:
+            far = F.pad(farthest, [0, 0, step, 0])[..., :-step, :]
+            near = F.pad(nearest, [0, 0, step, 0])[..., :-step, :]
+        new = ~found & (far > 0)
+        low = torch.where(new, near, low)
+        high = torch.where(new, far, high)
+        away = torch.where(new, torch.full_like(away, float(step)), away)
+        found = found | new
+    return found, low, high, away
+
+
+def column_bracket(sparse: torch.Tensor, dense: torch.Tensor, rows: int = COLUMN_BRACKET_ROWS,
+                   columns: int = COLUMN_BRACKET_COLUMNS, agreement: float = COLUMN_BRACKET_AGREEMENT
+                   ) -> torch.Tensor:
+    """``dense`` held between the scan lines above and below each pixel: what ``complete`` puts on
+    DG's answer to a raw scan.
+
+    A pixel without a return looks up and down its column (``columns`` wide) for the nearest row
+    with a return, at most ``rows`` rows away. Where it finds both, its depth is clamped to the
+    range of the returns it found (nearest to farthest, both sides together): between two laser
+    rings a surface seldom lies nearer or farther than both, and DG's answer there otherwise
+    wanders by a few per cent, and on walls by metres (the "ring texture" between scan lines).
+    Where the returns of each side agree within ``agreement`` (``(max - min) / min``) and the
+    two sides too, the pixel takes the linear blend of the two sides by row distance instead:
+    the column's line fill on one surface. Every return, and every pixel without a line on
+    both sides, keeps ``dense``'s value.
+
+    Args:
+        sparse: ``B x 1 x H x W`` metres, 0 = none (the scan).
+        dense: the completion of ``sparse``, same shape.
+    """
+    up, up_low, up_high, up_rows = _next_line(sparse, rows, columns, below=False)
+    down, down_low, down_high, down_rows = _next_line(sparse, rows, columns, below=True)
+    between = up & down & (sparse <= 0)
+    low, high = torch.minimum(up_low, down_low), torch.maximum(up_high, down_high)
+    held = torch.where(between, torch.minimum(torch.maximum(dense, low), high), dense)
+    up_mid, down_mid = (up_low + up_high) / 2, (down_low + down_high) / 2
+    tight = (between & (up_high - up_low <= agreement * up_low) & (down_high - down_low <= agreement * down_low)
+             & ((up_mid - down_mid).abs() <= agreement * torch.minimum(up_mid, down_mid)))
+    blend = (up_mid * down_rows + down_mid * up_rows) / (up_rows + down_rows).clamp(min=1.0)
+    return torch.where(tight, blend, held)
+
+
 #: :func:`looks_like_scan`'s thresholds: a raw scan's rings put most returns next to another in
 #: their row (within 2 px: 0.60-0.69 of them on realval's and synthetic HDL-64E scans, 0.33-0.37
 #: on random halves of the same scans) and almost none above or below one (the rings are rows
@@ -573,8 +641,10 @@ def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool
     return filled
 
 
-def bracket_unless_scan(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None,
-                        ring_choice: list[torch.Tensor] | None = None) -> torch.Tensor:
-    """:func:`classical_fills` on each map of the batch that does not :func:`looks_like_scan`; the others as they are."""
+def completion_fills(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None,
+                     ring_choice: list[torch.Tensor] | None = None) -> torch.Tensor:
+    """What ``complete`` puts on DG's answer by default, per map of the batch: :func:`column_bracket`
+    on each map that :func:`looks_like_scan`, :func:`classical_fills` on the others."""
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
-    return torch.where(scan, dense, classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice))
+    return torch.where(scan, column_bracket(sparse, dense),
+                       classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice))

@@ -20,7 +20,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
-from .fills import classical_fills, looks_like_scan
+from .fills import classical_fills, column_bracket, looks_like_scan
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
@@ -234,8 +234,7 @@ class DepthPredictor:
         outs = self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
         if bracket is not False:
             choices = self.model.dg.choice, self.model.dg.ring_choice
-            outs = [_bracketed(sparse_t, out, *choices) if bracket or not looks_like_scan(sparse_t)[0] else out
-                    for sparse_t, out in zip(map(_as_map, sparses), outs)]
+            outs = [_filled(sparse_t, out, bool(bracket), *choices) for sparse_t, out in zip(map(_as_map, sparses), outs)]
         if keep_input:
             outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
         return outs
@@ -250,15 +249,21 @@ def _as_map(depth: np.ndarray) -> torch.Tensor:
     return torch.tensor(depth, dtype=torch.float32)[None, None]
 
 
-def _bracketed(sparse: torch.Tensor, dense: np.ndarray, choice: nn.Module | None = None,
-               ring_choice: nn.Module | None = None) -> np.ndarray:
-    """:func:`depthcli.fills.classical_fills` of one map (``sparse`` from :func:`_as_map`) and its
-    completion, with DG's learned fill choices (:class:`~depthcli.models.FillChoice`) where it has them."""
+def _filled(sparse: torch.Tensor, dense: np.ndarray, bracket: bool, choice: nn.Module | None = None,
+            ring_choice: nn.Module | None = None) -> np.ndarray:
+    """One map's completion (``sparse`` from :func:`_as_map`) with the fills ``complete`` puts on it:
+    :func:`depthcli.fills.classical_fills` (with DG's learned fill choices,
+    :class:`~depthcli.models.FillChoice`, where it has them) if ``bracket`` or the map does not
+    :func:`~depthcli.fills.looks_like_scan`; :func:`depthcli.fills.column_bracket` on a scan."""
     weights = [None if c is None else [w.detach() for w in c.weight_list()] for c in (choice, ring_choice)]
     sparse = sparse.to(next((given[0].device for given in weights if given is not None), sparse.device))
+    scan = bool(looks_like_scan(sparse)[0])
     with torch.inference_mode():
-        out = classical_fills(sparse, _as_map(dense).to(sparse.device), skip_unused=True, choice=weights[0],
-                              ring_choice=weights[1])
+        out = _as_map(dense).to(sparse.device)
+        if bracket or not scan:
+            out = classical_fills(sparse, out, skip_unused=True, choice=weights[0], ring_choice=weights[1])
+        if scan:
+            out = column_bracket(sparse, out)
     return out[0, 0].cpu().numpy()
 
 

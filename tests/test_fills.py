@@ -104,6 +104,33 @@ def test_row_reach_takes_agreeing_returns_of_the_row_even_on_one_side():
     torch.testing.assert_close(row_reach(sparse, dense, max_disagreement=0.6)[0, 0, 1, 6], torch.tensor(11.0))
 
 
+def test_column_bracket_holds_the_answer_between_the_scan_lines_above_and_below():
+    from depthcli.fills import COLUMN_BRACKET_ROWS, column_bracket
+
+    assert COLUMN_BRACKET_ROWS == 16  # the reach below is for the default
+    sparse = torch.zeros(1, 1, 44, 12)
+    sparse[0, 0, 2, 1], sparse[0, 0, 6, 1] = 10.0, 30.0  # column 1: an edge (they disagree)
+    sparse[0, 0, 2, 5], sparse[0, 0, 6, 6] = 10.0, 10.5  # columns 5 / 6: one surface, one column apart
+    sparse[0, 0, 2, 9], sparse[0, 0, 40, 9] = 20.0, 20.0  # column 9: 38 rows apart, > 2 x 16
+    dense = torch.full_like(sparse, 50.0)
+    dense[0, 0, 4, 1] = 20.0
+    out = column_bracket(sparse, dense)
+    assert out[0, 0, 4, 1] == 20.0  # inside the range of the two: as it was
+    assert (out[0, 0, 3:6, 0] == 30.0).all() and out[0, 0, 3, 1] == 30.0  # 50 m, farther than both: held at 30
+    low = torch.zeros_like(dense)
+    assert (column_bracket(sparse, low)[0, 0, 3:6, 1] == 10.0).all()  # nearer than both: held at 10
+    # one surface: the line fill by row distance (above 10 m, 4 rows apart; below 10.5 m), a column off included
+    torch.testing.assert_close(out[0, 0, 3:6, 5], torch.tensor([10.125, 10.25, 10.375]))
+    torch.testing.assert_close(out[0, 0, 3, 6], torch.tensor(10.125))  # sees both within its 3 columns
+    assert out[0, 0, 3, 7] == 50.0 and out[0, 0, 3, 4] == 50.0  # each sees one side only
+    assert (out[0, 0, 3:6, 3] == 50.0).all()  # two columns from every return: nothing above or below
+    assert (out[0, 0, :, 9] == 50.0).all()  # no pixel has both lines within 16 rows
+    assert (out[0, 0, :2] == 50.0).all() and (out[0, 0, 41:] == 50.0).all()  # above and below every line
+    assert (out[sparse > 0] == 50.0).all()  # the returns keep dense's value (complete puts them back)
+    assert column_bracket(sparse, dense, rows=30)[0, 0, 21, 9] == 20.0
+    torch.testing.assert_close(column_bracket(sparse, dense, agreement=0.0)[0, 0, 4, 5], torch.tensor(10.5))
+
+
 def test_nearest_return_is_as_near_as_an_exact_distance_transform():
     import numpy as np
     from scipy.ndimage import distance_transform_edt

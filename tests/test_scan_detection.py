@@ -1,4 +1,5 @@
-"""``complete``'s default row brackets: on for inputs that are not raw scans, off for scans (fills.looks_like_scan)."""
+"""``complete``'s default fills: the row brackets for inputs that are not raw scans, the column brackets
+for scans (fills.looks_like_scan)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 import torch
 
 from depthcli import complete, io
-from depthcli.fills import bracket_unless_scan, looks_like_scan, row_bracket, row_fills, thinned_rings
+from depthcli.fills import column_bracket, completion_fills, looks_like_scan, row_bracket, row_fills, thinned_rings
 from depthcli.synth import generate
 
 VAL = "kitti/depth_selection/val_selection_cropped"
@@ -45,17 +46,20 @@ def test_complete_brackets_by_default_only_inputs_that_are_not_scans(scan_and_tr
     half = _share(scan, 0.5)
     kwargs = dict(weights=str(tiny_weights), device="cpu")
     default = complete([scan, half], **kwargs)
-    np.testing.assert_array_equal(default[0], complete(scan, bracket=False, **kwargs))
+    raw = complete(scan, bracket=False, keep_input=False, **kwargs)
+    held = column_bracket(torch.from_numpy(scan)[None, None], torch.from_numpy(raw)[None, None])[0, 0].numpy()
+    np.testing.assert_array_equal(default[0], np.where(scan > 0, scan, held))
+    assert not np.array_equal(default[0], complete(scan, bracket=False, **kwargs))
     np.testing.assert_array_equal(default[1], complete(half, bracket=True, **kwargs))
     assert not np.array_equal(default[1], complete(half, bracket=False, **kwargs))
 
 
-def test_bracket_unless_scan_decides_per_map_of_a_batch(scan_and_truth):
+def test_completion_fills_decide_per_map_of_a_batch(scan_and_truth):
     scan, _ = scan_and_truth
     sparse = torch.from_numpy(np.stack([scan, _share(scan, 0.5)]))[:, None]
     dense = torch.full_like(sparse, 7.0)
-    out = bracket_unless_scan(sparse, dense)
-    assert torch.equal(out[0], dense[0])
+    out = completion_fills(sparse, dense)
+    assert torch.equal(out[0], column_bracket(sparse[:1], dense[:1])[0]) and not torch.equal(out[0], dense[0])
     assert torch.equal(out[1], row_fills(sparse[1:], dense[1:])[0]) and not torch.equal(out[1], dense[1])
 
 
