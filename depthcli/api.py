@@ -128,8 +128,10 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
             row/column linear fill and the nearest return. Better
             where the input is a random subset of denser depth, worse on raw LiDAR scans
             (docs/evaluation.md). None (default): on for each input whose returns do not lie
-            as a raw scan's rings do (:func:`depthcli.fills.looks_like_scan`); True / False
-            force it.
+            as a raw scan's rings do (:func:`depthcli.fills.looks_like_scan`); True forces it.
+            On a raw scan, unless False: DG's answer held between the scan lines above and
+            below each pixel, and the column's line fill where they agree
+            (:func:`depthcli.fills.column_bracket`). False: DG's answer as it is.
 
     Returns:
         ``H x W float32`` metres in (0, max_depth_m] (a list for a list input); near returns

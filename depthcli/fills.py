@@ -310,10 +310,11 @@ def row_reach(sparse: torch.Tensor, dense: torch.Tensor, reach_px: int = REACH_P
 #: :func:`column_bracket`'s defaults: how many rows up and down a pixel looks for the next scan line,
 #: how many columns wide that look is, and how closely returns must agree for the column's line fill.
 #: 16 rows: the gap between the rings of 16 of a HDL-64E's 64 within KITTI's crop; 3 columns: a ring
-#: has gaps between returns of a pixel or two (docs/evaluation.md, "Between the rings")
+#: has gaps between returns of a pixel or two; 20 %: of 10-30 % the best MAE on the simulated sensors
+#: at the least RMSE on realval's rings (docs/evaluation.md, "Between the rings: column brackets")
 COLUMN_BRACKET_ROWS = 16
 COLUMN_BRACKET_COLUMNS = 3
-COLUMN_BRACKET_AGREEMENT = 0.1
+COLUMN_BRACKET_AGREEMENT = 0.2
 
 
 def _next_line(sparse: torch.Tensor, rows: int, columns: int, below: bool
@@ -435,6 +436,19 @@ def thinned_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_
     row_share, column_share, count = _neighbour_shares(sparse, 2)
     whole, _, _ = _neighbour_shares(sparse, 3)
     return (row_share >= row_over_column * column_share) & (whole < whole_rings) & (count > 0)
+
+
+def whole_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_COLUMN,
+                whole: float = WHOLE_RING_NEIGHBOURS_3PX) -> torch.Tensor:
+    """Per map, whether its returns are a raw scan's whole laser rings: :func:`looks_like_scan`, or
+    returns on rings (as :func:`thinned_rings` tells them) whose runs are whole within 3 px, as a
+    LiDAR with a coarser step along the ring than the HDL-64E's gives (the simulated VLP-16 and
+    VLP-32C: 0.26-0.29 of their returns have another within 2 px in their row, too few for
+    :func:`looks_like_scan`). Where :func:`column_bracket` applies. A ``B`` bool tensor."""
+    row_share, column_share, count = _neighbour_shares(sparse, 2)
+    whole_share, _, _ = _neighbour_shares(sparse, 3)
+    on_rings = (row_share >= row_over_column * column_share) & (whole_share >= whole) & (count > 0)
+    return on_rings | looks_like_scan(sparse)
 
 
 def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
@@ -643,8 +657,9 @@ def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool
 
 def completion_fills(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None,
                      ring_choice: list[torch.Tensor] | None = None) -> torch.Tensor:
-    """What ``complete`` puts on DG's answer by default, per map of the batch: :func:`column_bracket`
-    on each map that :func:`looks_like_scan`, :func:`classical_fills` on the others."""
+    """What ``complete`` puts on DG's answer by default, per map of the batch: :func:`classical_fills`
+    on each map that does not :func:`looks_like_scan`, then :func:`column_bracket` on each map of
+    :func:`whole_rings`."""
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
-    return torch.where(scan, column_bracket(sparse, dense),
-                       classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice))
+    filled = torch.where(scan, dense, classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice))
+    return torch.where(whole_rings(sparse).view(-1, 1, 1, 1), column_bracket(sparse, filled), filled)

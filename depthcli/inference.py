@@ -20,7 +20,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
-from .fills import classical_fills, column_bracket, looks_like_scan
+from .fills import classical_fills, column_bracket, looks_like_scan, whole_rings
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
@@ -227,7 +227,9 @@ class DepthPredictor:
                 Better where the input is a
                 random subset of denser depth, worse on raw LiDAR scans (docs/evaluation.md).
                 None (the default): on for each map whose returns do not lie as a raw scan's
-                rings do (:func:`depthcli.fills.looks_like_scan`).
+                rings do (:func:`depthcli.fills.looks_like_scan`). On a raw scan, unless False:
+                :func:`depthcli.fills.column_bracket` (DG's answer held between the scan lines
+                above and below, their column's line fill where they agree). False: DG's answer.
         """
         if not self.can_complete:
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
@@ -254,15 +256,15 @@ def _filled(sparse: torch.Tensor, dense: np.ndarray, bracket: bool, choice: nn.M
     """One map's completion (``sparse`` from :func:`_as_map`) with the fills ``complete`` puts on it:
     :func:`depthcli.fills.classical_fills` (with DG's learned fill choices,
     :class:`~depthcli.models.FillChoice`, where it has them) if ``bracket`` or the map does not
-    :func:`~depthcli.fills.looks_like_scan`; :func:`depthcli.fills.column_bracket` on a scan."""
+    :func:`~depthcli.fills.looks_like_scan`; then :func:`depthcli.fills.column_bracket` on a scan's
+    whole rings (:func:`~depthcli.fills.whole_rings`)."""
     weights = [None if c is None else [w.detach() for w in c.weight_list()] for c in (choice, ring_choice)]
     sparse = sparse.to(next((given[0].device for given in weights if given is not None), sparse.device))
-    scan = bool(looks_like_scan(sparse)[0])
     with torch.inference_mode():
         out = _as_map(dense).to(sparse.device)
-        if bracket or not scan:
+        if bracket or not bool(looks_like_scan(sparse)[0]):
             out = classical_fills(sparse, out, skip_unused=True, choice=weights[0], ring_choice=weights[1])
-        if scan:
+        if bool(whole_rings(sparse)[0]):
             out = column_bracket(sparse, out)
     return out[0, 0].cpu().numpy()
 

@@ -54,6 +54,17 @@ def test_complete_brackets_by_default_only_inputs_that_are_not_scans(scan_and_tr
     assert not np.array_equal(default[1], complete(half, bracket=False, **kwargs))
 
 
+def test_whole_rings_of_any_simulated_lidar_and_no_subset_or_denser_depth(tmp_path, scan_and_truth):
+    from depthcli.fills import whole_rings
+
+    scan, truth = scan_and_truth
+    generate(tmp_path, scenes=1, frames=1, seed=5, layout="kitti", workers=1, preview=False, lidar="vlp-16")
+    coarse = io.read_kitti_depth(next((tmp_path / VAL / "velodyne_raw").glob("*.png")))
+    maps = torch.from_numpy(np.stack([scan, coarse, _share(scan, 0.5), _share(coarse, 0.5), _share(truth, 0.25)]))
+    assert looks_like_scan(maps[:, None]).tolist()[:2] == [True, False]  # the VLP-16's returns are 2-3 px apart
+    assert whole_rings(maps[:, None]).tolist() == [True, True, False, False, False]
+
+
 def test_completion_fills_decide_per_map_of_a_batch(scan_and_truth):
     scan, _ = scan_and_truth
     sparse = torch.from_numpy(np.stack([scan, _share(scan, 0.5)]))[:, None]

@@ -195,7 +195,8 @@ def estimate_cmd(weights, baseline, mean_depth, protocol, split_file, gt_source,
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Score only the first N frames.")
 @click.option("--bracket/--no-bracket", default=None,
               help="Score the model as 'depthmt complete --bracket' / '--no-bracket' runs it [default: as "
-                   "'depthmt complete' does, on where the input is not a scan's rings].")
+                   "'depthmt complete' does: the row brackets where the input is not a scan's rings, the column "
+                   "brackets where it is].")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="fp32", show_default=True)
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Also write the result as JSON.")

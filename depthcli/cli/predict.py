@@ -310,7 +310,8 @@ def estimate_cmd(**kwargs) -> None:
                    "of agreeing returns of the row within 4 px; on denser depth DG's learned per-pixel choice among that "
                    "and six classical fills (the default weights; others: the median of that, a line fill and the "
                    "nearest return). Better on a random subset of denser depth, worse on "
-                   "raw scans (docs/evaluation.md). "
+                   "raw scans (docs/evaluation.md). On a raw scan, unless --no-bracket: DG's answer held between "
+                   "the scan lines above and below, their column's line fill where they agree. "
                    "[default: on for each input whose returns do not lie as a scan's rings do]")
 @handle_errors
 def complete_cmd(**kwargs) -> None:
