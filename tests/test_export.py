@@ -25,7 +25,7 @@ def _inputs(task: str, height: int, width: int, seed: int = 0) -> list[np.ndarra
         return [rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for _ in range(2)]
     sparse = rng.uniform(2, 60, (2, height, width)).astype(np.float32)
     sparse[rng.uniform(size=sparse.shape) > 0.1] = 0
-    rings = np.zeros_like(sparse[1])  # the second map lies as a scan's rings: no row brackets on it
+    rings = np.zeros_like(sparse[1])  # the second map lies as a scan's rings: column brackets, no row brackets
     rings[::4, ::2] = sparse[0][::4, ::2] + 2
     sparse[1] = rings
     thinned = np.zeros_like(rings)  # the third: a random fifth of such a ring pattern: brackets and the row reach
@@ -158,8 +158,11 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
 
 
 def test_the_complete_inputs_cover_scans_random_returns_and_thinned_rings():
-    from depthcli.fills import looks_like_scan, thinned_rings
+    from depthcli.fills import column_bracket, looks_like_scan, thinned_rings, whole_rings
 
     maps = torch.from_numpy(np.stack(_inputs("complete", *SIZES[0])))[:, None]
     assert looks_like_scan(maps).tolist() == [False, True, False]
     assert thinned_rings(maps).tolist() == [False, False, True]
+    assert whole_rings(maps).tolist() == [False, True, False]  # the column brackets run on the second
+    dense = torch.full_like(maps[1:2], 100.0)
+    assert not torch.equal(column_bracket(maps[1:2], dense), dense)
