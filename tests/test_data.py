@@ -84,12 +84,17 @@ def test_eq2_synthetic_sparse_keeps_depth_only_where_the_real_scan_has_returns()
     np.testing.assert_array_equal(sparse, expected)
 
 
-def test_draw_training_sample_is_deterministic_and_uses_real_masks(tmp_path):
+def _mixed_sources(tmp_path) -> train_data.TrainSources:
+    """A small KITTI completion tree (real) and a Virtual KITTI 2 one (synthetic), their scans the masks."""
     make_kitti(tmp_path / "kitti", tmp_path / "raw")
     make_vkitti2(tmp_path / "vk", frames=2)
     real, _ = data.index_kitti_completion(tmp_path / "kitti", tmp_path / "raw", "train")
     synthetic, _ = data.index_vkitti(tmp_path / "vk")
-    sources = train_data.TrainSources(tuple(real), tuple(synthetic), tuple(real))
+    return train_data.TrainSources(tuple(real), tuple(synthetic), tuple(real))
+
+
+def test_draw_training_sample_is_deterministic_and_uses_real_masks(tmp_path):
+    sources = _mixed_sources(tmp_path)
     seen = set()
     for index in range(12):
         a = train_data.draw_training_sample(sources, index, 0, (32, 64), 0.5, 80.0)
@@ -108,11 +113,7 @@ def test_draw_training_sample_is_deterministic_and_uses_real_masks(tmp_path):
 
 
 def test_random_convolution_reaches_synthetic_samples_only(tmp_path):
-    make_kitti(tmp_path / "kitti", tmp_path / "raw")
-    make_vkitti2(tmp_path / "vk", frames=2)
-    real, _ = data.index_kitti_completion(tmp_path / "kitti", tmp_path / "raw", "train")
-    synthetic, _ = data.index_vkitti(tmp_path / "vk")
-    sources = train_data.TrainSources(tuple(real), tuple(synthetic), tuple(real))
+    sources = _mixed_sources(tmp_path)
     changed = {True: 0, False: 0}
     for index in range(12):
         plain = train_data.draw_training_sample(sources, index, 0, (32, 64), 0.5, 80.0)
