@@ -47,7 +47,6 @@ DETAIL_STRENGTH = (0.05, 0.25)  #: relative luminance modulation per standard de
 STYLE_PHOTO_MAX_WIDTH = 640  #: style photos are kept in memory at most this wide
 PHOTO_SUFFIXES = (".png", ".jpg", ".jpeg")
 STYLE_PHOTO_MIN_SIDE = 32  #: a smaller style photo (e.g. a 1 x 1 placeholder) has no appearance to take
-RANDCONV_KERNELS = (1, 3, 5, 7)  #: random convolution: kernel sizes drawn from (Xu et al., ICLR 2021)
 
 
 def _box_blur_rows(image: np.ndarray, radius: int, axis: int) -> np.ndarray:
@@ -245,26 +244,3 @@ def photo_detail(rgb: np.ndarray, photos: StylePhotos, rng: np.random.Generator)
     detail = 1.5 * np.tanh(detail / 1.5)  # soft-clipped: grain stays, the photo's strong edges fade
     out = rgb.astype(np.float32) * (1.0 + float(rng.uniform(*DETAIL_STRENGTH)) * detail[..., None])
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
-
-
-def random_convolution(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """``rgb`` through a random convolution, mixed with itself (RandConv: Xu, Liu, Wang, Yang,
-    Niethammer, ICLR 2021; same shape, uint8).
-
-    A k x k convolution (k drawn from :data:`RANDCONV_KERNELS`) from the three channels to three,
-    its weights normal with variance 1 / (3 k^2), each output channel brought to the mean and
-    standard deviation of the input's channel, then blended with the input by a uniform weight:
-    colours and local texture become random while every shape and edge stays where it was, so
-    a network cannot tell depth by the renders' own textures.
-    """
-    k = int(rng.choice(RANDCONV_KERNELS))
-    weights = rng.normal(0.0, 1.0 / np.sqrt(3.0 * k * k), (3, 3, k, k)).astype(np.float32)
-    image = rgb.astype(np.float32) / 255.0
-    mean, std = image.mean(axis=(0, 1)), image.std(axis=(0, 1))
-    out = np.zeros_like(image)
-    for o in range(3):
-        for i in range(3):
-            out[..., o] += cv2.filter2D(image[..., i] - mean[i], -1, weights[o, i], borderType=cv2.BORDER_REFLECT)
-    out = (out - out.mean(axis=(0, 1))) / (out.std(axis=(0, 1)) + 1e-6) * std + mean
-    alpha = float(rng.uniform())
-    return np.clip((alpha * image + (1.0 - alpha) * out) * 255.0 + 0.5, 0, 255).astype(np.uint8)

@@ -96,20 +96,3 @@ def test_photo_detail_adds_fine_texture_and_keeps_the_colours(tmp_path):
     assert out.astype(float).std(axis=(0, 1)).min() > 2.0  # texture where there was none
     np.testing.assert_allclose(out.reshape(-1, 3).mean(0), (120, 90, 60), atol=3.0)  # colours kept on average
     np.testing.assert_array_equal(out, augment.photo_detail(flat, photos, np.random.default_rng(4)))
-
-
-def test_random_convolution_changes_colours_and_texture_and_keeps_the_edges():
-    rgb = _smooth_image(0)
-    outs = [augment.random_convolution(rgb, np.random.default_rng(seed)) for seed in range(8)]
-    for out in outs:
-        assert out.shape == rgb.shape and out.dtype == np.uint8
-        # each channel keeps the input's brightness (its spread too, clipping aside)
-        np.testing.assert_allclose(out.reshape(-1, 3).mean(0), rgb.reshape(-1, 3).mean(0), atol=3)
-        # the vertical edge stays where it was: the largest column-to-column step is at it
-        profile = out.astype(np.float32).mean(axis=(0, 2))
-        assert abs(int(np.argmax(np.abs(np.diff(profile)))) - 47) <= 4
-    assert sum(not np.array_equal(out, rgb) for out in outs) == len(outs)
-    # which input colour each output channel follows differs from draw to draw (inverted in some)
-    follows = [np.corrcoef(out[..., 0].ravel(), rgb[..., 0].ravel())[0, 1] for out in outs]
-    assert max(follows) - min(follows) > 0.5
-    np.testing.assert_array_equal(outs[3], augment.random_convolution(rgb, np.random.default_rng(3)))

@@ -112,21 +112,6 @@ def test_draw_training_sample_is_deterministic_and_uses_real_masks(tmp_path):
         train_data.draw_training_sample(sources, 0, 0, (64, 128), 0.5, 80.0)
 
 
-def test_random_convolution_reaches_synthetic_samples_only(tmp_path):
-    sources = _mixed_sources(tmp_path)
-    changed = {True: 0, False: 0}
-    for index in range(12):
-        plain = train_data.draw_training_sample(sources, index, 0, (32, 64), 0.5, 80.0)
-        mixed = train_data.draw_training_sample(sources, index, 0, (32, 64), 0.5, 80.0, randconv_prob=1.0)
-        assert bool(plain["synthetic"]) == bool(mixed["synthetic"])
-        for key in ("sparse_m", "dense_m", "dense_valid"):  # the depth and the crop are the same
-            np.testing.assert_array_equal(plain[key], mixed[key])
-        changed[bool(plain["synthetic"])] += not np.array_equal(plain["rgb"], mixed["rgb"])
-        if not plain["synthetic"]:
-            np.testing.assert_array_equal(plain["rgb"], mixed["rgb"])
-    assert changed[True] > 0 and changed[False] == 0
-
-
 def test_simulated_scan_mask_density_and_empty_top():
     mask = train_data.simulated_scan_mask((375, 1242), np.random.default_rng(0))
     assert 0.03 < mask.mean() < 0.07

@@ -34,7 +34,7 @@ RANGES = {
     "dg_sparse_weight": NON_NEGATIVE, "lr": POSITIVE, "beta1": ADAM_BETA,
     "beta2": ADAM_BETA, "log_every": AT_LEAST_ONE, "val_every": AT_LEAST_ONE, "val_frames": NON_NEGATIVE,
     "ckpt_every": AT_LEAST_ONE, "workers": NON_NEGATIVE, "style_prob": FRACTION, "detail_prob": FRACTION,
-    "refine_lr_scale": POSITIVE, "randconv_prob": FRACTION,
+    "refine_lr_scale": POSITIVE,
 }
 
 
@@ -71,9 +71,7 @@ class TrainConfig(RunConfig):
     ``depthmt complete`` stays exactly as it was; ``style_photos`` a folder of real photographs
     whose low-frequency Fourier amplitude replaces the training image's with probability
     ``style_prob`` (:func:`depthcli.augment.real_style`), and their fine detail is laid over it
-    with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`); ``randconv_prob``:
-    the probability that a synthetic crop goes through a random convolution
-    (:func:`depthcli.augment.random_convolution`, no photos needed). ``level_vkitti_cameras``
+    with probability ``detail_prob`` (:func:`depthcli.augment.photo_detail`). ``level_vkitti_cameras``
     scales each Virtual KITTI frame's depths to KITTI's 1.65 m camera height, its own fitted to its
     road (:func:`depthcli.data.level_camera`), for cameras mounted at other heights.
     ``refine_lr_scale``: SG's residual refinement blocks (``ModelConfig.sg_blocks``) learn at this
@@ -123,7 +121,6 @@ class TrainConfig(RunConfig):
     style_photos: str | None = None
     style_prob: float = 0.5
     detail_prob: float = 0.0
-    randconv_prob: float = 0.0
     level_vkitti_cameras: bool = False
     real_scale_invariant: bool = False
     refine_lr_scale: float = 1.0
@@ -132,8 +129,7 @@ class TrainConfig(RunConfig):
     #: them as the field, the others as the flag (tests/test_train_config.py keeps it in step)
     CONFIG_ONLY: ClassVar[frozenset[str]] = frozenset({
         "beta1", "beta2", "ckpt_every", "depth_loss", "detail_prob", "dg_sparse_weight", "flip",
-        "level_vkitti_cameras", "log_every", "on_bad_file", "randconv_prob", "real_scale_invariant", "real_val_root",
-        "refine_lr_scale",
+        "level_vkitti_cameras", "log_every", "on_bad_file", "real_scale_invariant", "real_val_root", "refine_lr_scale",
         "sg_loss", "style_prob", "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
 
     def __post_init__(self) -> None:

@@ -111,8 +111,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
                          augment: bool = False, on_bad_file: str = "stop",
                          style: augmentations.StylePhotos | None = None,
                          style_prob: float = 0.0, detail_prob: float = 0.0,
-                         pad_limit: int = 0, contrast_std: float = 0.0,
-                         randconv_prob: float = 0.0) -> dict[str, np.ndarray]:
+                         pad_limit: int = 0, contrast_std: float = 0.0) -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -143,9 +142,6 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     probability ``detail_prob``, a photo's fine detail (:func:`depthcli.augment.photo_detail`).
     With ``contrast_std`` (the model's ``rgb_contrast_std``), the whole frame is first brought to
     that contrast (:func:`depthcli.transforms.normalize_contrast`), as inference brings every image.
-    With ``randconv_prob``, a synthetic crop goes through a random convolution first
-    (:func:`depthcli.augment.random_convolution`); at 0 nothing is drawn for it, so the samples of
-    other settings stay what they were.
     """
     rng = np.random.default_rng([seed, index])
     if sources.real and sources.synthetic:
@@ -179,8 +175,6 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
 
     rgb = cut(rgb_frame)
     sparse = cut(sparse)
-    if randconv_prob > 0 and is_synthetic and rng.random() < randconv_prob:  # the renders' textures randomised
-        rgb = augmentations.random_convolution(rgb, rng)
     if style is not None:  # appearance of real photos
         if rng.random() < style_prob:
             rgb = augmentations.real_style(rgb, style, rng)
@@ -322,8 +316,7 @@ class SampleDataset(torch.utils.data.Dataset):
         sample = draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
                                       self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
                                       self.cfg.augment, self.cfg.on_bad_file, self.style, self.cfg.style_prob,
-                                      self.cfg.detail_prob, self.pad_limit, self.contrast_std,
-                                      self.cfg.randconv_prob)
+                                      self.cfg.detail_prob, self.pad_limit, self.contrast_std)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 
