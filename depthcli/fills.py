@@ -309,9 +309,10 @@ def row_reach(sparse: torch.Tensor, dense: torch.Tensor, reach_px: int = REACH_P
 
 #: :func:`column_bracket`'s defaults: how many rows up and down a pixel looks for the next scan line,
 #: how many columns wide that look is, and how closely returns must agree for the column's line fill.
-#: 16 rows: the gap between the rings of 16 of a HDL-64E's 64 within KITTI's crop; 3 columns: a ring
-#: has gaps between returns of a pixel or two; 20 %: of 10-30 % the best MAE on the simulated sensors
-#: at the least RMSE on realval's rings (docs/evaluation.md, "Between the rings: column brackets")
+#: Measured on realval's rings and four simulated sensors (docs/evaluation.md, "Between the rings: column
+#: brackets"): 16 rows reach across the gaps of every fourth HDL-64E ring where 12 do not (realval 16-beam
+#: MAE 1034 against 1080 mm), 24 cost that protocol's RMSE; 3 columns: a ring's returns leave gaps of a pixel
+#: or two; 20 %: of 10-30 %, most of the simulated sensors' MAE gain at the least RMSE cost on real rings
 COLUMN_BRACKET_ROWS = 16
 COLUMN_BRACKET_COLUMNS = 3
 COLUMN_BRACKET_AGREEMENT = 0.2
