@@ -316,6 +316,10 @@ def row_reach(sparse: torch.Tensor, dense: torch.Tensor, reach_px: int = REACH_P
 COLUMN_BRACKET_ROWS = 16
 COLUMN_BRACKET_COLUMNS = 3
 COLUMN_BRACKET_AGREEMENT = 0.2
+#: the reach on whole rings that :func:`looks_like_scan` does not take (a VLP-16's or VLP-32C's, 20-30 rows
+#: apart in KITTI's crop): chosen on the simulated training trees S_vlp-16 / S_vlp-32c (16 / 24 / 32 / 48
+#: rows: MAE 767 / 700 / 667 / 665 and 772 / 758 / 750 / 748 mm), not on the sweep's test trees
+COARSE_RING_ROWS = 32
 
 
 def _next_line(sparse: torch.Tensor, rows: int, columns: int, below: bool
@@ -346,8 +350,8 @@ def _next_line(sparse: torch.Tensor, rows: int, columns: int, below: bool
 
 
 def column_bracket(sparse: torch.Tensor, dense: torch.Tensor, rows: int = COLUMN_BRACKET_ROWS,
-                   columns: int = COLUMN_BRACKET_COLUMNS, agreement: float = COLUMN_BRACKET_AGREEMENT
-                   ) -> torch.Tensor:
+                   columns: int = COLUMN_BRACKET_COLUMNS, agreement: float = COLUMN_BRACKET_AGREEMENT,
+                   reach: torch.Tensor | None = None) -> torch.Tensor:
     """``dense`` held between the scan lines above and below each pixel: what ``complete`` puts on
     DG's answer to a raw scan.
 
@@ -364,10 +368,14 @@ def column_bracket(sparse: torch.Tensor, dense: torch.Tensor, rows: int = COLUMN
     Args:
         sparse: ``B x 1 x H x W`` metres, 0 = none (the scan).
         dense: the completion of ``sparse``, same shape.
+        reach: per map, ``B x 1 x 1 x 1``, a reach of at most ``rows`` (one graph for a batch of
+            scans of different LiDARs); None: ``rows`` for every map.
     """
     up, up_low, up_high, up_rows = _next_line(sparse, rows, columns, below=False)
     down, down_low, down_high, down_rows = _next_line(sparse, rows, columns, below=True)
     between = up & down & (sparse <= 0)
+    if reach is not None:
+        between = between & (up_rows <= reach) & (down_rows <= reach)
     low, high = torch.minimum(up_low, down_low), torch.maximum(up_high, down_high)
     held = torch.where(between, torch.minimum(torch.maximum(dense, low), high), dense)
     up_mid, down_mid = (up_low + up_high) / 2, (down_low + down_high) / 2
@@ -657,10 +665,15 @@ def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool
 
 
 def completion_fills(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None,
-                     ring_choice: list[torch.Tensor] | None = None) -> torch.Tensor:
+                     ring_choice: list[torch.Tensor] | None = None, scan_rows: int = COLUMN_BRACKET_ROWS,
+                     coarse_rows: int = COARSE_RING_ROWS) -> torch.Tensor:
     """What ``complete`` puts on DG's answer by default, per map of the batch: :func:`classical_fills`
     on each map that does not :func:`looks_like_scan`, then :func:`column_bracket` on each map of
-    :func:`whole_rings`."""
+    :func:`whole_rings`, reaching ``scan_rows`` rows on those that look like a scan, ``coarse_rows`` on
+    the others (arguments so that TorchScript compiles them as constants)."""
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
     filled = torch.where(scan, dense, classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice))
-    return torch.where(whole_rings(sparse).view(-1, 1, 1, 1), column_bracket(sparse, filled), filled)
+    reach = torch.where(scan, torch.full_like(sparse[:, :, :1, :1], float(scan_rows)),
+                        torch.full_like(sparse[:, :, :1, :1], float(coarse_rows)))
+    held = column_bracket(sparse, filled, rows=max(scan_rows, coarse_rows), reach=reach)
+    return torch.where(whole_rings(sparse).view(-1, 1, 1, 1), held, filled)

@@ -20,7 +20,8 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
-from .fills import classical_fills, column_bracket, looks_like_scan, whole_rings
+from .fills import (COARSE_RING_ROWS, COLUMN_BRACKET_ROWS, classical_fills, column_bracket, looks_like_scan,
+                    whole_rings)
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
@@ -257,15 +258,17 @@ def _filled(sparse: torch.Tensor, dense: np.ndarray, bracket: bool, choice: nn.M
     :func:`depthcli.fills.classical_fills` (with DG's learned fill choices,
     :class:`~depthcli.models.FillChoice`, where it has them) if ``bracket`` or the map does not
     :func:`~depthcli.fills.looks_like_scan`; then :func:`depthcli.fills.column_bracket` on a scan's
-    whole rings (:func:`~depthcli.fills.whole_rings`)."""
+    whole rings (:func:`~depthcli.fills.whole_rings`), reaching further on those that do not look like
+    a scan (:data:`~depthcli.fills.COARSE_RING_ROWS`)."""
     weights = [None if c is None else [w.detach() for w in c.weight_list()] for c in (choice, ring_choice)]
     sparse = sparse.to(next((given[0].device for given in weights if given is not None), sparse.device))
     with torch.inference_mode():
         out = _as_map(dense).to(sparse.device)
-        if bracket or not bool(looks_like_scan(sparse)[0]):
+        scan = bool(looks_like_scan(sparse)[0])
+        if bracket or not scan:
             out = classical_fills(sparse, out, skip_unused=True, choice=weights[0], ring_choice=weights[1])
         if bool(whole_rings(sparse)[0]):
-            out = column_bracket(sparse, out)
+            out = column_bracket(sparse, out, rows=COLUMN_BRACKET_ROWS if scan else COARSE_RING_ROWS)
     return out[0, 0].cpu().numpy()
 
 

@@ -128,6 +128,10 @@ def test_column_bracket_holds_the_answer_between_the_scan_lines_above_and_below(
     assert (out[0, 0, :2] == 50.0).all() and (out[0, 0, 41:] == 50.0).all()  # above and below every line
     assert (out[sparse > 0] == 50.0).all()  # the returns keep dense's value (complete puts them back)
     assert column_bracket(sparse, dense, rows=30)[0, 0, 21, 9] == 20.0
+    # a per-map reach within one longer look: the same as looking that far
+    two, reach = torch.cat([sparse, sparse]), torch.tensor([16.0, 30.0]).view(2, 1, 1, 1)
+    both = column_bracket(two, torch.cat([dense, dense]), rows=30, reach=reach)
+    assert torch.equal(both[:1], out) and torch.equal(both[1:], column_bracket(sparse, dense, rows=30))
     torch.testing.assert_close(column_bracket(sparse, dense, agreement=0.0)[0, 0, 4, 5], torch.tensor(10.5))
 
 

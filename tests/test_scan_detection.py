@@ -63,6 +63,16 @@ def test_whole_rings_of_any_simulated_lidar_and_no_subset_or_denser_depth(tmp_pa
     maps = torch.from_numpy(np.stack([scan, coarse, _share(scan, 0.5), _share(coarse, 0.5), _share(truth, 0.25)]))
     assert looks_like_scan(maps[:, None]).tolist()[:2] == [True, False]  # the VLP-16's returns are 2-3 px apart
     assert whole_rings(maps[:, None]).tolist() == [True, True, False, False, False]
+    # complete's fills: the VLP-16's scan gets the row fills, then column brackets of the longer reach
+    from depthcli.fills import COARSE_RING_ROWS, COLUMN_BRACKET_ROWS, classical_fills
+
+    pair = maps[:2, None]
+    dense = torch.full_like(pair, 7.0)
+    out = completion_fills(pair, dense)
+    assert torch.equal(out[:1], column_bracket(pair[:1], dense[:1], rows=COLUMN_BRACKET_ROWS))
+    coarse = column_bracket(pair[1:], classical_fills(pair[1:], dense[1:]), rows=COARSE_RING_ROWS)
+    assert torch.equal(out[1:], coarse)
+    assert not torch.equal(coarse, column_bracket(pair[1:], classical_fills(pair[1:], dense[1:])))
 
 
 def test_completion_fills_decide_per_map_of_a_batch(scan_and_truth):
