@@ -322,17 +322,14 @@ COLUMN_BRACKET_AGREEMENT = 0.2
 COARSE_RING_ROWS = 32
 
 
-def _next_line(sparse: torch.Tensor, rows: int, columns: int, below: bool
+def _next_line(nearest: torch.Tensor, farthest: torch.Tensor, rows: int, below: bool
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per pixel, the nearest row above (``below=False``) or below it, at most ``rows`` rows away,
-    with a return among the ``columns`` columns centred on the pixel's: ``(found, nearest return
-    there, farthest return there, rows away)``; 0 where none is found."""
-    pad = columns // 2
-    nearest = -F.max_pool2d(-torch.where(sparse > 0, sparse, torch.full_like(sparse, float("inf"))),
-                            (1, columns), 1, (0, pad))
-    farthest = F.max_pool2d(sparse, (1, columns), 1, (0, pad))
-    found = torch.zeros_like(sparse, dtype=torch.bool)
-    low, high, away = torch.zeros_like(sparse), torch.zeros_like(sparse), torch.zeros_like(sparse)
+    with a return in the pixel's row window (``nearest`` / ``farthest``: the nearest and farthest
+    return of each pixel's window, 0 and inf where it has none): ``(found, nearest return there,
+    farthest return there, rows away)``; 0 where none is found."""
+    found = torch.zeros_like(farthest, dtype=torch.bool)
+    low, high, away = torch.zeros_like(farthest), torch.zeros_like(farthest), torch.zeros_like(farthest)
     for step in range(1, rows + 1):
         # row r looks at row r - step (above) or r + step (below); the sizes follow the input
         if below:
@@ -371,8 +368,12 @@ def column_bracket(sparse: torch.Tensor, dense: torch.Tensor, rows: int = COLUMN
         reach: per map, ``B x 1 x 1 x 1``, a reach of at most ``rows`` (one graph for a batch of
             scans of different LiDARs); None: ``rows`` for every map.
     """
-    up, up_low, up_high, up_rows = _next_line(sparse, rows, columns, below=False)
-    down, down_low, down_high, down_rows = _next_line(sparse, rows, columns, below=True)
+    pad = columns // 2
+    nearest = -F.max_pool2d(-torch.where(sparse > 0, sparse, torch.full_like(sparse, float("inf"))),
+                            (1, columns), 1, (0, pad))
+    farthest = F.max_pool2d(sparse, (1, columns), 1, (0, pad))
+    up, up_low, up_high, up_rows = _next_line(nearest, farthest, rows, below=False)
+    down, down_low, down_high, down_rows = _next_line(nearest, farthest, rows, below=True)
     between = up & down & (sparse <= 0)
     if reach is not None:
         between = between & (up_rows <= reach) & (down_rows <= reach)
@@ -422,6 +423,12 @@ def looks_like_scan(sparse: torch.Tensor, row_neighbours: float = SCAN_ROW_NEIGH
     directly above or below. A map without returns is taken as a scan. Returns a ``B`` bool tensor.
     """
     row_share, column_share, count = _neighbour_shares(sparse)
+    return _scan_like(row_share, column_share, count, row_neighbours, column_neighbours)
+
+
+def _scan_like(row_share: torch.Tensor, column_share: torch.Tensor, count: torch.Tensor, row_neighbours: float,
+               column_neighbours: float) -> torch.Tensor:
+    """:func:`looks_like_scan` from :func:`_neighbour_shares`' three (at 2 px)."""
     return ((row_share >= row_neighbours) & (column_share < column_neighbours)) | (count == 0)
 
 
@@ -442,22 +449,32 @@ def thinned_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_
     above or below; not annotated or accumulated depth, which fills the rows between the rings)
     whose runs are broken (fewer than ``whole_rings`` of them have another within 3 px in their
     row; not a raw scan). A ``B`` bool tensor; False for a map without returns."""
-    row_share, column_share, count = _neighbour_shares(sparse, 2)
+    _, on_rings, whole = _ring_runs(sparse, row_over_column)
+    return on_rings & (whole < whole_rings)
+
+
+def _ring_runs(sparse: torch.Tensor, row_over_column: float
+               ) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor, torch.Tensor]:
+    """Per map: :func:`_neighbour_shares` at 2 px, whether the returns lie on laser rings (see
+    :func:`thinned_rings`; False without returns), and the share with another within 3 px in their row."""
+    shares = _neighbour_shares(sparse, 2)
+    row_share, column_share, count = shares
     whole, _, _ = _neighbour_shares(sparse, 3)
-    return (row_share >= row_over_column * column_share) & (whole < whole_rings) & (count > 0)
+    return shares, (row_share >= row_over_column * column_share) & (count > 0), whole
 
 
 def whole_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_COLUMN,
-                whole: float = WHOLE_RING_NEIGHBOURS_3PX) -> torch.Tensor:
+                whole: float = WHOLE_RING_NEIGHBOURS_3PX, row_neighbours: float = SCAN_ROW_NEIGHBOURS,
+                column_neighbours: float = SCAN_COLUMN_NEIGHBOURS) -> torch.Tensor:
     """Per map, whether its returns are a raw scan's whole laser rings: :func:`looks_like_scan`, or
     returns on rings (as :func:`thinned_rings` tells them) whose runs are whole within 3 px, as a
     LiDAR with a coarser step along the ring than the HDL-64E's gives (the simulated VLP-16 and
     VLP-32C: 0.26-0.29 of their returns have another within 2 px in their row, too few for
     :func:`looks_like_scan`). Where :func:`column_bracket` applies. A ``B`` bool tensor."""
-    row_share, column_share, count = _neighbour_shares(sparse, 2)
-    whole_share, _, _ = _neighbour_shares(sparse, 3)
-    on_rings = (row_share >= row_over_column * column_share) & (whole_share >= whole) & (count > 0)
-    return on_rings | looks_like_scan(sparse)
+    shares, on_rings, whole_share = _ring_runs(sparse, row_over_column)
+    row_share, column_share, count = shares
+    return (on_rings & (whole_share >= whole)) | _scan_like(row_share, column_share, count, row_neighbours,
+                                                            column_neighbours)
 
 
 def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
