@@ -20,7 +20,7 @@ DEFAULT_MIN_DEPTH_M = 1e-3
 #: layer counts and widths; the other fields' ranges are checked in ``ModelConfig.__post_init__``
 MODEL_RANGES = {"base_width": AT_LEAST_ONE, "max_width": AT_LEAST_ONE, "disc_width": AT_LEAST_ONE,
                 "disc_layers": AT_LEAST_ONE, "dg_choice": NON_NEGATIVE,
-                "dg_ring_choice": NON_NEGATIVE, "sg_blocks": NON_NEGATIVE}
+                "dg_ring_choice": NON_NEGATIVE, "dg_coarse_choice": NON_NEGATIVE, "sg_blocks": NON_NEGATIVE}
 #: the DG designs (``ModelConfig.dg_input``; each one's parts: ``depthcli.models.DG_DESIGNS``)
 DG_INPUTS = ("sparse", "fill", "snap")
 #: the architectures: SG -> DG (the paper's model) or one SG-shaped network (its SN ablation)
@@ -59,6 +59,10 @@ class ModelConfig:
         dg_ring_choice: 0, or the width of a second such choice, on random subsets of a scan
             (``fills.thinned_rings``), after the row fills (``depthmt train-dg --fill-choice rings``,
             trained on held-out returns of real scans); 0 leaves the row fills' answer there.
+        dg_coarse_choice: 0, or the width of a third such choice, on whole scans of a LiDAR whose
+            returns lie pixels apart along its rings (``fills.coarse_rings``: a VLP-16's or VLP-32C's),
+            after the column brackets (``depthmt train-dg --fill-choice coarse``, trained on such
+            scans' annotated depth); 0 leaves the column brackets' answer there.
         sg_blocks: residual blocks after each of SG's encoder layers at 1/16 of the input's
             resolution and coarser (``models.RefineBlock``): more layers where SG's features are
             coarse. A new block is the identity, so trained weights can be grown by them and
@@ -77,6 +81,7 @@ class ModelConfig:
     rgb_contrast_std: float = 0.0
     dg_choice: int = 0
     dg_ring_choice: int = 0
+    dg_coarse_choice: int = 0
     sg_blocks: int = 0
 
     def __post_init__(self) -> None:

@@ -60,9 +60,10 @@ class PaddedTask(nn.Module):
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
         nets = [model.dg] if task == "complete" else [model.sg] + ([model.dg] if model.dg is not None else [])
         self.nets = nn.Sequential(*nets)
-        # DG's learned fill choices (on depth denser than a scan, on random subsets of one)
+        # DG's learned fill choices (on depth denser than a scan, on random subsets of one, on coarse rings)
         self.choice = model.dg.choice if task == "complete" else None
         self.ring_choice = model.dg.ring_choice if task == "complete" else None
+        self.coarse_choice = model.dg.coarse_choice if task == "complete" else None
         self.stride = model.config.stride
         self.replicate = task == "estimate"
         self.contrast_std = model.config.rgb_contrast_std if task == "estimate" else 0.0
@@ -84,9 +85,12 @@ class PaddedTask(nn.Module):
             ring_choice: list[torch.Tensor] | None = None
             if self.choice is not None:
                 choice = self.choice.weight_list()
+            coarse_choice: list[torch.Tensor] | None = None
             if self.ring_choice is not None:
                 ring_choice = self.ring_choice.weight_list()
-            out = torch.where(x > 0, x, completion_fills(x, out, choice, ring_choice))
+            if self.coarse_choice is not None:
+                coarse_choice = self.coarse_choice.weight_list()
+            out = torch.where(x > 0, x, completion_fills(x, out, choice, ring_choice, coarse_choice=coarse_choice))
         return out
 
 

@@ -477,6 +477,14 @@ def whole_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_CO
                                                             column_neighbours)
 
 
+def coarse_rings(sparse: torch.Tensor) -> torch.Tensor:
+    """Per map, whether its returns are :func:`whole_rings` that do not :func:`looks_like_scan`: a whole
+    scan of a LiDAR whose returns lie pixels apart along its rings (the simulated VLP-16 and VLP-32C
+    in KITTI's camera), where ``complete`` reaches :data:`COARSE_RING_ROWS` and DG's coarse-ring fill
+    choice runs. A ``B`` bool tensor."""
+    return whole_rings(sparse) & ~looks_like_scan(sparse)
+
+
 def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
               max_disagreement: float = BRACKET_DISAGREEMENT, reach_px: int = REACH_PX,
               skip_unused: bool = False) -> torch.Tensor:
@@ -683,14 +691,20 @@ def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool
 
 def completion_fills(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None,
                      ring_choice: list[torch.Tensor] | None = None, scan_rows: int = COLUMN_BRACKET_ROWS,
-                     coarse_rows: int = COARSE_RING_ROWS) -> torch.Tensor:
+                     coarse_rows: int = COARSE_RING_ROWS, coarse_choice: list[torch.Tensor] | None = None
+                     ) -> torch.Tensor:
     """What ``complete`` puts on DG's answer by default, per map of the batch: :func:`classical_fills`
     on each map that does not :func:`looks_like_scan`, then :func:`column_bracket` on each map of
     :func:`whole_rings`, reaching ``scan_rows`` rows on those that look like a scan, ``coarse_rows`` on
-    the others (arguments so that TorchScript compiles them as constants)."""
+    the others (arguments so that TorchScript compiles them as constants), and on those others
+    (:func:`coarse_rings`) :func:`chosen_fill` with DG's coarse-ring choice (``coarse_choice``: its
+    weights) if it has one."""
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
     filled = torch.where(scan, dense, classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice))
     reach = torch.where(scan, torch.full_like(sparse[:, :, :1, :1], float(scan_rows)),
                         torch.full_like(sparse[:, :, :1, :1], float(coarse_rows)))
     held = column_bracket(sparse, filled, rows=max(scan_rows, coarse_rows), reach=reach)
-    return torch.where(whole_rings(sparse).view(-1, 1, 1, 1), held, filled)
+    rings = whole_rings(sparse).view(-1, 1, 1, 1)
+    if coarse_choice is not None:
+        held = torch.where(rings & ~scan, chosen_fill(sparse, held, coarse_choice), held)
+    return torch.where(rings, held, filled)

@@ -20,8 +20,8 @@ from torch import nn
 
 from .config import ModelConfig
 from .errors import DepthmtError
-from .fills import (COARSE_RING_ROWS, COLUMN_BRACKET_ROWS, classical_fills, column_bracket, looks_like_scan,
-                    whole_rings)
+from .fills import (COARSE_RING_ROWS, COLUMN_BRACKET_ROWS, chosen_fill, classical_fills, column_bracket,
+                    looks_like_scan, whole_rings)
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .intrinsics import canonical_scale
@@ -236,7 +236,7 @@ class DepthPredictor:
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
         outs = self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
         if bracket is not False:
-            choices = self.model.dg.choice, self.model.dg.ring_choice
+            choices = self.model.dg.choice, self.model.dg.ring_choice, self.model.dg.coarse_choice
             outs = [_filled(sparse_t, out, bool(bracket), *choices) for sparse_t, out in zip(map(_as_map, sparses), outs)]
         if keep_input:
             outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
@@ -253,14 +253,14 @@ def _as_map(depth: np.ndarray) -> torch.Tensor:
 
 
 def _filled(sparse: torch.Tensor, dense: np.ndarray, bracket: bool, choice: nn.Module | None = None,
-            ring_choice: nn.Module | None = None) -> np.ndarray:
+            ring_choice: nn.Module | None = None, coarse_choice: nn.Module | None = None) -> np.ndarray:
     """One map's completion (``sparse`` from :func:`_as_map`) with the fills ``complete`` puts on it:
     :func:`depthcli.fills.classical_fills` (with DG's learned fill choices,
     :class:`~depthcli.models.FillChoice`, where it has them) if ``bracket`` or the map does not
     :func:`~depthcli.fills.looks_like_scan`; then :func:`depthcli.fills.column_bracket` on a scan's
     whole rings (:func:`~depthcli.fills.whole_rings`), reaching further on those that do not look like
-    a scan (:data:`~depthcli.fills.COARSE_RING_ROWS`)."""
-    weights = [None if c is None else [w.detach() for w in c.weight_list()] for c in (choice, ring_choice)]
+    a scan (:data:`~depthcli.fills.COARSE_RING_ROWS`), and on those DG's coarse-ring choice where it has one."""
+    weights = [None if c is None else [w.detach() for w in c.weight_list()] for c in (choice, ring_choice, coarse_choice)]
     sparse = sparse.to(next((given[0].device for given in weights if given is not None), sparse.device))
     with torch.inference_mode():
         out = _as_map(dense).to(sparse.device)
@@ -269,6 +269,8 @@ def _filled(sparse: torch.Tensor, dense: np.ndarray, bracket: bool, choice: nn.M
             out = classical_fills(sparse, out, skip_unused=True, choice=weights[0], ring_choice=weights[1])
         if bool(whole_rings(sparse)[0]):
             out = column_bracket(sparse, out, rows=COLUMN_BRACKET_ROWS if scan else COARSE_RING_ROWS)
+            if not scan and weights[2] is not None:
+                out = chosen_fill(sparse, out, weights[2])
     return out[0, 0].cpu().numpy()
 
 

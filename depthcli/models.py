@@ -450,6 +450,8 @@ class DenseGenerator(Trunk):
         self.choice = FillChoice(config.dg_choice) if config.dg_choice else None
         #: the same on random subsets of a scan (``config.dg_ring_choice``), or None
         self.ring_choice = FillChoice(config.dg_ring_choice) if config.dg_ring_choice else None
+        #: the same on whole scans of coarse rings (``config.dg_coarse_choice``), or None
+        self.coarse_choice = FillChoice(config.dg_coarse_choice) if config.dg_coarse_choice else None
 
     def forward(self, sparse: torch.Tensor, dense: bool = False) -> torch.Tensor:
         """``dense=True``: ``sparse`` has a depth > 0 at every pixel (SG's answer); the encoder then

@@ -31,7 +31,9 @@ def _inputs(task: str, height: int, width: int, seed: int = 0) -> list[np.ndarra
     thinned = np.zeros_like(rings)  # the third: a random fifth of such a ring pattern: brackets and the row reach
     ring = thinned[1::4, ::2]
     thinned[1::4, ::2] = np.where(rng.uniform(size=ring.shape) < 0.2, rng.uniform(20, 21, ring.shape), 0)
-    return list(sparse) + [thinned]
+    coarse = np.zeros_like(rings)  # the fourth: whole rings 3 px apart along each (a VLP-16's): DG's coarse choice
+    coarse[2::6, ::3] = sparse[0][2::6, ::3] + 2
+    return list(sparse) + [thinned, coarse]
 
 
 def _as_tensor(task: str, arrays: list[np.ndarray]) -> torch.Tensor:
@@ -132,7 +134,7 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
         pytest.importorskip("onnx", reason="ONNX export needs the optional 'onnx' package")
         ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime'")
     config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, dg_choice=dg_choice, dg_ring_choice=dg_choice,
-                                 sg_blocks=sg_blocks, num_levels=4 if sg_blocks else 3)
+                                 dg_coarse_choice=dg_choice, sg_blocks=sg_blocks, num_levels=4 if sg_blocks else 3)
     torch.manual_seed(1)
     model = DepthModel(config).eval()
     for name, tensor in model.sg.refine.named_parameters():  # trained blocks: no longer the identity
@@ -157,12 +159,13 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
                                        rtol=1e-4, atol=1e-4)
 
 
-def test_the_complete_inputs_cover_scans_random_returns_and_thinned_rings():
-    from depthcli.fills import column_bracket, looks_like_scan, thinned_rings, whole_rings
+def test_the_complete_inputs_cover_scans_random_returns_thinned_and_coarse_rings():
+    from depthcli.fills import coarse_rings, column_bracket, looks_like_scan, thinned_rings, whole_rings
 
     maps = torch.from_numpy(np.stack(_inputs("complete", *SIZES[0])))[:, None]
-    assert looks_like_scan(maps).tolist() == [False, True, False]
-    assert thinned_rings(maps).tolist() == [False, False, True]
-    assert whole_rings(maps).tolist() == [False, True, False]  # the column brackets run on the second
+    assert looks_like_scan(maps).tolist() == [False, True, False, False]
+    assert thinned_rings(maps).tolist() == [False, False, True, False]
+    assert whole_rings(maps).tolist() == [False, True, False, True]  # the column brackets run on the second
+    assert coarse_rings(maps).tolist() == [False, False, False, True]  # and DG's coarse choice on the fourth
     dense = torch.full_like(maps[1:2], 100.0)
     assert not torch.equal(column_bracket(maps[1:2], dense), dense)

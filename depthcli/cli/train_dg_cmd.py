@@ -71,12 +71,14 @@ _TO_FIELD = {"crop": ("crop_hw", _crop), "ring_steps": ("ring_steps", _ints)}
               help="Share of the scan splits of frames with --annotated depth that are scored on it at every pixel "
                    "the input does not measure (between the rings too), not on the held-out returns alone. "
                    "With synthetic annotated depth it cost accuracy on real scans (docs/training.md).")
-@click.option("--fill-choice", type=click.Choice(("denser", "rings")), default=None,
+@click.option("--fill-choice", type=click.Choice(("denser", "rings", "coarse")), default=None,
               help="Train only one of DG's learned per-pixel choices among its answer and the classical fills (DG "
                    "itself unchanged). denser: on depth denser than a scan (needs --annotated; each sample a random "
                    "5-50 % of a frame's annotated depth in, the rest the target; --val-dir folders are then scored "
                    "with 25 % of their ground truth in); rings: on random subsets of a scan (each sample a random "
-                   "10-70 % of a scan's returns in, the held-out returns the target).")
+                   "10-70 % of a scan's returns in, the held-out returns the target); coarse: on whole scans of a "
+                   "LiDAR whose returns lie pixels apart along its rings, as a VLP-16's (needs --annotated; each "
+                   "sample a frame's whole scan in, after the column brackets, its annotated depth the target).")
 @click.option("--val-dir", "val_dirs", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
               help="Folders in the val_selection_cropped layout to score (RMSE / MAE mm) during training; repeatable.")
 @click.option("--val-every", type=click.IntRange(min=1), default=_DEFAULTS["val_every"], show_default=True)
@@ -101,14 +103,15 @@ def train_dg_cmd(raw_roots, annotated, out, config_file, weights, val_dirs, devi
       depthmt train-dg --scans my_raw/ --out runs/dg --ring-steps 2,4 --steps 3000
       depthmt train-dg --scans my_raw/ --out runs/dg --resume auto     continue a run
       depthmt train-dg --scans T/kitti_raw --annotated T/kitti --weights W --fill-choice denser --out runs/choice
+      depthmt train-dg --scans V/kitti_raw --annotated V/kitti --fill-choice coarse --out runs/vlp   (V: a VLP-16 tree)
       depthmt complete my_scans/ -o dense/ --weights runs/dg/final.pt
     """
     from ..train.scan_config import ScanConfig
 
     cfg = run_config(ScanConfig, config_file, out, flags, _TO_FIELD)  # checked before torch loads
-    if cfg.fill_choice == "denser" and not annotated:
-        raise click.UsageError("--fill-choice denser trains on annotated depth: give --annotated KITTI_ROOT "
-                               "(a depth-completion root with data_depth_annotated/)")
+    if cfg.fill_choice in ("denser", "coarse") and not annotated:
+        raise click.UsageError(f"--fill-choice {cfg.fill_choice} trains on annotated depth: give --annotated "
+                               "KITTI_ROOT (a depth-completion root with data_depth_annotated/)")
     from ..train.scans import train_dg_on_scans
 
     progress = Progress(TextColumn("[bold]train-dg"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),

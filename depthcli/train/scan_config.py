@@ -26,8 +26,9 @@ DENSE_TARGETS = ("returns", "input")
 TRAINED_DG_INPUTS = tuple(d for d in DG_INPUTS if d != "sparse")
 #: channels of the fill choice ``--fill-choice`` adds to weights that have none (``ModelConfig.dg_choice``)
 FILL_CHOICE_WIDTH = 12
-#: ``--fill-choice``: train DG itself (""), or its fill choice on denser depth or on random subsets of a scan
-FILL_CHOICES = ("", "denser", "rings")
+#: ``--fill-choice``: train DG itself (""), or its fill choice on denser depth, on random subsets of a scan or on
+#: whole scans of coarse rings
+FILL_CHOICES = ("", "denser", "rings", "coarse")
 #: the share of each val folder's ground truth a fill-choice run is scored with as the input
 FILL_CHOICE_VAL_SHARE = 0.25
 #: allowed values of ScanConfig's numeric fields (each element of a tuple)
@@ -71,7 +72,10 @@ class ScanConfig(RunConfig):
         depth in, the rest the target; in-loop validation then scores a seeded 25 % of each val
         folder's ground truth in, ``benchmarks/dense_input.py``'s protocol), or ``"rings"``, the
         choice on random subsets of a scan (every sample a ``ring_keep`` share of a scan's
-        returns in, the held-out returns the target; no ground truth needed).
+        returns in, the held-out returns the target; no ground truth needed), or ``"coarse"``,
+        the choice on whole scans of coarse rings (``fills.coarse_rings``: every sample a frame's
+        whole scan in, after the column brackets, its annotated depth the target; only such scans
+        are used).
     """
 
 

@@ -46,7 +46,7 @@ import torch
 from ..config import ModelConfig
 from ..data import DepthSample, index_val_selection
 from ..eigen import project_points, projection_matrix
-from ..fills import row_fills
+from ..fills import coarse_rings, completion_fills, row_fills
 from ..errors import DataError, InputError
 from ..evaluate import evaluate_completion
 from ..inference import DepthPredictor, build_model, pick_device
@@ -75,6 +75,13 @@ class Scan:
     ring: np.ndarray
     rgb: Path | None = None
     annotated: Path | None = None
+
+
+def scan_map(scan: Scan) -> np.ndarray:
+    """``scan`` as an ``H x W`` float32 depth map (metres, 0 = no return)."""
+    depth = np.zeros(scan.shape, np.float32)
+    depth.reshape(-1)[scan.pixel] = scan.depth_m
+    return depth
 
 
 def scan_rings(points: np.ndarray) -> np.ndarray:
@@ -231,8 +238,10 @@ def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cach
     Each frame has ``CHOICE_DRAWS`` inputs drawn from a generator seeded by ``(cfg.seed, scan
     number, draw)``: for ``fill_choice="denser"`` an ``accumulated_keep`` share of its annotated
     depth (the rest of it the target), for ``"rings"`` a ``ring_keep`` share of its scan's returns
-    (the held-out returns the target). DG answers each on the whole frame (padded as ``complete`` pads it; DG is frozen): DG on a crop
-    alone would answer otherwise than ``complete`` does. Every answer is kept (~3.7 MB an
+    (the held-out returns the target), for ``"coarse"`` the whole scan (one input a frame; its
+    annotated depth the target). DG answers each on the whole frame (padded as ``complete`` pads it; DG is frozen): DG on a crop
+    alone would answer otherwise than ``complete`` does; for ``"coarse"`` with the fills ``complete``
+    puts on it before that choice (:func:`~depthcli.fills.completion_fills` with DG's other choices). Every answer is kept (~3.7 MB an
     input at KITTI's size, both maps). A sample is a random ``crop_hw`` crop of the frame's band
     with ``CHOICE_MARGIN_PX`` more on each side, where the frame has them: the fills the choice
     weighs reach past a crop, so they are computed on the wider maps, and the target is the
@@ -243,20 +252,28 @@ def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cach
     @torch.no_grad()
     def sample(number: int, scan: Scan, rng: np.random.Generator) -> ChoiceSample:
         draw = int(rng.integers(CHOICE_DRAWS))
+        draw = 0 if cfg.fill_choice == "coarse" else draw  # one input a frame: its whole scan
         if (number, draw) not in cache:
             made = np.random.default_rng([cfg.seed, number, draw])
             if cfg.fill_choice == "denser":
                 truth = _annotated_depth(scan, gt_cache)
                 keep = (truth > 0) & (made.random(truth.shape) < made.uniform(*cfg.accumulated_keep))
+            elif cfg.fill_choice == "coarse":
+                truth = scan_map(scan)
+                keep = truth > 0
             else:  # a random share of the scan's returns in, the rest held out
-                truth = np.zeros(scan.shape, np.float32)
-                truth.reshape(-1)[scan.pixel] = scan.depth_m
+                truth = scan_map(scan)
                 keep = (truth > 0) & (made.random(truth.shape) < made.uniform(*cfg.ring_keep))
             source = np.where(keep, truth, 0.0).astype(np.float32)
             padded, size = pad_to_stride(torch.from_numpy(source)[None, None], model.config.stride, "zeros")
-            answer = crop_to(model.complete(padded.to(device)), size)[0, 0].float().cpu().numpy()
-            cache[number, draw] = source, answer, (None if cfg.fill_choice == "denser"
-                                                  else np.where(keep, 0.0, truth).astype(np.float32))
+            answer = crop_to(model.complete(padded.to(device)), size)
+            if cfg.fill_choice == "coarse":  # as complete gives it to that choice
+                given = torch.from_numpy(source)[None, None].to(device)
+                answer = completion_fills(given, answer.float(), *[None if c is None else c.weight_list()
+                                                                    for c in (model.dg.choice, model.dg.ring_choice)])
+            answer = answer[0, 0].float().cpu().numpy()
+            cache[number, draw] = source, answer, (np.where(keep, 0.0, truth).astype(np.float32)
+                                                  if cfg.fill_choice == "rings" else None)
         source, answer, held_out = cache[number, draw]
         height, width = scan.shape
         crop_h, crop_w = cfg.crop_hw
@@ -336,16 +353,17 @@ def starting_model(init: str | None, dg_input: str | None = None) -> tuple[Depth
 
 
 #: ``--fill-choice`` kind -> (its ModelConfig field, its DenseGenerator attribute)
-CHOICE_PARTS = {"denser": ("dg_choice", "choice"), "rings": ("dg_ring_choice", "ring_choice")}
+CHOICE_PARTS = {"denser": ("dg_choice", "choice"), "rings": ("dg_ring_choice", "ring_choice"),
+                "coarse": ("dg_coarse_choice", "coarse_choice")}
 
 
 def fill_choice_of(model: DepthModel, kind: str) -> "torch.nn.Module | None":
-    """DG's learned fill choice ``kind`` (``"denser"`` or ``"rings"``); None if it has none."""
+    """DG's learned fill choice ``kind`` (a key of :data:`CHOICE_PARTS`); None if it has none."""
     return getattr(model.dg, CHOICE_PARTS[kind][1])
 
 
 def with_fill_choice(model: DepthModel, kind: str = "denser", width: int = FILL_CHOICE_WIDTH) -> DepthModel:
-    """``model`` itself if its DG has the learned fill choice ``kind`` (``"denser"`` or ``"rings"``),
+    """``model`` itself if its DG has the learned fill choice ``kind`` (a key of :data:`CHOICE_PARTS`),
     else a copy with a new one of ``width`` channels (every other weight as it was)."""
     field, attribute = CHOICE_PARTS[kind]
     if getattr(model.config, field):
@@ -437,9 +455,10 @@ def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.n
         group["lr"] = cfg.lr_at(step)
     source = torch.from_numpy(np.stack([p[0] for p in pairs]))[:, None].to(device)
     target = torch.from_numpy(np.stack([p[-1] for p in pairs]))[:, None].to(device)
-    if cfg.fill_choice:  # DG's answer with the row fills, as complete gives it to the choice
+    if cfg.fill_choice:  # DG's answer with the fills before the choice, as complete gives it to the choice
         answer = torch.from_numpy(np.stack([p.answer for p in pairs]))[:, None].to(device)
-        chosen = fill_choice_of(state.model, cfg.fill_choice)(source, row_fills(source, answer))
+        given = answer if cfg.fill_choice == "coarse" else row_fills(source, answer)  # coarse: fills made per frame
+        chosen = fill_choice_of(state.model, cfg.fill_choice)(source, given)
         loss = losses.scan_loss(chosen, source, target, 0.0, cfg.loss)
     else:
         loss = losses.scan_loss(state.model.complete(source), source, target, cfg.input_weight, cfg.loss)
@@ -478,11 +497,17 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     run.claim(out, checkpoint is not None, overwrite, resume is not None)  # a run is never replaced unasked
     where = pick_device(device)
     scans = load_scans(raw_roots, annotated)
-    if cfg.fill_choice == "denser":
+    if cfg.fill_choice in ("denser", "coarse"):
         scans = [scan for scan in scans if scan.annotated is not None]
         if not scans:
-            raise DataError("--fill-choice denser trains on annotated depth: no scan under --scans has a frame in an "
-                            "--annotated root; give the KITTI depth-completion root(s) of those frames")
+            raise DataError(f"--fill-choice {cfg.fill_choice} trains on annotated depth: no scan under --scans has a "
+                            "frame in an --annotated root; give the KITTI depth-completion root(s) of those frames")
+    if cfg.fill_choice == "coarse":
+        scans = [scan for scan in scans if bool(coarse_rings(torch.from_numpy(scan_map(scan))[None, None])[0])]
+        if not scans:
+            raise DataError("--fill-choice coarse trains the choice complete puts on whole scans of coarse rings "
+                            "(returns pixels apart along each ring, as a VLP-16's or VLP-32C's): no scan under --scans "
+                            "is one; give such scans (depthmt synth --lidar vlp-16)")
     if any(s.shape[0] < cfg.crop_hw[0] or s.shape[1] < cfg.crop_hw[1] for s in scans):
         raise DataError(f"--crop {cfg.crop_hw[0]}x{cfg.crop_hw[1]} is larger than some scans' images")
     state, init_path, start_step = _start(cfg, init, checkpoint, where)
