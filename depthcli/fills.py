@@ -578,13 +578,22 @@ def median_of_three(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor) -> torch.
     return torch.maximum(torch.minimum(a, b), torch.minimum(torch.maximum(a, b), c))
 
 
-def denser_than_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_COLUMN) -> torch.Tensor:
+#: :func:`denser_than_rings`: the least share of returns with one directly above or below. A random 5 % of
+#: synthetic annotated depth has 2.6-6.1 % (synC, synE), 25 % of it 13-28 %; a real scan thinned to a VLP's
+#: rings (benchmarks/real_lidars.py: every 2nd or 4th ring, every 2nd return) 0-0.3 %, with almost no
+#: return within 2 px in its row either (its rings drift across rows), which the ratio alone took for denser depth
+DENSER_COLUMN_NEIGHBOURS = 0.01
+
+
+def denser_than_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_COLUMN,
+                      column_neighbours: float = DENSER_COLUMN_NEIGHBOURS) -> torch.Tensor:
     """Per map, whether its returns fill the rows between laser rings (annotated or accumulated depth,
     any random share of a measured surface): fewer than ``row_over_column`` times as many of them have
-    another within 2 px in their row as directly above or below (see :func:`thinned_rings`). A ``B``
-    bool tensor; False for a map without returns."""
+    another within 2 px in their row as directly above or below (see :func:`thinned_rings`), and at
+    least ``column_neighbours`` of them have one directly above or below. A ``B`` bool tensor; False
+    for a map without returns."""
     row_share, column_share, count = _neighbour_shares(sparse, 2)
-    return (row_share < row_over_column * column_share) & (count > 0)
+    return (row_share < row_over_column * column_share) & (column_share >= column_neighbours) & (count > 0)
 
 
 def median_fill(sparse: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:

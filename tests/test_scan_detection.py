@@ -137,6 +137,33 @@ def test_only_depth_denser_than_rings_gets_the_median_fill(scan_and_truth):
     assert not torch.equal(out[2:3], row_fills(maps[2:3], answer[2:3]))
 
 
+def _drifting_rings(height: int = 352, width: int = 1216) -> np.ndarray:
+    """A coarse LiDAR's rings as a real scan lays them: 8 rows apart, a return every 2 px along each, on
+    alternate rows (a ring drifts across image rows), and a few returns (~0.5 %) directly above another."""
+    rings = np.zeros((height, width), np.float32)
+    for top in range(4, height - 2, 8):
+        columns = np.arange(0, width, 2)
+        rings[top + columns // 2 % 2, columns] = 20.0
+    rows, columns = np.nonzero(rings)
+    pick = np.random.default_rng(0).choice(len(rows), len(rows) // 400, replace=False)
+    rings[rows[pick] + 2, columns[pick]] = 21.0
+    rings[rows[pick] + 1, columns[pick]] = 21.0
+    return rings
+
+
+def test_rings_that_drift_across_rows_are_not_denser_depth(scan_and_truth):
+    """A real scan thinned to a VLP's rings has almost no return beside another in its row, and fewer still
+    above or below one: not depth denser than a scan (whose 5 % share has 2.6-6.1 % of them above or below)."""
+    from depthcli.fills import _neighbour_shares, denser_than_rings
+
+    scan, _ = scan_and_truth
+    maps = torch.from_numpy(np.stack([_drifting_rings(*scan.shape), _share(_surface(scan), 0.05)]))[:, None]
+    row_share, column_share, _ = _neighbour_shares(maps, 2)
+    assert float(row_share[0]) < 8 * float(column_share[0]) and 0 < float(column_share[0]) < 0.01
+    assert denser_than_rings(maps, column_neighbours=0.0).tolist() == [True, True]  # the ratio alone
+    assert denser_than_rings(maps).tolist() == [False, True]
+
+
 def test_the_coarse_choice_runs_on_a_coarse_lidars_whole_scan_only(tmp_path, scan_and_truth, tiny_weights, tiny_model,
                                                                    tiny_config):
     """DG's coarse-ring choice (ModelConfig.dg_coarse_choice): after the column brackets, on whole scans that
