@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from depthcli.baselines import BASELINES
 from depthcli.data import index_val_selection
 from depthcli.errors import main_reporting_errors
-from depthcli.evaluate import evaluate_completion
+from depthcli.evaluate import completion_rows, completion_table
 from depthcli.io import read_calib_file, read_velodyne_points, write_kitti_depth
 from depthcli.projection import project_points, projection_matrix
 
@@ -170,19 +170,10 @@ def main() -> None:
         rows = []
         for protocol in protocols:
             samples, _ = index_val_selection(work / protocol.replace(" ", "_"), layout="folder")
-            scores = {}
-            for name, complete in methods.items():
-                metrics = evaluate_completion(complete, samples).metrics
-                scores[name] = (metrics["rmse_mm"], metrics["mae_mm"])
-            best = [min(scores[b][k] for b in BASELINES) for k in (0, 1)]
-            rows.append([protocol] + ["{:.0f} / {:.0f}".format(*scores[m]) for m in methods]
-                        + [" / ".join(f"{scores[m][k] / best[k]:.2f}" for k in (0, 1)) for m in models])
+            rows.append([protocol] + completion_rows(methods, samples, list(BASELINES), models))
     print(f"Completion on accumulated real depth, RMSE / MAE mm ({args.drive.name}: {len(frames)} frames, "
           f"+-{args.neighbours} scans accumulated)\n")
-    header = ["protocol"] + list(methods) + [f"{m} / best classical" for m in models]
-    print("| " + " | ".join(header) + " |\n" + "|---" * len(header) + "|")
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
+    print(completion_table("protocol", list(methods), models, rows))
 
 
 if __name__ == "__main__":

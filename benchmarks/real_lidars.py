@@ -29,7 +29,7 @@ import numpy as np
 from depthcli.baselines import BASELINES
 from depthcli.data import index_val_selection
 from depthcli.errors import main_reporting_errors
-from depthcli.evaluate import evaluate_completion
+from depthcli.evaluate import completion_rows, completion_table
 from depthcli.io import read_calib_file, read_velodyne_points, write_kitti_depth
 from depthcli.projection import project_points, projection_matrix
 from depthcli.train.scans import scan_rings
@@ -108,20 +108,11 @@ def main() -> None:
         for pattern, (ring_step, along) in PATTERNS.items():
             make_tree(work / pattern, chosen, ring_step, along)
             samples, _ = index_val_selection(work / pattern, layout="folder")
-            scores = {}
-            for name, complete in methods.items():
-                metrics = evaluate_completion(complete, samples).metrics
-                scores[name] = (metrics["rmse_mm"], metrics["mae_mm"])
-            best = [min(scores[b][k] for b in BASELINES) for k in (0, 1)]
             rows.append([f"`{pattern}` (every {ring_step} rings, every {along} returns)"]
-                        + ["{:.0f} / {:.0f}".format(*scores[m]) for m in methods]
-                        + [" / ".join(f"{scores[m][k] / best[k]:.2f}" for k in (0, 1)) for m in models])
+                        + completion_rows(methods, samples, list(BASELINES), models))
     print(f"Completion of real scans thinned to other LiDARs' patterns, RMSE / MAE mm on the held-out returns "
           f"({len(chosen)} realval frames)\n")
-    header = ["pattern"] + list(methods) + [f"{m} / best classical" for m in models]
-    print("| " + " | ".join(header) + " |\n" + "|---" * len(header) + "|")
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
+    print(completion_table("pattern", list(methods), models, rows))
 
 
 if __name__ == "__main__":

@@ -201,6 +201,27 @@ def evaluate_completion(complete: CompleteFn, samples: list[DepthSample],
     return EvalResult(average.result(), average.count, average.skipped, _completion_protocol(split, len(samples)))
 
 
+def completion_rows(methods: dict[str, CompleteFn], samples: list[DepthSample], classical: Sequence[str],
+                    models: Sequence[str]) -> list[str]:
+    """The benchmarks' table cells for one test folder: ``"RMSE / MAE"`` (mm, :func:`evaluate_completion`)
+    of each of ``methods``, then each of ``models`` over the best of the ``classical`` fills (RMSE and MAE
+    each against its own best)."""
+    scores = {}
+    for name, complete in methods.items():
+        metrics = evaluate_completion(complete, samples).metrics
+        scores[name] = (metrics["rmse_mm"], metrics["mae_mm"])
+    best = [min(scores[name][k] for name in classical) for k in (0, 1)]
+    return (["{:.0f} / {:.0f}".format(*scores[name]) for name in methods]
+            + [" / ".join(f"{scores[model][k] / best[k]:.2f}" for k in (0, 1)) for model in models])
+
+
+def completion_table(first: str, methods: Sequence[str], models: Sequence[str], rows: list[list[str]]) -> str:
+    """A markdown table of :func:`completion_rows` rows, each led by its test's name (column ``first``)."""
+    header = [first, *methods] + [f"{model} / best classical" for model in models]
+    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
+
+
 def _completion_protocol(split: str, frames: int) -> dict[str, object]:
     return {
         "task": "depth completion",
