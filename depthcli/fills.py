@@ -482,7 +482,9 @@ def coarse_rings(sparse: torch.Tensor) -> torch.Tensor:
     scan of a LiDAR whose returns lie pixels apart along its rings (the simulated VLP-16 and VLP-32C
     in KITTI's camera), where ``complete`` reaches :data:`COARSE_RING_ROWS` and DG's coarse-ring fill
     choice runs. A ``B`` bool tensor."""
-    return whole_rings(sparse) & ~looks_like_scan(sparse)
+    (row_share, column_share, count), on_rings, whole_share = _ring_runs(sparse, RINGS_ROW_OVER_COLUMN)
+    scan = _scan_like(row_share, column_share, count, SCAN_ROW_NEIGHBOURS, SCAN_COLUMN_NEIGHBOURS)
+    return on_rings & (whole_share >= WHOLE_RING_NEIGHBOURS_3PX) & ~scan  # whole rings, not a scan
 
 
 def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
