@@ -130,6 +130,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=None, help="write the trees here [a temporary folder]")
     args = parser.parse_args()
+    if not (args.drive / "velodyne_points" / "data").is_dir():
+        parser.error(f"--drive {args.drive}: no velodyne_points/data/ in it; give a KITTI raw drive folder "
+                     "(<date>/<date>_drive_<n>_sync, its calib_*.txt one folder up)")
     files = sorted((args.drive / "velodyne_points" / "data").glob("*.bin"))
     if args.neighbours < 1 or args.every < 1:
         parser.error("--neighbours and --every must be at least 1")

@@ -41,6 +41,10 @@ CROP_H, CROP_W = 352, 1216
 
 def frames(sets: Path) -> list[tuple[str, Path]]:
     """``(realval name, raw drive folder)`` of each frame: ``build.py`` writes drive i for its i-th frame."""
+    for needed in (sets / "manifest.json", sets / "estimation" / "split.txt"):
+        if not needed.is_file():
+            raise SystemExit(f"--sets {sets}: no {needed.relative_to(sets)}; build the sets first with "
+                             "python ../shared/realval/build.py SETS")
     names = list(dict.fromkeys(entry["frame"] for entry in json.loads((sets / "manifest.json").read_text())))
     drives = [line.split()[0] for line in (sets / "estimation" / "split.txt").read_text().splitlines() if line.strip()]
     if len(names) != len(drives):

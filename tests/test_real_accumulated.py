@@ -89,3 +89,5 @@ def test_accumulated_depth_is_denser_than_the_scan_and_scored(tmp_path, tiny_wei
     bad = subprocess.run([sys.executable, str(SCRIPT), "--drive", str(drive), "--neighbours", "3"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "fewer than the 7" in bad.stderr
+    missing = subprocess.run([sys.executable, str(SCRIPT), "--drive", str(tmp_path / "nothing")], capture_output=True, text=True)
+    assert missing.returncode == 2 and "no velodyne_points/data/" in missing.stderr

@@ -75,3 +75,5 @@ def test_scans_thinned_to_each_pattern_are_scored_on_the_rest_of_the_scan(tmp_pa
     bad = subprocess.run([sys.executable, str(SCRIPT), "--sets", str(sets), "--frames", "frame_c"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "no such frame(s) ['frame_c']" in bad.stderr
+    unbuilt = subprocess.run([sys.executable, str(SCRIPT), "--sets", str(tmp_path / "nothing")], capture_output=True, text=True)
+    assert unbuilt.returncode != 0 and "build the sets first" in unbuilt.stderr and "Traceback" not in unbuilt.stderr
