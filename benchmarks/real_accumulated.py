@@ -40,6 +40,7 @@ REALDRIVE = Path(__file__).resolve().parents[1].parent / "shared" / "realdrive" 
 CROP_H, CROP_W = 352, 1216
 VOXEL_M, RANGE_M, TRIM_M, ICP_STEPS = 0.3, 40.0, 1.0, 30
 OCCLUSION_WINDOW, OCCLUSION_MARGIN = 7, 0.1
+VIEW_WINDOW, VIEW_MARGIN, VIEW_MARGIN_M = 5, 0.05, 0.3  #: a scan sees a return: within 5 % (>= 0.3 m) in a 5 x 5 window
 
 
 def _voxels(points: np.ndarray) -> np.ndarray:
@@ -74,9 +75,31 @@ def register(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return transform
 
 
+def views(accumulated: torch.Tensor, maps: list[torch.Tensor]) -> torch.Tensor:
+    """Per pixel of ``accumulated`` (``1 x 1 x H x W`` metres), how many of the scans' depth maps ``maps``
+    (each as ``accumulated``) have a return within ``VIEW_MARGIN`` of its depth (at least ``VIEW_MARGIN_M``)
+    in the ``VIEW_WINDOW`` window around it."""
+    reach = VIEW_WINDOW // 2
+    margin = torch.clamp(accumulated * VIEW_MARGIN, min=VIEW_MARGIN_M)
+    count = torch.zeros_like(accumulated)
+    for depth in maps:
+        padded = F.pad(depth, [reach] * 4)
+        seen = torch.zeros_like(accumulated, dtype=torch.bool)
+        for dy in range(VIEW_WINDOW):
+            for dx in range(VIEW_WINDOW):
+                shifted = padded[..., dy:dy + depth.shape[-2], dx:dx + depth.shape[-1]]
+                seen |= (shifted > 0) & ((shifted - accumulated).abs() <= margin)
+        count += seen.to(count.dtype)
+    return count
+
+
 def accumulate(scans: list[np.ndarray], poses: list[np.ndarray], frame: int, neighbours: int, projection: np.ndarray,
-               shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """``(the frame's own scan, its accumulated depth)`` as val_selection crops in metres (0 = none)."""
+               shape: tuple[int, int], min_views: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """``(the frame's own scan, its accumulated depth)`` as val_selection crops in metres (0 = none).
+
+    ``min_views`` > 1 keeps an accumulated return only where that many of the scans see it (:func:`views`):
+    a moving object's returns from other frames, which lie where it no longer is, and returns registered
+    wrong are seen by few scans (KITTI removed such returns by their disagreement with stereo)."""
     height, width = shape
     top, left = height - CROP_H, (width - CROP_W) // 2
 
@@ -97,6 +120,9 @@ def accumulate(scans: list[np.ndarray], poses: list[np.ndarray], frame: int, nei
     nearest = -F.max_pool2d(-torch.where(accumulated > 0, accumulated, torch.full_like(accumulated, 1e4)),
                             OCCLUSION_WINDOW, 1, OCCLUSION_WINDOW // 2)
     kept = torch.where(accumulated <= nearest * (1 + OCCLUSION_MARGIN), accumulated, torch.zeros_like(accumulated))
+    if min_views > 1:
+        seen = views(kept, [torch.from_numpy(depth_map(points))[None, None] for points in moved])
+        kept = torch.where(seen >= min_views, kept, torch.zeros_like(kept))
     return depth_map(scans[frame]), kept[0, 0].numpy()
 
 
@@ -127,6 +153,8 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=3, help="score every N-th frame [3]")
     parser.add_argument("--shares", default="0.05,0.25,0.5", help="denser protocols' shares in")
     parser.add_argument("--weights", action="append", default=None, help="model(s) to score [default weights]")
+    parser.add_argument("--min-views", type=int, default=1,
+                        help="keep an accumulated return only where this many scans see it [1: all kept]")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=None, help="write the trees here [a temporary folder]")
     args = parser.parse_args()
@@ -136,6 +164,8 @@ def main() -> None:
     files = sorted((args.drive / "velodyne_points" / "data").glob("*.bin"))
     if args.neighbours < 1 or args.every < 1:
         parser.error("--neighbours and --every must be at least 1")
+    if not 1 <= args.min_views <= 2 * args.neighbours + 1:
+        parser.error(f"--min-views {args.min_views}: expected 1 to {2 * args.neighbours + 1} (the scans accumulated)")
     if len(files) < 2 * args.neighbours + 1:
         parser.error(f"--drive {args.drive}: {len(files)} scans, fewer than the {2 * args.neighbours + 1} "
                      "one frame with its --neighbours needs")
@@ -161,7 +191,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = args.work or Path(tmp)
         for frame in frames:
-            own, accumulated = accumulate(scans, poses, frame, args.neighbours, projection, shape)
+            own, accumulated = accumulate(scans, poses, frame, args.neighbours, projection, shape, args.min_views)
             name = f"frame_{frame:04d}"
             image = crop_image(args.drive, files[frame], shape)
             write_pair(work / "scan", name, own, np.where(own > 0, 0, accumulated), image)
@@ -175,7 +205,7 @@ def main() -> None:
             samples, _ = index_val_selection(work / protocol.replace(" ", "_"), layout="folder")
             rows.append([protocol] + completion_rows(methods, samples, list(BASELINES), models))
     print(f"Completion on accumulated real depth, RMSE / MAE mm ({args.drive.name}: {len(frames)} frames, "
-          f"+-{args.neighbours} scans accumulated)\n")
+          f"+-{args.neighbours} scans accumulated, each return seen by >= {args.min_views})\n")
     print(completion_table("protocol", list(methods), models, rows))
 
 

@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from .fields import AT_LEAST_ONE, NON_NEGATIVE, check_fields
+from .fields import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, check_fields
 
 #: KITTI evaluation caps depth at 80 m; the networks' output range is (min_depth_m, max_depth_m]
 #: (a completion of returns beyond it may reach their fill, see DenseGenerator).
@@ -20,7 +20,8 @@ DEFAULT_MIN_DEPTH_M = 1e-3
 #: layer counts and widths; the other fields' ranges are checked in ``ModelConfig.__post_init__``
 MODEL_RANGES = {"base_width": AT_LEAST_ONE, "max_width": AT_LEAST_ONE, "disc_width": AT_LEAST_ONE,
                 "disc_layers": AT_LEAST_ONE, "dg_choice": NON_NEGATIVE,
-                "dg_ring_choice": NON_NEGATIVE, "dg_coarse_choice": NON_NEGATIVE, "sg_blocks": NON_NEGATIVE}
+                "dg_ring_choice": NON_NEGATIVE, "dg_coarse_choice": NON_NEGATIVE, "sg_blocks": NON_NEGATIVE,
+                "dg_choice_median": FRACTION}
 #: the DG designs (``ModelConfig.dg_input``; each one's parts: ``depthcli.models.DG_DESIGNS``)
 DG_INPUTS = ("sparse", "fill", "snap")
 #: the architectures: SG -> DG (the paper's model) or one SG-shaped network (its SN ablation)
@@ -56,6 +57,10 @@ class ModelConfig:
             classical fills on depth denser than a scan (``models.FillChoice``, trained by
             ``depthmt train-dg --fill-choice``); 0 leaves the median fill there
             (``fills.median_fill``). Estimation and scans never use it.
+        dg_choice_median: the median fill's share in the answer on depth denser than a scan where
+            DG has that choice: ``(1 - s) x choice + s x median fill`` (0: the choice alone). The
+            choice learned from synthetic depth, and on real accumulated depth the median fill is
+            the better of the two (docs/evaluation.md, "Real accumulated depth").
         dg_ring_choice: 0, or the width of a second such choice, on random subsets of a scan
             (``fills.thinned_rings``), after the row fills (``depthmt train-dg --fill-choice rings``,
             trained on held-out returns of real scans); 0 leaves the row fills' answer there.
@@ -83,6 +88,7 @@ class ModelConfig:
     dg_ring_choice: int = 0
     dg_coarse_choice: int = 0
     sg_blocks: int = 0
+    dg_choice_median: float = 0.0
 
     def __post_init__(self) -> None:
         check_fields(self, MODEL_RANGES)  # a JSON file's 16.5 or "16" is refused here, not in a layer

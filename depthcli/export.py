@@ -62,6 +62,7 @@ class PaddedTask(nn.Module):
         self.nets = nn.Sequential(*nets)
         # DG's learned fill choices (on depth denser than a scan, on random subsets of one, on coarse rings)
         self.choice = model.dg.choice if task == "complete" else None
+        self.choice_median = float(model.config.dg_choice_median)
         self.ring_choice = model.dg.ring_choice if task == "complete" else None
         self.coarse_choice = model.dg.coarse_choice if task == "complete" else None
         self.stride = model.config.stride
@@ -90,7 +91,8 @@ class PaddedTask(nn.Module):
                 ring_choice = self.ring_choice.weight_list()
             if self.coarse_choice is not None:
                 coarse_choice = self.coarse_choice.weight_list()
-            out = torch.where(x > 0, x, completion_fills(x, out, choice, ring_choice, coarse_choice=coarse_choice))
+            out = torch.where(x > 0, x, completion_fills(x, out, choice, ring_choice, coarse_choice=coarse_choice,
+                                                         choice_median=self.choice_median))
         return out
 
 

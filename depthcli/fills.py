@@ -681,13 +681,14 @@ def chosen_fill(sparse: torch.Tensor, dense: torch.Tensor, weights: list[torch.T
 
 def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool = False,
                     choice: list[torch.Tensor] | None = None,
-                    ring_choice: list[torch.Tensor] | None = None) -> torch.Tensor:
+                    ring_choice: list[torch.Tensor] | None = None, choice_median: float = 0.0) -> torch.Tensor:
     """What ``complete --bracket`` puts on DG's answer ``dense``: :func:`row_fills`; on each map whose
     returns are :func:`thinned_rings`, :func:`chosen_fill` of that with DG's ring choice
     (``ring_choice``: its weights) if it has one; on each map whose returns are
     :func:`denser_than_rings`, :func:`chosen_fill` of that with DG's learned fill choice
-    (``choice``) or, without one, :func:`median_fill`. ``skip_unused``: as :func:`row_fills`', for
-    the reach and the choices (~0.4 s a map)."""
+    (``choice``), blended with :func:`median_fill` by its share ``choice_median``
+    (``ModelConfig.dg_choice_median``), or, without a choice, :func:`median_fill`. ``skip_unused``:
+    as :func:`row_fills`', for the reach and the choices (~0.4 s a map)."""
     filled = row_fills(sparse, dense, skip_unused=skip_unused)
     if ring_choice is not None:
         rings = thinned_rings(sparse).view(-1, 1, 1, 1)
@@ -695,23 +696,29 @@ def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool
             filled = torch.where(rings, chosen_fill(sparse, filled, ring_choice), filled)
     denser = denser_than_rings(sparse).view(-1, 1, 1, 1)
     if not skip_unused or bool(denser.any()):
-        denser_fill = median_fill(sparse, filled) if choice is None else chosen_fill(sparse, filled, choice)
+        if choice is None:
+            denser_fill = median_fill(sparse, filled)
+        else:
+            denser_fill = chosen_fill(sparse, filled, choice)
+            if choice_median > 0.0:
+                denser_fill = torch.lerp(denser_fill, median_fill(sparse, filled), choice_median)
         filled = torch.where(denser, denser_fill, filled)
     return filled
 
 
 def completion_fills(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None,
                      ring_choice: list[torch.Tensor] | None = None, scan_rows: int = COLUMN_BRACKET_ROWS,
-                     coarse_rows: int = COARSE_RING_ROWS, coarse_choice: list[torch.Tensor] | None = None
-                     ) -> torch.Tensor:
+                     coarse_rows: int = COARSE_RING_ROWS, coarse_choice: list[torch.Tensor] | None = None,
+                     choice_median: float = 0.0) -> torch.Tensor:
     """What ``complete`` puts on DG's answer by default, per map of the batch: :func:`classical_fills`
     on each map that does not :func:`looks_like_scan`, then :func:`column_bracket` on each map of
     :func:`whole_rings`, reaching ``scan_rows`` rows on those that look like a scan, ``coarse_rows`` on
     the others (arguments so that TorchScript compiles them as constants), and on those others
     (:func:`coarse_rings`) :func:`chosen_fill` with DG's coarse-ring choice (``coarse_choice``: its
-    weights) if it has one."""
+    weights) if it has one; ``choice_median``: as :func:`classical_fills`'."""
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
-    filled = torch.where(scan, dense, classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice))
+    filled = torch.where(scan, dense, classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice,
+                                                      choice_median=choice_median))
     reach = torch.where(scan, torch.full_like(sparse[:, :, :1, :1], float(scan_rows)),
                         torch.full_like(sparse[:, :, :1, :1], float(coarse_rows)))
     held = column_bracket(sparse, filled, rows=max(scan_rows, coarse_rows), reach=reach)

@@ -237,7 +237,9 @@ class DepthPredictor:
         outs = self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
         if bracket is not False:
             choices = self.model.dg.choice, self.model.dg.ring_choice, self.model.dg.coarse_choice
-            outs = [_filled(sparse_t, out, bool(bracket), *choices) for sparse_t, out in zip(map(_as_map, sparses), outs)]
+            median = self.model.config.dg_choice_median
+            outs = [_filled(sparse_t, out, bool(bracket), *choices, choice_median=median)
+                    for sparse_t, out in zip(map(_as_map, sparses), outs)]
         if keep_input:
             outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
         return outs
@@ -253,20 +255,23 @@ def _as_map(depth: np.ndarray) -> torch.Tensor:
 
 
 def _filled(sparse: torch.Tensor, dense: np.ndarray, bracket: bool, choice: nn.Module | None = None,
-            ring_choice: nn.Module | None = None, coarse_choice: nn.Module | None = None) -> np.ndarray:
+            ring_choice: nn.Module | None = None, coarse_choice: nn.Module | None = None,
+            choice_median: float = 0.0) -> np.ndarray:
     """One map's completion (``sparse`` from :func:`_as_map`) with the fills ``complete`` puts on it:
     :func:`depthcli.fills.classical_fills` (with DG's learned fill choices,
     :class:`~depthcli.models.FillChoice`, where it has them) if ``bracket`` or the map does not
     :func:`~depthcli.fills.looks_like_scan`; then :func:`depthcli.fills.column_bracket` on a scan's
     whole rings (:func:`~depthcli.fills.whole_rings`), reaching further on those that do not look like
-    a scan (:data:`~depthcli.fills.COARSE_RING_ROWS`), and on those DG's coarse-ring choice where it has one."""
+    a scan (:data:`~depthcli.fills.COARSE_RING_ROWS`), and on those DG's coarse-ring choice where it has one.
+    ``choice_median``: the median fill's share beside DG's denser-depth choice (``ModelConfig.dg_choice_median``)."""
     weights = [None if c is None else [w.detach() for w in c.weight_list()] for c in (choice, ring_choice, coarse_choice)]
     sparse = sparse.to(next((given[0].device for given in weights if given is not None), sparse.device))
     with torch.inference_mode():
         out = _as_map(dense).to(sparse.device)
         scan = bool(looks_like_scan(sparse)[0])
         if bracket or not scan:
-            out = classical_fills(sparse, out, skip_unused=True, choice=weights[0], ring_choice=weights[1])
+            out = classical_fills(sparse, out, skip_unused=True, choice=weights[0], ring_choice=weights[1],
+                                  choice_median=choice_median)
         if bool(whole_rings(sparse)[0]):
             out = column_bracket(sparse, out, rows=COLUMN_BRACKET_ROWS if scan else COARSE_RING_ROWS)
             if not scan and weights[2] is not None:

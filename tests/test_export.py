@@ -134,7 +134,8 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
         pytest.importorskip("onnx", reason="ONNX export needs the optional 'onnx' package")
         ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime'")
     config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, dg_choice=dg_choice, dg_ring_choice=dg_choice,
-                                 dg_coarse_choice=dg_choice, sg_blocks=sg_blocks, num_levels=4 if sg_blocks else 3)
+                                 dg_coarse_choice=dg_choice, sg_blocks=sg_blocks, num_levels=4 if sg_blocks else 3,
+                                 dg_choice_median=0.5 if sg_blocks else 0.0)  # the median fill beside the choice
     torch.manual_seed(1)
     model = DepthModel(config).eval()
     for name, tensor in model.sg.refine.named_parameters():  # trained blocks: no longer the identity
@@ -160,10 +161,11 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
 
 
 def test_the_complete_inputs_cover_scans_random_returns_thinned_and_coarse_rings():
-    from depthcli.fills import coarse_rings, column_bracket, looks_like_scan, thinned_rings, whole_rings
+    from depthcli.fills import coarse_rings, column_bracket, denser_than_rings, looks_like_scan, thinned_rings, whole_rings
 
     maps = torch.from_numpy(np.stack(_inputs("complete", *SIZES[0])))[:, None]
     assert looks_like_scan(maps).tolist() == [False, True, False, False]
+    assert denser_than_rings(maps).tolist() == [True, False, False, False]  # the denser-depth choice's
     assert thinned_rings(maps).tolist() == [False, False, True, False]
     assert whole_rings(maps).tolist() == [False, True, False, True]  # the column brackets run on the second
     assert coarse_rings(maps).tolist() == [False, False, False, True]  # and DG's coarse choice on the fourth

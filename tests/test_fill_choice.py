@@ -97,6 +97,20 @@ def test_a_model_with_a_fill_choice_completes_denser_depth_with_it(tmp_path):
     np.testing.assert_allclose(out, expected[0, 0].detach().numpy(), rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="dg_choice"):
         ModelConfig(dg_choice=-1)
+    # dg_choice_median: the median fill's share beside the choice; the returns stay as measured
+    median = median_fill(torch.from_numpy(sparse)[None, None], answer)[0, 0].numpy()
+    for share in (0.5, 1.0):
+        save_checkpoint(tmp_path / "m.pt", dataclasses.replace(config, dg_choice_median=share), model.state_dict())
+        blended = load_model(str(tmp_path / "m.pt"), "cpu", "fp32").complete([sparse])[0]
+        hole = sparse <= 0
+        np.testing.assert_allclose(blended[hole], ((1 - share) * out + share * median)[hole], rtol=1e-5, atol=1e-4)
+        np.testing.assert_array_equal(blended[~hole], sparse[~hole])
+    rings = np.zeros_like(sparse)
+    rings[::4] = 12.0  # a scan's rings never reach the denser-depth fill: the same answer
+    np.testing.assert_array_equal(load_model(str(tmp_path / "m.pt"), "cpu", "fp32").complete([rings])[0],
+                                  predictor.complete([rings])[0])
+    with pytest.raises(ValueError, match="dg_choice_median"):
+        ModelConfig(dg_choice_median=1.5)
 
 
 def _annotated_tree(root, value: float) -> None:

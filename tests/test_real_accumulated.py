@@ -91,3 +91,23 @@ def test_accumulated_depth_is_denser_than_the_scan_and_scored(tmp_path, tiny_wei
     assert bad.returncode == 2 and "fewer than the 7" in bad.stderr
     missing = subprocess.run([sys.executable, str(SCRIPT), "--drive", str(tmp_path / "nothing")], capture_output=True, text=True)
     assert missing.returncode == 2 and "no velodyne_points/data/" in missing.stderr
+
+
+def test_views_count_the_scans_that_see_a_return():
+    import torch
+
+    views = _benchmark().views
+    accumulated = torch.zeros(1, 1, 20, 20)
+    accumulated[0, 0, 5, 5] = 10.0   # a wall every scan sees
+    accumulated[0, 0, 12, 12] = 8.0  # where one scan saw a car that has moved on since
+    scans = []
+    for k in range(5):
+        depth = torch.zeros(1, 1, 20, 20)
+        depth[0, 0, 5 + k % 2, 6] = 10.2  # within 5 % and the 5 x 5 window
+        if k == 0:
+            depth[0, 0, 12, 12] = 8.0
+        else:
+            depth[0, 0, 12, 12] = 20.0  # the others see the wall behind it
+        scans.append(depth)
+    count = views(accumulated, scans)
+    assert count[0, 0, 5, 5] == 5 and count[0, 0, 12, 12] == 1

@@ -270,7 +270,8 @@ def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cach
             if cfg.fill_choice == "coarse":  # as complete gives it to that choice
                 given = torch.from_numpy(source)[None, None].to(device)
                 answer = completion_fills(given, answer.float(), *[None if c is None else c.weight_list()
-                                                                    for c in (model.dg.choice, model.dg.ring_choice)])
+                                                                    for c in (model.dg.choice, model.dg.ring_choice)],
+                                          choice_median=model.config.dg_choice_median)
             answer = answer[0, 0].float().cpu().numpy()
             cache[number, draw] = source, answer, (np.where(keep, 0.0, truth).astype(np.float32)
                                                   if cfg.fill_choice == "rings" else None)
