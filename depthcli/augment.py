@@ -27,7 +27,6 @@ import numpy as np
 
 from . import io
 from .errors import DataError, InputError
-from .sensors import KITTI_CY, KITTI_HEIGHT, KITTI_WIDTH
 from .transforms import normalize_contrast
 
 #: probability that each family of camera effects is applied to a sample
@@ -165,7 +164,6 @@ class StylePhotos:
         if not self.paths:
             raise DataError(f"{folder}: none of its {len(paths)} style photos can be used")
         self._cache: dict[int, np.ndarray | None] = {}
-        self._framed: dict[int, np.ndarray | None] = {}
 
     def _usable(self, path: Path) -> bool:
         size = io.image_size(path)
@@ -197,25 +195,18 @@ class StylePhotos:
             self._cache[index] = image
         return self._cache[index]
 
-    def _random(self, rng: np.random.Generator, get: Callable[[int], np.ndarray | None]) -> np.ndarray:
-        """``get`` of a random photo that can be decoded.
-
-        Raises:
-            DataError: no photo could be decoded.
-        """
-        for _ in range(4 * len(self.paths)):
-            image = get(int(rng.integers(len(self.paths))))
-            if image is not None:
-                return image
-        raise DataError(f"{self.paths[0].parent}: no style photo there could be decoded")
-
     def crop(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
         """A random crop of a random photo with ``shape``'s aspect ratio, resized to ``shape``.
 
         Raises:
             DataError: no photo could be decoded.
         """
-        image = self._random(rng, self.photo)
+        for _ in range(4 * len(self.paths)):
+            image = self.photo(int(rng.integers(len(self.paths))))
+            if image is not None:
+                break
+        else:
+            raise DataError(f"{self.paths[0].parent}: no style photo there could be decoded")
         height, width = shape
         ph, pw = image.shape[:2]
         cw = min(pw, ph * width / height) * rng.uniform(0.6, 1.0)
@@ -226,46 +217,6 @@ class StylePhotos:
         if not window.size:  # a photo a few pixels high after the resize: take it whole
             window = image
         return cv2.resize(window, (width, height), interpolation=cv2.INTER_AREA)
-
-    def _kitti_wide(self, index: int) -> np.ndarray | None:
-        """Photo ``index`` resized to KITTI's width (aspect kept), at the contrast SG sees; cached."""
-        if index not in self._framed:
-            image = None
-            try:
-                image = io.read_rgb(self.paths[index])
-            except InputError as exc:
-                self.on_bad(DataError(f"{exc} (a style photo)"))
-            if image is not None:
-                image = normalize_contrast(image, self.contrast_std)
-                scale = KITTI_WIDTH / image.shape[1]
-                image = cv2.resize(image, (KITTI_WIDTH, max(1, round(image.shape[0] * scale))),
-                                   interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
-            self._framed[index] = image
-        return self._framed[index]
-
-    def framed_crop(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-        """A random ``shape`` crop of a random photo framed as KITTI's camera frames a road.
-
-        The photo is resized to KITTI's width (its focal length is not known: a field of view
-        like KITTI's is assumed); a photo of KITTI's size then is a frame as it is, from another
-        one KITTI's 375 rows are cut with its centre row on KITTI's principal-point row; rows past
-        the photo's edges and a crop taller or wider than the frame repeat the edge (as training
-        pads KITTI's frames). Then a random window of ``shape`` and a
-        mirror with probability 0.5: what SG sees of a real road scene in training, without depth.
-
-        Raises:
-            DataError: no photo could be decoded.
-        """
-        image = self._random(rng, self._kitti_wide)
-        kitti_sized = abs(image.shape[0] - KITTI_HEIGHT) <= 2  # a KITTI photo: framed as it is
-        top = 0 if kitti_sized else image.shape[0] // 2 - int(round(KITTI_CY))
-        rows = np.clip(np.arange(top, top + max(KITTI_HEIGHT, shape[0])), 0, image.shape[0] - 1)
-        columns = np.arange(max(KITTI_WIDTH, shape[1])).clip(max=KITTI_WIDTH - 1)
-        frame = image[rows][:, columns]
-        first = int(rng.integers(KITTI_HEIGHT - shape[0] + 1)) if shape[0] < KITTI_HEIGHT else 0
-        left = int(rng.integers(frame.shape[1] - shape[1] + 1))
-        window = frame[first:first + shape[0], left:left + shape[1]]
-        return np.ascontiguousarray(window[:, ::-1] if rng.random() < 0.5 else window)
 
 
 def _stop(error: DataError) -> None:

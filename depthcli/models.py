@@ -505,10 +505,10 @@ class Discriminator(nn.Module):
     throughout (Radford et al.). Output ``B x 1 x h x w`` raw logits (real > 0).
     """
 
-    def __init__(self, config: ModelConfig, in_ch: int = 4):
+    def __init__(self, config: ModelConfig):
         super().__init__()
         layers: list[nn.Module] = [
-            nn.Conv2d(in_ch, config.disc_width, 4, stride=2, padding=1),
+            nn.Conv2d(4, config.disc_width, 4, stride=2, padding=1),
             nn.LeakyReLU(LEAKY_SLOPE, inplace=True),
         ]
         width = config.disc_width
@@ -522,22 +522,3 @@ class Discriminator(nn.Module):
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([rgb * 2.0 - 1.0, depth / self.max_depth_m * 2.0 - 1.0], dim=1))
-
-
-class OutputDiscriminator(Discriminator):
-    """D_O: an estimated depth map ``B x 1 x h x w`` (metres) -> patch logits (synthetic frame > 0).
-
-    :class:`Discriminator`'s layers on one channel, the map's structure without its scale: log
-    depth less its mean over the map. It tells SG's answers on synthetic frames from its answers
-    on real photos, for output-level adversarial alignment (AdaptSegNet, Tsai et al. 2018; for
-    depth AdaDepth, Kundu et al. 2018): SG learns answers on real photos shaped as on renders.
-    Used in training only.
-    """
-
-    def __init__(self, config: ModelConfig):
-        super().__init__(config, in_ch=1)
-        self.min_depth_m = config.min_depth_m
-
-    def forward(self, depth: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        log_depth = depth.clamp(min=self.min_depth_m, max=self.max_depth_m).log()
-        return self.net(log_depth - log_depth.mean(dim=(-2, -1), keepdim=True))

@@ -34,7 +34,7 @@ RANGES = {
     "dg_sparse_weight": NON_NEGATIVE, "lr": POSITIVE, "beta1": ADAM_BETA,
     "beta2": ADAM_BETA, "log_every": AT_LEAST_ONE, "val_every": AT_LEAST_ONE, "val_frames": NON_NEGATIVE,
     "ckpt_every": AT_LEAST_ONE, "workers": NON_NEGATIVE, "style_prob": FRACTION, "detail_prob": FRACTION,
-    "refine_lr_scale": POSITIVE, "w_output_adv": NON_NEGATIVE,
+    "refine_lr_scale": POSITIVE,
 }
 
 
@@ -79,15 +79,6 @@ class TrainConfig(RunConfig):
     ``real_scale_invariant`` scores each real (non-synthetic) sample's outputs after scaling them
     by their median ratio to its targets (:func:`depthcli.train.losses.scale_aligned`): real frames
     then teach shapes, synthetic ones metric scale.
-
-    Output-level alignment (AdaptSegNet / AdaDepth style): ``w_output_adv`` > 0 draws a crop of a
-    style photo per sample, framed as KITTI's camera frames a road
-    (:meth:`depthcli.augment.StylePhotos.framed_crop`), runs it through SG and DG, and adds a
-    discriminator D_O (:class:`depthcli.models.OutputDiscriminator`) that tells the synthetic
-    samples' estimated depth maps from those of real images (the photos and the real frames) by
-    their log-depth structure, and a term ``w_output_adv * BCE(D_O(estimate of the photo), synthetic)``: SG learns to
-    answer real photos with maps shaped like its answers on renders (objects standing on a road).
-    Needs ``style_photos``; 0 (default) draws no photo and builds no D_O.
     """
 
     out: str
@@ -133,15 +124,13 @@ class TrainConfig(RunConfig):
     level_vkitti_cameras: bool = False
     real_scale_invariant: bool = False
     refine_lr_scale: float = 1.0
-    w_output_adv: float = 0.0
 
     #: the fields ``depthmt train`` has no flag for (set in the ``--config`` file): messages name
     #: them as the field, the others as the flag (tests/test_train_config.py keeps it in step)
     CONFIG_ONLY: ClassVar[frozenset[str]] = frozenset({
         "beta1", "beta2", "ckpt_every", "depth_loss", "detail_prob", "dg_sparse_weight", "flip",
         "level_vkitti_cameras", "log_every", "on_bad_file", "real_scale_invariant", "real_val_root", "refine_lr_scale",
-        "sg_loss", "style_prob", "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_output_adv", "w_sg",
-        "w_smooth"})
+        "sg_loss", "style_prob", "synthetic_ratio", "val_every", "val_frames", "w_dg", "w_sg", "w_smooth"})
 
     def __post_init__(self) -> None:
         check_fields(self, RANGES, DataError)  # types and ranges first: "steps": "two" or "flip": "no" end here
@@ -171,16 +160,10 @@ class TrainConfig(RunConfig):
                 raise DataError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if len(self.crop_hw) != 2:
             raise DataError(f"crop_hw must be [height, width], got {list(self.crop_hw)}")
-        if self.w_output_adv > 0 and not self.style_photos:
-            raise DataError("w_output_adv > 0 needs --style-photos (the real photos D_O compares with)")
 
     @property
     def use_adv(self) -> bool:
         return self.losses in ("l1+adv", "all") and self.w_adv > 0
-
-    @property
-    def use_output_adv(self) -> bool:
-        return self.w_output_adv > 0
 
     @property
     def use_smooth(self) -> bool:

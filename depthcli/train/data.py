@@ -111,7 +111,7 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
                          augment: bool = False, on_bad_file: str = "stop",
                          style: augmentations.StylePhotos | None = None,
                          style_prob: float = 0.0, detail_prob: float = 0.0,
-                         pad_limit: int = 0, contrast_std: float = 0.0, photo: bool = False) -> dict[str, np.ndarray]:
+                         pad_limit: int = 0, contrast_std: float = 0.0) -> dict[str, np.ndarray]:
     """Training sample number ``index``: a pure function of ``(seed, index)``.
 
     That makes the data order part of the step count: resuming at step s, or sharding the
@@ -142,9 +142,6 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     probability ``detail_prob``, a photo's fine detail (:func:`depthcli.augment.photo_detail`).
     With ``contrast_std`` (the model's ``rgb_contrast_std``), the whole frame is first brought to
     that contrast (:func:`depthcli.transforms.normalize_contrast`), as inference brings every image.
-    With ``photo`` (output-level alignment), the sample also carries ``photo``: a crop of a random
-    style photo framed as KITTI's (:meth:`depthcli.augment.StylePhotos.framed_crop`, ``h x w x 3``
-    uint8), drawn last, so every other draw is the same as without it.
     """
     rng = np.random.default_rng([seed, index])
     if sources.real and sources.synthetic:
@@ -186,18 +183,13 @@ def draw_training_sample(sources: TrainSources, index: int, seed: int, crop_hw: 
     if augment:  # camera and LiDAR changes for transfer to real sensors (depthcli.augment)
         rgb = augmentations.camera(rgb, rng)
         sparse = augmentations.lidar(sparse, rng)
-    out = {
+    return {
         "rgb": rgb,
         "sparse_m": sparse,
         "dense_m": cut(dense),
         "dense_valid": cut(valid),
         "synthetic": np.array(is_synthetic),
     }
-    if photo:
-        if style is None:
-            raise DataError("output-level alignment needs style photos (--style-photos)")
-        out["photo"] = style.framed_crop(crop_hw, rng)
-    return out
 
 
 def _eq2_sparse(sources: TrainSources, frame, rng: np.random.Generator, on_bad_file: str) -> np.ndarray:
@@ -324,8 +316,7 @@ class SampleDataset(torch.utils.data.Dataset):
         sample = draw_training_sample(self.sources, index, self.cfg.seed, self.cfg.crop_hw,
                                       self.cfg.synthetic_ratio, self.max_depth_m, self.cfg.flip,
                                       self.cfg.augment, self.cfg.on_bad_file, self.style, self.cfg.style_prob,
-                                      self.cfg.detail_prob, self.pad_limit, self.contrast_std,
-                                      self.cfg.use_output_adv)
+                                      self.cfg.detail_prob, self.pad_limit, self.contrast_std)
         return {key: torch.from_numpy(value) for key, value in sample.items()}
 
 

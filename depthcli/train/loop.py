@@ -27,7 +27,7 @@ from ..data import DataRoots
 from ..errors import DataError, DepthmtError
 from ..inference import pick_device
 from ..io import opencv_for_workers
-from ..models import DepthModel, Discriminator, OutputDiscriminator
+from ..models import DepthModel, Discriminator
 from ..weights import load_resolved
 from . import losses
 from . import run_folder as run
@@ -98,7 +98,7 @@ class TrainState:
     """What a checkpoint saves besides the step: the model, both discriminators, both optimisers."""
 
     model: DepthModel
-    discriminators: nn.ModuleDict  # "d_s" (synthetic domain), "d_r" (real domain), "d_o" (output maps, optional)
+    discriminators: nn.ModuleDict  # "d_s" (synthetic domain), "d_r" (real domain)
     opt_g: torch.optim.Optimizer
     opt_d: torch.optim.Optimizer
 
@@ -107,8 +107,6 @@ class TrainState:
         """Model first, then the discriminators, under the current torch seed."""
         model = DepthModel(model_config).to(device)
         discriminators = nn.ModuleDict({"d_s": Discriminator(model_config), "d_r": Discriminator(model_config)})
-        if cfg.use_output_adv:
-            discriminators["d_o"] = OutputDiscriminator(model_config)
         discriminators = discriminators.to(device)
         betas = (cfg.beta1, cfg.beta2)
         named = list(model.named_parameters())
@@ -140,7 +138,6 @@ class Step:
     scaler: torch.amp.GradScaler
     use_lidar_term: bool
     full: bool
-    d_o: nn.Module | None = None  # output-level alignment's D_O
 
 
 def prepare_step(state: TrainState, cfg: TrainConfig, world: Distributed, device: torch.device) -> Step:
@@ -156,12 +153,8 @@ def prepare_step(state: TrainState, cfg: TrainConfig, world: Distributed, device
     amp_dtype = AMP_DTYPES.get(cfg.amp) if cfg.amp else None
     autocast = (lambda: torch.autocast("cuda", dtype=amp_dtype)) if amp_dtype else contextlib.nullcontext
     full = state.model.config.arch == "full"
-    if cfg.use_output_adv and world.enabled:
-        raise DataError("w_output_adv runs the generators a second time outside the DDP wrapper; "
-                        "train it in one process (no torchrun) or set w_output_adv to 0")
     return Step(generators, d_s, d_r, autocast, torch.amp.GradScaler("cuda", enabled=cfg.amp == "fp16"),
-                full and cfg.dg_sparse_weight > 0 and cfg.freeze != "dg", full,
-                state.discriminators["d_o"] if cfg.use_output_adv else None)
+                full and cfg.dg_sparse_weight > 0 and cfg.freeze != "dg", full)
 
 
 def freeze(model: DepthModel, cfg: TrainConfig) -> None:
@@ -199,16 +192,7 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
     with nets.autocast():
         sparse, dense, completed = nets.generators(rgb, sparse_target if nets.use_lidar_term else None)
 
-    maps = is_source = None
-    if nets.d_o is not None:  # the estimate of one real photo per sample, beside the batch's own
-        photo = batch["photo"].to(device).permute(0, 3, 1, 2).float().div_(255.0)
-        with nets.autocast():
-            _, photo_dense, _ = nets.generators(photo)
-        maps = torch.cat([dense, photo_dense])
-        is_source = torch.cat([synthetic, torch.zeros_like(synthetic)])  # real frames and photos: target
-
-    # 1) discriminators: real (x, y_d) vs fake (x, G(x)); D_S scores synthetic samples, D_R real ones;
-    #    D_O tells synthetic frames' estimated maps from real images'
+    # 1) discriminators: real (x, y_d) vs fake (x, G(x)); D_S scores synthetic samples, D_R real ones
     loss_d = torch.zeros((), device=device)
     adversarial = cfg.adv_at(step)
     if adversarial:
@@ -217,11 +201,6 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
             with nets.autocast():
                 logits = disc(torch.cat([rgb, rgb]), torch.cat([dense_target, fake]))
             loss_d = loss_d + losses.discriminator_loss(*logits.float().chunk(2), weight)
-    if maps is not None:
-        with nets.autocast():
-            logits = nets.d_o(maps.detach().float())
-        loss_d = loss_d + losses.domain_discriminator_loss(logits.float(), is_source)
-    if adversarial or maps is not None:
         state.opt_d.zero_grad(set_to_none=True)
         nets.scaler.scale(loss_d).backward()
         nets.scaler.step(state.opt_d)
@@ -240,16 +219,12 @@ def train_step(step: int, batch: dict[str, torch.Tensor], cfg: TrainConfig, stat
         with nets.autocast():
             logits_s, logits_r = nets.d_s(rgb, dense), nets.d_r(rgb, dense)
         terms["adv"] = losses.adversarial_loss(logits_s.float(), logits_r.float(), synthetic)
-    if maps is not None:
-        with nets.autocast():
-            logits = nets.d_o(maps)
-        terms["output_adv"] = losses.output_alignment_loss(logits.float(), is_source)
     if cfg.use_smooth:
         terms["smooth"] = losses.smoothness(dense, rgb, max_depth_m)
     if nets.use_lidar_term:
         terms["dg_sparse"] = losses.depth_error(cfg.depth_loss, completed, dense_target, dense_valid, *depth_range)
     loss = losses.weighted_sum(terms, {"sg": cfg.w_sg, "dg": cfg.w_dg, "adv": cfg.w_adv, "smooth": cfg.w_smooth,
-                                       "dg_sparse": cfg.dg_sparse_weight, "output_adv": cfg.w_output_adv})
+                                       "dg_sparse": cfg.dg_sparse_weight})
 
     # 3) stop on a non-finite loss everywhere at once, keeping the last good checkpoint
     finite = torch.isfinite(loss.detach() + loss_d.detach()).float()

@@ -127,20 +127,6 @@ def adversarial_loss(logits_s: torch.Tensor, logits_r: torch.Tensor, synthetic: 
     return weighted_bce(logits_s, True, synthetic) + weighted_bce(logits_r, True, 1.0 - synthetic)
 
 
-def domain_discriminator_loss(logits: torch.Tensor, is_source: torch.Tensor) -> torch.Tensor:
-    """D_O's objective: ``0.5 * (BCE(synthetic, 1) + BCE(real photo, 0))`` on patch logits.
-
-    ``logits`` ``B x 1 x h x w``; ``is_source`` ``B`` float, 1 = a synthetic frame's map, 0 = a real
-    image's (a photo, or a real frame of the batch).
-    """
-    return 0.5 * (weighted_bce(logits, True, is_source) + weighted_bce(logits, False, 1.0 - is_source))
-
-
-def output_alignment_loss(logits: torch.Tensor, is_source: torch.Tensor) -> torch.Tensor:
-    """SG's output-level term: D_O should take its maps of real images for synthetic frames' maps."""
-    return weighted_bce(logits, True, 1.0 - is_source)
-
-
 def weighted_sum(terms: dict[str, torch.Tensor], weights: dict[str, float]) -> torch.Tensor:
     """``sum(weights[name] * term)`` over the terms present (eq. 7 of the paper, with its weights)."""
     return sum(weights[name] * value for name, value in terms.items())
