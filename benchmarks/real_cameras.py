@@ -106,8 +106,13 @@ def main() -> None:
         work = args.work or Path(tmp)
         for zoom in zooms:
             out = work / f"zoom_{zoom:g}"
-            if not out.is_dir():
+            made = out / "frames.txt"  # what the tree holds: reused only for the same frames of the same sets
+            wanted = f"{args.sets.resolve()}\n" + "".join(f"{item.rgb}\n" for item in items)
+            if made.is_file() and made.read_text() != wanted:
+                raise SystemExit(f"{out}: holds another set of frames; give another --work")
+            if not made.is_file():
                 write_camera(raw, out, items, zoom)
+                made.write_text(wanted)
             cam_items, _ = index_eigen(frames, out)
             shape = cv2.imread(str(cam_items[0].rgb)).shape
             fx, _ = read_calib_camera(out / cam_items[0].frame.date, cam_items[0].frame.camera)

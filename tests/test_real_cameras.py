@@ -90,6 +90,13 @@ def test_each_camera_is_scored_with_and_without_its_focal_length(tmp_path, tiny_
     np.testing.assert_allclose(read_calib_file(same / "calib_cam_to_cam.txt")["P_rect_02"],
                                read_calib_file(original / "calib_cam_to_cam.txt")["P_rect_02"])
     assert (tmp_path / "work" / "zoom_1.5").is_dir()
+    again = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path / "sets"), "--weights", str(tiny_weights),
+                            "--zooms", "1.5", "--work", str(tmp_path / "work")], capture_output=True, text=True)
+    assert again.returncode == 0 and again.stdout.splitlines()[-2:] == done.stdout.splitlines()[-4:-2]  # reused
+    (tmp_path / "sets" / "estimation" / "split.txt").write_text(split.splitlines()[0] + "\n")
+    other = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path / "sets"), "--weights", str(tiny_weights),
+                            "--work", str(tmp_path / "work")], capture_output=True, text=True)
+    assert other.returncode != 0 and "holds another set of frames" in other.stderr
     bad = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path / "sets"), "--zooms", "9"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "--zooms 9" in bad.stderr
