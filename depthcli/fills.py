@@ -663,19 +663,24 @@ def choice_inputs(sparse: torch.Tensor, dense: torch.Tensor, span_scale_px: floa
     return torch.cat([dense] + fills, dim=1), torch.cat(features, dim=1)
 
 
-def chosen_fill(sparse: torch.Tensor, dense: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
+def chosen_fill(sparse: torch.Tensor, dense: torch.Tensor, weights: list[torch.Tensor],
+                median_share: float = 0.0) -> torch.Tensor:
     """Per pixel, :func:`choice_inputs`' candidates weighted by a small network's softmax answer.
 
     ``weights``: the network's six tensors (:class:`depthcli.models.FillChoice` holds them): a
     3 x 3 convolution of the 12 features, a 3 x 3 one dilated by 2 (a 9 x 9 view in all), each
     with a LeakyReLU(0.1), and a 1 x 1 one to the 7 candidates' logits, each with its bias.
-    The returns keep ``dense``'s value. Weights as tensors, not a module: the fills stay plain
-    functions that TorchScript compiles.
+    ``median_share`` > 0 blends that share of :func:`median_fill` in, from the same candidates (its
+    three are the first three). The returns keep ``dense``'s value. Weights as tensors, not a
+    module: the fills stay plain functions that TorchScript compiles.
     """
     candidates, features = choice_inputs(sparse, dense)
     x = F.leaky_relu(F.conv2d(features, weights[0], weights[1], padding=1), 0.1)
     x = F.leaky_relu(F.conv2d(x, weights[2], weights[3], padding=2, dilation=2), 0.1)
     chosen = (torch.softmax(F.conv2d(x, weights[4], weights[5]), dim=1) * candidates).sum(dim=1, keepdim=True)
+    if median_share > 0.0:
+        middle = median_of_three(candidates[:, 0:1], candidates[:, 1:2], candidates[:, 2:3])
+        chosen = torch.lerp(chosen, middle, median_share)
     return torch.where(sparse > 0, dense, chosen)
 
 
@@ -696,12 +701,8 @@ def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool
             filled = torch.where(rings, chosen_fill(sparse, filled, ring_choice), filled)
     denser = denser_than_rings(sparse).view(-1, 1, 1, 1)
     if not skip_unused or bool(denser.any()):
-        if choice is None:
-            denser_fill = median_fill(sparse, filled)
-        else:
-            denser_fill = chosen_fill(sparse, filled, choice)
-            if choice_median > 0.0:
-                denser_fill = torch.lerp(denser_fill, median_fill(sparse, filled), choice_median)
+        denser_fill = median_fill(sparse, filled) if choice is None else chosen_fill(sparse, filled, choice,
+                                                                                     choice_median)
         filled = torch.where(denser, denser_fill, filled)
     return filled
 

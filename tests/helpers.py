@@ -5,6 +5,7 @@ Test modules import these from here, never from one another.
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import cv2
@@ -192,3 +193,11 @@ def make_raw_drive(raw_root: Path, frames=((1, 5),), wall_m: float = 20.0) -> No
         (drive / "velodyne_points" / "data" / f"{frame:010d}.bin").write_bytes(points.tobytes())
         (drive / "image_02" / "data").mkdir(parents=True, exist_ok=True)
         write_rgb(drive / "image_02" / "data" / f"{frame:010d}.png", scene(frame, KITTI_HEIGHT, KITTI_WIDTH)[0])
+
+
+def load_benchmark(script: Path):
+    """A ``benchmarks/`` script (not a package module) imported as a module, for its functions."""
+    spec = importlib.util.spec_from_file_location(script.stem, script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -12,21 +11,15 @@ import pytest
 
 from depthcli.road import road_depth
 from depthcli.sensors import KITTI_CY, KITTI_FX
-from tests.helpers import DATE, drive_name, make_raw_drive
+from tests.helpers import DATE, drive_name, load_benchmark, make_raw_drive
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "depth_bins.py"
 pytestmark = pytest.mark.skipif(not SCRIPT.is_file(), reason="benchmarks/ is not part of an installed package")
 
 
-def load_script():
-    spec = importlib.util.spec_from_file_location("depth_bins", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 def test_a_flat_road_is_road_and_a_wall_above_it_is_the_rest():
-    bins = load_script()
+    bins = load_benchmark(SCRIPT)
     road = np.broadcast_to(road_depth(375, KITTI_FX, KITTI_CY, 1.65)[:, None], (375, 40)).copy()
     below = np.arange(375) > KITTI_CY + 5
     assert bins.on_road(road, KITTI_FX, KITTI_CY)[below].all()

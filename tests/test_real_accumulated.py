@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -11,18 +10,13 @@ import numpy as np
 import pytest
 
 from depthcli.io import read_kitti_depth
+from tests.helpers import load_benchmark
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "real_accumulated.py"
 pytestmark = pytest.mark.skipif(not SCRIPT.is_file(), reason="benchmarks/ is not part of an installed package")
 pytest.importorskip("scipy", reason="the benchmark's registration needs scipy (depthmt[baselines])")
 STEP_M = 0.4  # how far the car drives between scans
 
-
-def _benchmark():
-    spec = importlib.util.spec_from_file_location("real_accumulated", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _scan(x0: float) -> np.ndarray:
@@ -58,7 +52,7 @@ def _drive(root: Path, frames: int) -> Path:
 
 
 def test_registration_finds_how_far_the_car_drove():
-    register = _benchmark().register
+    register = load_benchmark(SCRIPT).register
     before, after = _scan(0.0)[:, :3].astype(np.float64), _scan(STEP_M)[:, :3].astype(np.float64)
     transform = register(after, before)  # the later scan onto the earlier one: moved STEP_M forward
     np.testing.assert_allclose(transform[:3, 3], [STEP_M, 0.0, 0.0], atol=0.05)
@@ -96,7 +90,7 @@ def test_accumulated_depth_is_denser_than_the_scan_and_scored(tmp_path, tiny_wei
 def test_views_count_the_scans_that_see_a_return():
     import torch
 
-    views = _benchmark().views
+    views = load_benchmark(SCRIPT).views
     accumulated = torch.zeros(1, 1, 20, 20)
     accumulated[0, 0, 5, 5] = 10.0   # a wall every scan sees
     accumulated[0, 0, 12, 12] = 8.0  # where one scan saw a car that has moved on since

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -12,22 +11,16 @@ import numpy as np
 import pytest
 
 from depthcli.io import read_calib_file
-from tests.helpers import CX, CY, DATE, FX, HEIGHT, WIDTH, drive_name
+from tests.helpers import CX, CY, DATE, FX, HEIGHT, WIDTH, drive_name, load_benchmark
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "real_cameras.py"
 pytestmark = pytest.mark.skipif(not SCRIPT.is_file(), reason="benchmarks/ is not part of an installed package")
 
 
-def _benchmark():
-    spec = importlib.util.spec_from_file_location("real_cameras", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 @pytest.mark.parametrize("zoom", [2.0, 1.5, 0.5])
 def test_the_moved_calibration_projects_onto_the_reimaged_image(zoom):
-    reimage = _benchmark().reimage
+    reimage = load_benchmark(SCRIPT).reimage
     projection = np.array([[FX, 0, CX, 0], [0, FX, CY, 0], [0, 0, 1, 0]], float)
     point = np.array([1.5, 0.8, 10.0, 1.0])  # camera coordinates; projects to 1-based (u, v)
     u, v, w = projection @ point
