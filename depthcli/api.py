@@ -10,21 +10,14 @@ Outputs are ``H x W float32`` depth in metres, the size of the input.
 
 from __future__ import annotations
 
-import os
 import threading
-from pathlib import Path
-from typing import Any
 
-import numpy as np
-
-from . import io
-from .errors import InputError
 from .inference import DepthPredictor, load_model
+from .inputs import as_arrays, as_rgb, as_sparse
 from .road import check_camera_height
 from .sensors import CAMERA_HEIGHT_M
-from .transforms import check_rgb, check_sparse
 
-__all__ = ["estimate", "complete", "load_model", "DepthPredictor"]
+__all__ = ["estimate", "complete", "load_model", "DepthPredictor", "as_rgb", "as_sparse"]
 
 _CACHE: dict[tuple, DepthPredictor] = {}
 _CACHE_LOCK = threading.Lock()
@@ -36,37 +29,6 @@ def _predictor(weights, device: str, precision: str) -> DepthPredictor:
         if key not in _CACHE:
             _CACHE[key] = load_model(weights, device=device, precision=precision)
         return _CACHE[key]
-
-
-def _is_pil(item: Any) -> bool:
-    return type(item).__module__.startswith("PIL.") and hasattr(item, "mode")
-
-
-def as_rgb(item: Any, name: str = "<input>", max_pixels: int | None = None) -> np.ndarray:
-    """Array, PIL image or path -> validated ``H x W x 3 uint8`` RGB."""
-    if isinstance(item, (str, os.PathLike)):
-        return io.read_rgb(item, max_pixels)
-    if _is_pil(item):
-        return io.rgb_from_pil(item)
-    if isinstance(item, np.ndarray):
-        return check_rgb(item, name)
-    raise InputError(f"{name}: expected a numpy array, PIL image or path, got {type(item).__name__}")
-
-
-def as_sparse(item: Any, name: str = "<input>", max_pixels: int | None = None) -> np.ndarray:
-    """Array (metres), PIL 16-bit image (KITTI encoding), ``.png``/``.npy`` path -> ``H x W`` metres."""
-    if isinstance(item, (str, os.PathLike)):
-        path = Path(item)
-        if path.suffix.lower() == ".npy":
-            return check_sparse(io.read_npy_depth(path), str(path))
-        return io.read_kitti_depth(path, max_pixels)
-    if _is_pil(item):
-        if not item.mode.startswith("I"):
-            raise InputError(f"{name}: PIL image mode {item.mode!r} is not 16-bit depth (expected 'I;16')")
-        return check_sparse(np.asarray(item).astype(np.float32) / io.KITTI_DEPTH_SCALE, name)
-    if isinstance(item, np.ndarray):
-        return check_sparse(item, name)
-    raise InputError(f"{name}: expected a numpy array, PIL image or path, got {type(item).__name__}")
 
 
 def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4, precision: str = "auto",
@@ -100,10 +62,8 @@ def estimate(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
         InputError: an input is unreadable or has the wrong shape / values.
         WeightsError: the weights are missing or fail verification.
     """
-    single = not isinstance(inputs, (list, tuple))
-    items = [inputs] if single else list(inputs)
     camera_height = check_camera_height(camera_height, "camera_height")  # before reading any input
-    arrays = [as_rgb(item, f"input {i}") for i, item in enumerate(items)]
+    single, arrays = as_arrays(inputs, as_rgb)
     out = _predictor(weights, device, precision).estimate(arrays, batch_size, fx, cy, camera_height, road_ceiling)
     return out[0] if single else out
 
@@ -141,8 +101,6 @@ def complete(inputs, *, weights=None, device: str = "auto", batch_size: int = 4,
         InputError: NaN / inf / negative values, wrong shape, 8-bit or colour "depth" files.
         WeightsError: the weights are missing or fail verification.
     """
-    single = not isinstance(inputs, (list, tuple))
-    items = [inputs] if single else list(inputs)
-    arrays = [as_sparse(item, f"input {i}") for i, item in enumerate(items)]
+    single, arrays = as_arrays(inputs, as_sparse)
     out = _predictor(weights, device, precision).complete(arrays, batch_size, keep_input, bracket)
     return out[0] if single else out

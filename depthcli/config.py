@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from .fields import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, check_fields
+from .fields import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, Range, check_fields
 
 #: KITTI evaluation caps depth at 80 m; the networks' output range is (min_depth_m, max_depth_m]
 #: (a completion of returns beyond it may reach their fill, see DenseGenerator).
@@ -21,7 +21,7 @@ DEFAULT_MIN_DEPTH_M = 1e-3
 MODEL_RANGES = {"base_width": AT_LEAST_ONE, "max_width": AT_LEAST_ONE, "disc_width": AT_LEAST_ONE,
                 "disc_layers": AT_LEAST_ONE, "dg_choice": NON_NEGATIVE,
                 "dg_ring_choice": NON_NEGATIVE, "dg_coarse_choice": NON_NEGATIVE, "sg_blocks": NON_NEGATIVE,
-                "dg_choice_median": FRACTION}
+                "dg_choice_median": FRACTION, "dg_above_widen": Range(0, 8)}
 #: the DG designs (``ModelConfig.dg_input``; each one's parts: ``depthcli.models.DG_DESIGNS``)
 DG_INPUTS = ("sparse", "fill", "snap")
 #: the architectures: SG -> DG (the paper's model) or one SG-shaped network (its SN ablation)
@@ -68,6 +68,12 @@ class ModelConfig:
             returns lie pixels apart along its rings (``fills.coarse_rings``: a VLP-16's or VLP-32C's),
             after the column brackets (``depthmt train-dg --fill-choice coarse``, trained on such
             scans' annotated depth); 0 leaves the column brackets' answer there.
+        dg_above_widen: above a scan's top ring, where DG has neither evidence nor training, a fill /
+            snap DG's answer continues what the top row says (``fills.carry_up``): 0 repeats each
+            column's top depth up to the image's top (a streak per step of the top row); ``s`` > 0
+            takes the geometric mean of the top row within ``round(s x d)`` columns, ``d`` rows
+            above the top (at most ``fills.ABOVE_TOP_WIDEST``): a continuation that widens and
+            smooths with the height. Estimation (SG's dense answer has no top) never uses it.
         sg_blocks: residual blocks after each of SG's encoder layers at 1/16 of the input's
             resolution and coarser (``models.RefineBlock``): more layers where SG's features are
             coarse. A new block is the identity, so trained weights can be grown by them and
@@ -89,6 +95,7 @@ class ModelConfig:
     dg_coarse_choice: int = 0
     sg_blocks: int = 0
     dg_choice_median: float = 0.0
+    dg_above_widen: float = 0.0
 
     def __post_init__(self) -> None:
         check_fields(self, MODEL_RANGES)  # a JSON file's 16.5 or "16" is refused here, not in a layer

@@ -86,17 +86,57 @@ def _scan_top(sparse: torch.Tensor, rows: torch.Tensor, columns: int) -> torch.T
     return spread.round().to(torch.int64)
 
 
-def carry_up(depth: torch.Tensor, sparse: torch.Tensor, fallback: torch.Tensor, columns: int) -> torch.Tensor:
-    """``depth`` from each column's :func:`scan_top` down, and ``depth`` at that row above it.
+#: :func:`carry_up`'s widest horizontal mean above a scan's top: columns on either side
+ABOVE_TOP_WIDEST = 64
 
-    IP-Basic's upward extension. Columns with no return within ``columns`` columns take
-    ``fallback``; all maps are ``B x 1 x H x W``.
+
+def carry_up(depth: torch.Tensor, sparse: torch.Tensor, fallback: torch.Tensor, columns: int,
+             widen: float = 0.0) -> torch.Tensor:
+    """``depth`` from each column's :func:`scan_top` down, and above it what the top row says.
+
+    IP-Basic's upward extension. With ``widen`` 0 each column repeats its top row's depth: every
+    step of the top row (a tree beside a far facade) runs as a streak to the image's top. With
+    ``widen`` > 0 a pixel ``d`` rows above its column's top takes the geometric mean of the top
+    row's depths within ``round(widen * d)`` columns on either side (at most
+    :data:`ABOVE_TOP_WIDEST`): the same depth just above the top, a smooth continuation further
+    up. Columns with no return within ``columns`` columns take ``fallback``; all maps are
+    ``B x 1 x H x W``.
     """
     rows = _positions(depth, -2)
     top = _scan_top(sparse, rows, columns)
     last = rows.amax(dim=-2, keepdim=True)
-    above = torch.where(top <= last, torch.gather(depth, -2, torch.minimum(top, last)), fallback)
+    has_top = top <= last
+    at_top = torch.gather(depth, -2, torch.minimum(top, last))
+    if widen > 0:
+        above = _widening_mean(at_top, has_top, (top - rows).clamp(min=0), widen, fallback)
+    else:
+        above = torch.where(has_top, at_top, fallback)
     return torch.where(rows >= top, depth, above)
+
+
+def _widening_mean(at_top: torch.Tensor, has_top: torch.Tensor, rows_above: torch.Tensor, widen: float,
+                   fallback: torch.Tensor) -> torch.Tensor:
+    """:func:`carry_up`'s continuation: per pixel the geometric mean of ``at_top`` (``B x 1 x 1 x W``, the
+    top row's depths; only where ``has_top``) within ``round(widen * rows_above)`` columns of it;
+    ``fallback`` in columns without a top of their own. The means of every reach (0 ..
+    :data:`ABOVE_TOP_WIDEST`) come from running sums along the row (fp64: exact over thousands of
+    columns), one row of means per reach; each pixel then looks up its reach's."""
+    valid = has_top.double()
+    logs = torch.where(has_top, torch.log(at_top.double().clamp(min=1e-6)), torch.zeros_like(valid))
+    zero = torch.zeros_like(valid[..., :1])
+    sums = torch.cat([zero, logs.cumsum(-1)], dim=-1)  # B x 1 x 1 x (W + 1)
+    counts = torch.cat([zero, valid.cumsum(-1)], dim=-1)
+    cols = _positions(at_top, -1)  # 1 x 1 x 1 x W
+    reaches = torch.arange(ABOVE_TOP_WIDEST + 1, device=at_top.device).view(1, 1, -1, 1)
+    lo = (cols - reaches).clamp(min=0)  # 1 x 1 x (WIDEST + 1) x W
+    hi = torch.minimum(cols + reaches + 1, cols.amax(dim=-1, keepdim=True) + 1)
+    lo, hi = lo.expand(at_top.shape[0], -1, -1, -1), hi.expand(at_top.shape[0], -1, -1, -1)
+    rows_of = (-1, -1, ABOVE_TOP_WIDEST + 1, -1)
+    total = torch.gather(sums.expand(rows_of), -1, hi) - torch.gather(sums.expand(rows_of), -1, lo)
+    count = torch.gather(counts.expand(rows_of), -1, hi) - torch.gather(counts.expand(rows_of), -1, lo)
+    means = torch.exp(total / count.clamp(min=1))  # B x 1 x (WIDEST + 1) x W; a column with a top counts itself
+    reach = torch.round(rows_above.double() * widen).clamp(max=ABOVE_TOP_WIDEST).to(torch.int64)
+    return torch.where(has_top, torch.gather(means, -2, reach).to(at_top.dtype), fallback)
 
 
 def _positions(like: torch.Tensor, dim: int) -> torch.Tensor:

@@ -24,6 +24,7 @@ from .fills import (COARSE_RING_ROWS, COLUMN_BRACKET_ROWS, chosen_fill, classica
                     looks_like_scan, whole_rings)
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
+from .inputs import as_arrays, as_rgb, as_sparse
 from .intrinsics import canonical_scale
 from .models import ConvBNAct, DepthModel
 from .road import at_height, check_camera_height
@@ -153,11 +154,12 @@ class DepthPredictor:
                     results[i] = out
         return results  # type: ignore[return-value]
 
-    def estimate(self, rgbs: Sequence[np.ndarray], batch_size: int = 4,
+    def estimate(self, rgbs, batch_size: int = 4,
                  fx: float | Sequence[float | None] | None = None,
                  cy: float | Sequence[float | None] | None = None,
-                 camera_height: float = CAMERA_HEIGHT_M, road_ceiling: bool = True) -> list[np.ndarray]:
-        """Monocular depth. ``rgbs``: validated ``H x W x 3 uint8`` RGB arrays (sizes may differ).
+                 camera_height: float = CAMERA_HEIGHT_M, road_ceiling: bool = True):
+        """Monocular depth. ``rgbs``: a list of images (sizes may differ), each an ``H x W x 3 uint8`` RGB
+        array, a PIL image or a path (:func:`depthcli.inputs.as_rgb`); or one such image.
 
         Args:
             fx: the camera's focal length in pixels (one for all, or one per image; None =
@@ -175,12 +177,13 @@ class DepthPredictor:
                 ceiling gives the networks' answer as it is.
 
         Returns:
-            One ``H x W float32`` metre map per input, each in (0, max_depth_m].
+            One ``H x W float32`` metre map per input, each in (0, max_depth_m] (one map for one image).
 
         Raises:
-            InputError: a focal length that is not positive or maps to an unusable size, or a
-                camera height no car has.
+            InputError: an unreadable or malformed image, a focal length that is not positive or
+                maps to an unusable size, or a camera height no car has.
         """
+        single, rgbs = as_arrays(rgbs, as_rgb)
         focals, rows = _per_image(fx, len(rgbs), "focal lengths"), _per_image(cy, len(rgbs), "principal points")
         camera_height = check_camera_height(camera_height, "camera_height")
         crops: list[np.ndarray] = []
@@ -207,11 +210,12 @@ class DepthPredictor:
             if camera is not None:
                 out = cap_by_road(out, *camera, camera_height)
             results.append(out)
-        return results
+        return results[0] if single else results
 
-    def complete(self, sparses: Sequence[np.ndarray], batch_size: int = 4, keep_input: bool = True,
-                 bracket: bool | None = None) -> list[np.ndarray]:
-        """Depth completion. ``sparses``: validated ``H x W float32`` metres, 0 = no measurement.
+    def complete(self, sparses, batch_size: int = 4, keep_input: bool = True, bracket: bool | None = None):
+        """Depth completion. ``sparses``: a list of sparse depth maps, each ``H x W float32`` metres (0 = no
+        measurement), a 16-bit PIL image or a KITTI depth PNG / ``.npy`` path
+        (:func:`depthcli.inputs.as_sparse`); or one such map, answered with one.
 
         Args:
             keep_input: the output holds the measured depth wherever the input has a return
@@ -234,6 +238,7 @@ class DepthPredictor:
         """
         if not self.can_complete:
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
+        single, sparses = as_arrays(sparses, as_sparse)
         outs = self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
         if bracket is not False:
             choices = self.model.dg.choice, self.model.dg.ring_choice, self.model.dg.coarse_choice
@@ -242,7 +247,7 @@ class DepthPredictor:
                     for sparse_t, out in zip(map(_as_map, sparses), outs)]
         if keep_input:
             outs = [np.where(sparse > 0, sparse, out).astype(np.float32) for sparse, out in zip(sparses, outs)]
-        return outs
+        return outs[0] if single else outs
 
 
 #: rows of KITTI's colour images (its raw drives' 370-376): without ``fx`` an image this tall is taken as KITTI's

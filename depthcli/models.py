@@ -324,6 +324,7 @@ class ResidualHead(nn.Module):
         nn.init.zeros_(self.conv.weight)
         nn.init.zeros_(self.conv.bias)
         self.min_depth_m, self.max_depth_m = config.min_depth_m, config.max_depth_m
+        self.above_widen = config.dg_above_widen
 
     def residual(self, features: Parts) -> torch.Tensor:
         """The correction of the pyramid fill, ``B x 1 x H x W`` fp32 metres."""
@@ -334,7 +335,8 @@ class ResidualHead(nn.Module):
         return conv_out.float() * self.max_depth_m * RESIDUAL_SCALE
 
     def forward(self, features: Parts, encoded: Encoded) -> torch.Tensor:
-        return bounded(encoded.fill + self.residual(features), encoded, self.min_depth_m, self.max_depth_m)
+        return bounded(encoded.fill + self.residual(features), encoded, self.min_depth_m, self.max_depth_m,
+                       self.above_widen)
 
 
 class SnapHead(ResidualHead):
@@ -359,24 +361,26 @@ class SnapHead(ResidualHead):
         logits = torch.cat([torch.zeros_like(logits[:, :1]), logits], dim=1)
         candidates = torch.cat([encoded.fill + self.scaled(both[:, :1]), encoded.lines], dim=1)
         blend = (torch.softmax(logits, dim=1) * candidates).sum(dim=1, keepdim=True)
-        return bounded(blend, encoded, self.min_depth_m, self.max_depth_m)
+        return bounded(blend, encoded, self.min_depth_m, self.max_depth_m, self.above_widen)
 
 
-def bounded(depth: torch.Tensor, encoded: Encoded, min_depth_m: float, max_depth_m: float) -> torch.Tensor:
+def bounded(depth: torch.Tensor, encoded: Encoded, min_depth_m: float, max_depth_m: float,
+            above_widen: float = 0.0) -> torch.Tensor:
     """``depth`` clamped to ``[min_depth_m, max(max_depth_m, fill)]``, and carried upwards above the scan.
 
     A completion of a scan with returns past 80 m (the HDL-64E reaches ~120 m) may answer
     up to the pyramid fill of those returns; everywhere else the bound is max_depth_m.
     Above the scan's top ring (:func:`~depthcli.fills.scan_top`) DG has neither evidence
-    nor training: each column there repeats DG's answer at its top row (IP-Basic's upward
-    extension, :func:`~depthcli.fills.carry_up`), and takes the pyramid fill where no
-    return lies within reach.
+    nor training: each column there continues DG's answer at its top row (IP-Basic's upward
+    extension, :func:`~depthcli.fills.carry_up`; ``above_widen``, ``ModelConfig.dg_above_widen``,
+    widens it into a smooth continuation), and takes the pyramid fill where no return lies
+    within reach.
     """
     fill = encoded.fill
     limited = torch.minimum(depth.clamp(min=min_depth_m), fill.clamp(min=max_depth_m))
     if encoded.dense:  # every column's top is row 0: nothing to carry up
         return limited
-    return carry_up(limited, encoded.sparse, fill.clamp(min=min_depth_m), SCAN_TOP_COLUMNS)
+    return carry_up(limited, encoded.sparse, fill.clamp(min=min_depth_m), SCAN_TOP_COLUMNS, above_widen)
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """The fills as they were before their passes were fused (commit e9f808a): the reference of test_same_outputs.py.
 
 Only the functions that changed, and those calling them, are here; ``scan_top``, ``carry_up`` and
-``LineNeighbours`` did not change and come from ``depthcli.fills`` itself.
+``LineNeighbours`` did not change and come from ``depthcli.fills`` itself (``carry_up`` has gained its
+``widen`` option since, tested in test_fills.py; at 0 it is that commit's).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import math
 import torch
 from torch import nn
 
-from depthcli.fills import LineNeighbours, carry_up, scan_top  # noqa: F401  (unchanged since e9f808a)
+from depthcli.fills import LineNeighbours, carry_up, scan_top  # noqa: F401  (as in e9f808a)
 
 
 def pyramid_fill(sparse: torch.Tensor, levels: int) -> tuple[torch.Tensor, torch.Tensor]:

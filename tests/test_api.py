@@ -60,6 +60,27 @@ def test_model_object_and_missing_default(tiny_weights, no_default_manifest):
         estimate(rgb)
 
 
+def test_the_model_object_takes_what_the_functions_take(tiny_weights, tmp_path):
+    """``load_model(...).estimate / .complete``: one image or a list, arrays, PIL images or paths; bad input is
+    one InputError naming it, as for the module's functions."""
+    model = load_model(str(tiny_weights), device="cpu")
+    rgb = write_rgb_png(tmp_path / "a.png", 30, 41)
+    sparse_m = write_sparse_png(tmp_path / "s.png", 24, 40)
+    one = model.estimate(rgb)
+    assert isinstance(one, np.ndarray) and one.shape == (30, 41)
+    np.testing.assert_allclose(model.estimate(tmp_path / "a.png"), one, rtol=1e-5)
+    np.testing.assert_allclose(model.estimate([Image.fromarray(rgb)])[0], one, rtol=1e-5)
+    dense = model.complete(sparse_m)
+    assert isinstance(dense, np.ndarray) and dense.shape == (24, 40)
+    np.testing.assert_allclose(model.complete([str(tmp_path / "s.png"), sparse_m])[1], dense, rtol=1e-5)
+    with pytest.raises(InputError, match="input 1: .*negative"):
+        model.complete([sparse_m, np.full((8, 8), -1.0, np.float32)])
+    with pytest.raises(InputError, match="H x W x 3"):
+        model.estimate(np.zeros((8, 8, 5), np.uint8))
+    with pytest.raises(InputError, match="missing.png"):
+        model.complete(tmp_path / "missing.png")
+
+
 def test_complete_keeps_the_measured_returns_unless_asked_not_to(tiny_weights, tmp_path):
     sparse_m = write_sparse_png(tmp_path / "s.png", 24, 40)
     returns = sparse_m > 0

@@ -135,7 +135,8 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
         ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime'")
     config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, dg_choice=dg_choice, dg_ring_choice=dg_choice,
                                  dg_coarse_choice=dg_choice, sg_blocks=sg_blocks, num_levels=4 if sg_blocks else 3,
-                                 dg_choice_median=0.5 if sg_blocks else 0.0)  # the median fill beside the choice
+                                 dg_choice_median=0.5 if sg_blocks else 0.0,  # the median fill beside the choice
+                                 dg_above_widen=0.5 if dg_choice else 0.0)  # a smooth continuation above the scan
     torch.manual_seed(1)
     model = DepthModel(config).eval()
     for name, tensor in model.sg.refine.named_parameters():  # trained blocks: no longer the identity

@@ -35,6 +35,62 @@ def test_scan_top_is_the_top_return_of_each_column_or_its_neighbours():
     deep[0, 0, 301, 3] = 5.0
     assert (scan_top(deep.bfloat16(), 4)[0, 0, 0, :8] == 301).all()  # exact rows under bf16 too (301 is no bf16 number)
 
+def test_carry_up_repeats_the_top_row_or_continues_it_smoothly_above_the_scan():
+    from depthcli.fills import ABOVE_TOP_WIDEST, carry_up
+
+    sparse = torch.zeros(1, 1, 80, 200)
+    sparse[0, 0, 60, :] = 1.0  # one ring at row 60 across the frame: every column's top
+    depth = torch.full((1, 1, 80, 200), 3.0)
+    depth[..., :100] = 10.0  # below and on the top row: 10 m left of column 100, 40 m right of it
+    depth[..., 100:] = 40.0
+    depth[..., 70:, :] = 5.0
+    fallback = torch.full_like(depth, 99.0)
+    streak = carry_up(depth, sparse, fallback, 4)
+    smooth = carry_up(depth, sparse, fallback, 4, widen=0.5)
+    torch.testing.assert_close(smooth[..., 60:, :], depth[..., 60:, :], rtol=0, atol=0)  # the scan itself untouched
+    assert (streak[0, 0, :60, :100] == 10.0).all() and (streak[0, 0, :60, 100:] == 40.0).all()  # a step up to row 0
+    row_10, row_59 = smooth[0, 0, 10], smooth[0, 0, 59]  # 50 rows above the top: 25 columns either side
+    torch.testing.assert_close(row_59[[99, 100]], torch.tensor([10.0, 40.0]))  # just above the top: its own column
+    torch.testing.assert_close(row_10[[60, 140]], torch.tensor([10.0, 40.0]))  # out of the window's reach: unchanged
+    assert (row_10[80:120].diff() > 0).all()  # across the step: a ramp, not a jump
+    torch.testing.assert_close(row_10[100], torch.tensor((10.0 ** 25 * 40.0 ** 26) ** (1 / 51)))  # geometric mean
+    wide = carry_up(depth, sparse, fallback, 4, widen=2.0)[0, 0]  # 32 rows above the top and more: the widest
+    assert ABOVE_TOP_WIDEST == 64 and (wide[:29] == wide[28]).all() and (wide[28] != wide[29]).any()
+    # a column without a return within reach takes the fallback, smoothed or not
+    gap = sparse.clone()
+    gap[0, 0, 60, 150:] = 0
+    for widen in (0.0, 0.5):
+        assert (carry_up(depth, gap, fallback, 4, widen=widen)[0, 0, :, 160:] == 99.0).all()
+    # a dense input (SG's answer) has its top at row 0: nothing is carried
+    dense = torch.rand(1, 1, 16, 40) + 1
+    torch.testing.assert_close(carry_up(dense, dense, fallback[..., :16, :40], 4, widen=0.5), dense, rtol=0, atol=0)
+
+
+def test_a_fill_dg_continues_above_the_scan_as_its_config_says():
+    import dataclasses
+
+    import pytest
+
+    from depthcli.config import PRESETS, ModelConfig
+    from depthcli.models import DepthModel
+
+    sparse = torch.zeros(1, 1, 64, 96)
+    sparse[0, 0, 40::4, ::3] = torch.linspace(5, 30, 32)  # a scan whose top ring is row 40, depth rising left to right
+    answers = {}
+    for widen in (0.0, 1.0):
+        torch.manual_seed(0)
+        config = dataclasses.replace(PRESETS["tiny"], dg_input="snap", dg_above_widen=widen)
+        answers[widen] = DepthModel(config).eval().dg(sparse).detach()
+    streak, smooth = answers[0.0][0, 0], answers[1.0][0, 0]
+    torch.testing.assert_close(smooth[40:], streak[40:], rtol=0, atol=0)  # on and below the top ring: the same
+    assert (streak[:40] == streak[40]).all()  # the top row repeated upwards
+    assert not torch.equal(smooth[:40], streak[:40])  # a mean of the top row within reach, between its extremes
+    assert (smooth[:40] >= streak[40].min() - 1e-4).all() and (smooth[:40] <= streak[40].max() + 1e-4).all()
+    for bad in (-0.5, 9.0):
+        with pytest.raises(ValueError, match="dg_above_widen"):
+            ModelConfig(dg_above_widen=bad)
+
+
 def test_line_channels_are_the_fills_along_each_axis_and_their_spans():
     from depthcli.fills import SPAN_SCALE_PX, line_channels
 

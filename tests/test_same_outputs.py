@@ -58,7 +58,7 @@ def ref_encode(dg, sparse: torch.Tensor) -> Encoded:
 def ref_bounded(depth, encoded, head):
     fill = encoded.fill
     limited = torch.minimum(depth.clamp(min=head.min_depth_m), fill.clamp(min=head.max_depth_m))
-    return ref.carry_up(limited, encoded.sparse, fill.clamp(min=head.min_depth_m), 16)
+    return ref.carry_up(limited, encoded.sparse, fill.clamp(min=head.min_depth_m), 16, head.above_widen)
 
 
 def ref_dg(dg, sparse: torch.Tensor) -> torch.Tensor:

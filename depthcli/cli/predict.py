@@ -158,7 +158,7 @@ def _predictors(task: str, model, camera_of, batch_size: int, completion: tuple[
     ``read`` looks up each input's camera first, so a missing or bad intrinsics file fails
     that input alone.
     """
-    from ..api import as_rgb, as_sparse
+    from ..inputs import as_rgb, as_sparse
 
     if task == "estimate":
         from ..intrinsics import check_canonical_size
