@@ -20,7 +20,8 @@ DEFAULT_MIN_DEPTH_M = 1e-3
 #: layer counts and widths; the other fields' ranges are checked in ``ModelConfig.__post_init__``
 MODEL_RANGES = {"base_width": AT_LEAST_ONE, "max_width": AT_LEAST_ONE, "disc_width": AT_LEAST_ONE,
                 "disc_layers": AT_LEAST_ONE, "dg_choice": NON_NEGATIVE,
-                "dg_ring_choice": NON_NEGATIVE, "dg_coarse_choice": NON_NEGATIVE, "sg_blocks": NON_NEGATIVE,
+                "dg_ring_choice": NON_NEGATIVE, "dg_coarse_choice": NON_NEGATIVE, "dg_fine_choice": NON_NEGATIVE,
+                "sg_blocks": NON_NEGATIVE,
                 "dg_choice_median": FRACTION, "dg_above_widen": Range(0, 8)}
 #: the DG designs (``ModelConfig.dg_input``; each one's parts: ``depthcli.models.DG_DESIGNS``)
 DG_INPUTS = ("sparse", "fill", "snap")
@@ -68,6 +69,10 @@ class ModelConfig:
             returns lie pixels apart along its rings (``fills.coarse_rings``: a VLP-16's or VLP-32C's),
             after the column brackets (``depthmt train-dg --fill-choice coarse``, trained on such
             scans' annotated depth); 0 leaves the column brackets' answer there.
+        dg_fine_choice: 0, or the width of a fourth such choice, on whole scans of a LiDAR whose rings
+            lie at most a few rows apart on the road (``fills.fine_rings``: a 128-beam one's, as the
+            simulated OS1-128), after the column brackets (``depthmt train-dg --fill-choice fine``);
+            0 leaves the column brackets' answer there.
         dg_above_widen: above a scan's top ring, where DG has neither evidence nor training, a fill /
             snap DG's answer continues what the top row says (``fills.carry_up``): 0 repeats each
             column's top depth up to the image's top (a streak per step of the top row); ``s`` > 0
@@ -93,6 +98,7 @@ class ModelConfig:
     dg_choice: int = 0
     dg_ring_choice: int = 0
     dg_coarse_choice: int = 0
+    dg_fine_choice: int = 0
     sg_blocks: int = 0
     dg_choice_median: float = 0.0
     dg_above_widen: float = 0.0

@@ -60,11 +60,12 @@ class PaddedTask(nn.Module):
             raise DepthmtError("these weights are a single-network (SN) model: they can estimate but not complete")
         nets = [model.dg] if task == "complete" else [model.sg] + ([model.dg] if model.dg is not None else [])
         self.nets = nn.Sequential(*nets)
-        # DG's learned fill choices (on depth denser than a scan, on random subsets of one, on coarse rings)
+        # DG's learned fill choices (on depth denser than a scan, on random subsets of one, on coarse rings, on fine rings)
         self.choice = model.dg.choice if task == "complete" else None
         self.choice_median = float(model.config.dg_choice_median)
         self.ring_choice = model.dg.ring_choice if task == "complete" else None
         self.coarse_choice = model.dg.coarse_choice if task == "complete" else None
+        self.fine_choice = model.dg.fine_choice if task == "complete" else None
         self.stride = model.config.stride
         self.replicate = task == "estimate"
         self.contrast_std = model.config.rgb_contrast_std if task == "estimate" else 0.0
@@ -91,8 +92,11 @@ class PaddedTask(nn.Module):
                 ring_choice = self.ring_choice.weight_list()
             if self.coarse_choice is not None:
                 coarse_choice = self.coarse_choice.weight_list()
+            fine_choice: list[torch.Tensor] | None = None
+            if self.fine_choice is not None:
+                fine_choice = self.fine_choice.weight_list()
             out = torch.where(x > 0, x, completion_fills(x, out, choice, ring_choice, coarse_choice=coarse_choice,
-                                                         choice_median=self.choice_median))
+                                                         choice_median=self.choice_median, fine_choice=fine_choice))
         return out
 
 

@@ -517,14 +517,43 @@ def whole_rings(sparse: torch.Tensor, row_over_column: float = RINGS_ROW_OVER_CO
                                                             column_neighbours)
 
 
+#: :func:`fine_rings`' thresholds. In the bottom quarter of a map's rows (the road, where a LiDAR's rings
+#: lie farthest apart in the image) the share of returns with another 1-6 rows above within a column:
+#: 0.86-0.91 on simulated OS1-128 scans (KITTI's camera, the crop and the full frame), 0.24-0.30 on simulated
+#: HDL-64E scans and 0.38-0.43 on realval's real ones (docs/evaluation.md, "The OS1-128")
+FINE_RING_ROWS = 6
+FINE_RING_SHARE = 0.65
+
+
+def fine_rings(sparse: torch.Tensor, rows_apart: int = FINE_RING_ROWS, share_above: float = FINE_RING_SHARE
+               ) -> torch.Tensor:
+    """Per map, whether its returns are :func:`whole_rings` at most ``rows_apart`` rows apart on the road (at
+    least ``share_above`` of the returns in its bottom quarter of rows have another that close above, within a
+    column): a 128-beam LiDAR's scan (the simulated OS1-128), not a HDL-64E's.
+    ``complete`` treats it as a scan (whether or not it :func:`looks_like_scan`: an OS1-128's returns lie
+    1-2 px apart along its rings, on the 2 px test's edge) and DG's fine-ring fill choice runs on it
+    after the column brackets. A ``B`` bool tensor."""
+    valid = (sparse > 0).to(sparse.dtype)
+    near = F.pad(F.max_pool2d(valid, (1, 3), stride=1, padding=(0, 1)), [0, 0, rows_apart, 0])
+    height = valid.shape[-2]
+    above = torch.zeros_like(valid)
+    for offset in range(1, rows_apart + 1):  # row r sees rows r - 1 ... r - rows_apart
+        above = torch.maximum(above, near[..., rows_apart - offset:rows_apart - offset + height, :])
+    rows = _positions(valid, -2)
+    counted = valid * (rows * 4 >= (rows.amax(dim=-2, keepdim=True) + 1) * 3).to(valid.dtype)  # the bottom quarter
+    count = counted.sum(dim=(1, 2, 3))
+    share = (counted * above).sum(dim=(1, 2, 3)) / count.clamp(min=1.0)
+    return whole_rings(sparse) & (share >= share_above) & (count > 0)
+
+
 def coarse_rings(sparse: torch.Tensor) -> torch.Tensor:
-    """Per map, whether its returns are :func:`whole_rings` that do not :func:`looks_like_scan`: a whole
-    scan of a LiDAR whose returns lie pixels apart along its rings (the simulated VLP-16 and VLP-32C
-    in KITTI's camera), where ``complete`` reaches :data:`COARSE_RING_ROWS` and DG's coarse-ring fill
-    choice runs. A ``B`` bool tensor."""
+    """Per map, whether its returns are :func:`whole_rings` that neither :func:`looks_like_scan` nor are
+    :func:`fine_rings`: a whole scan of a LiDAR whose returns lie pixels apart along its rings (the
+    simulated VLP-16 and VLP-32C in KITTI's camera), where ``complete`` reaches :data:`COARSE_RING_ROWS`
+    and DG's coarse-ring fill choice runs. A ``B`` bool tensor."""
     (row_share, column_share, count), on_rings, whole_share = _ring_runs(sparse, RINGS_ROW_OVER_COLUMN)
     scan = _scan_like(row_share, column_share, count, SCAN_ROW_NEIGHBOURS, SCAN_COLUMN_NEIGHBOURS)
-    return on_rings & (whole_share >= WHOLE_RING_NEIGHBOURS_3PX) & ~scan  # whole rings, not a scan
+    return on_rings & (whole_share >= WHOLE_RING_NEIGHBOURS_3PX) & ~scan & ~fine_rings(sparse)
 
 
 def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
@@ -750,14 +779,16 @@ def classical_fills(sparse: torch.Tensor, dense: torch.Tensor, skip_unused: bool
 def completion_fills(sparse: torch.Tensor, dense: torch.Tensor, choice: list[torch.Tensor] | None = None,
                      ring_choice: list[torch.Tensor] | None = None, scan_rows: int = COLUMN_BRACKET_ROWS,
                      coarse_rows: int = COARSE_RING_ROWS, coarse_choice: list[torch.Tensor] | None = None,
-                     choice_median: float = 0.0) -> torch.Tensor:
+                     choice_median: float = 0.0, fine_choice: list[torch.Tensor] | None = None) -> torch.Tensor:
     """What ``complete`` puts on DG's answer by default, per map of the batch: :func:`classical_fills`
-    on each map that does not :func:`looks_like_scan`, then :func:`column_bracket` on each map of
-    :func:`whole_rings`, reaching ``scan_rows`` rows on those that look like a scan, ``coarse_rows`` on
-    the others (arguments so that TorchScript compiles them as constants), and on those others
-    (:func:`coarse_rings`) :func:`chosen_fill` with DG's coarse-ring choice (``coarse_choice``: its
-    weights) if it has one; ``choice_median``: as :func:`classical_fills`'."""
-    scan = looks_like_scan(sparse).view(-1, 1, 1, 1)
+    on each map that neither :func:`looks_like_scan` nor is :func:`fine_rings`, then :func:`column_bracket`
+    on each map of :func:`whole_rings`, reaching ``scan_rows`` rows on scans and fine rings, ``coarse_rows``
+    on the others (arguments so that TorchScript compiles them as constants), and :func:`chosen_fill`
+    with DG's coarse-ring choice on those others (:func:`coarse_rings`; ``coarse_choice``: its weights),
+    with its fine-ring choice on fine rings (``fine_choice``), where DG has them; ``choice_median``: as
+    :func:`classical_fills`'."""
+    fine = fine_rings(sparse).view(-1, 1, 1, 1)
+    scan = looks_like_scan(sparse).view(-1, 1, 1, 1) | fine
     filled = torch.where(scan, dense, classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice,
                                                       choice_median=choice_median))
     reach = torch.where(scan, torch.full_like(sparse[:, :, :1, :1], float(scan_rows)),
@@ -766,4 +797,6 @@ def completion_fills(sparse: torch.Tensor, dense: torch.Tensor, choice: list[tor
     rings = whole_rings(sparse).view(-1, 1, 1, 1)
     if coarse_choice is not None:
         held = torch.where(rings & ~scan, chosen_fill(sparse, held, coarse_choice), held)
+    if fine_choice is not None:
+        held = torch.where(fine, chosen_fill(sparse, held, fine_choice), held)
     return torch.where(rings, held, filled)

@@ -21,7 +21,7 @@ from torch import nn
 from .config import ModelConfig
 from .errors import DepthmtError
 from .fills import (COARSE_RING_ROWS, COLUMN_BRACKET_ROWS, chosen_fill, classical_fills, column_bracket,
-                    looks_like_scan, whole_rings)
+                    fine_rings, looks_like_scan, whole_rings)
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .inputs import as_arrays, as_rgb, as_sparse
@@ -241,7 +241,8 @@ class DepthPredictor:
         single, sparses = as_arrays(sparses, as_sparse)
         outs = self._batched(sparses, batch_size, depth_to_tensor, self._complete, "zeros")
         if bracket is not False:
-            choices = self.model.dg.choice, self.model.dg.ring_choice, self.model.dg.coarse_choice
+            dg = self.model.dg
+            choices = dg.choice, dg.ring_choice, dg.coarse_choice, dg.fine_choice
             median = self.model.config.dg_choice_median
             outs = [_filled(sparse_t, out, bool(bracket), *choices, choice_median=median)
                     for sparse_t, out in zip(map(_as_map, sparses), outs)]
@@ -261,26 +262,31 @@ def _as_map(depth: np.ndarray) -> torch.Tensor:
 
 def _filled(sparse: torch.Tensor, dense: np.ndarray, bracket: bool, choice: nn.Module | None = None,
             ring_choice: nn.Module | None = None, coarse_choice: nn.Module | None = None,
-            choice_median: float = 0.0) -> np.ndarray:
+            fine_choice: nn.Module | None = None, choice_median: float = 0.0) -> np.ndarray:
     """One map's completion (``sparse`` from :func:`_as_map`) with the fills ``complete`` puts on it:
     :func:`depthcli.fills.classical_fills` (with DG's learned fill choices,
-    :class:`~depthcli.models.FillChoice`, where it has them) if ``bracket`` or the map does not
-    :func:`~depthcli.fills.looks_like_scan`; then :func:`depthcli.fills.column_bracket` on a scan's
-    whole rings (:func:`~depthcli.fills.whole_rings`), reaching further on those that do not look like
-    a scan (:data:`~depthcli.fills.COARSE_RING_ROWS`), and on those DG's coarse-ring choice where it has one.
+    :class:`~depthcli.models.FillChoice`, where it has them) if ``bracket`` or the map neither
+    :func:`~depthcli.fills.looks_like_scan` nor is :func:`~depthcli.fills.fine_rings`; then
+    :func:`depthcli.fills.column_bracket` on a scan's whole rings (:func:`~depthcli.fills.whole_rings`),
+    reaching further on the others (:data:`~depthcli.fills.COARSE_RING_ROWS`), and on those DG's
+    coarse-ring choice, on fine rings its fine-ring choice, where it has them (the
+    eager counterpart of :func:`depthcli.fills.completion_fills`).
     ``choice_median``: the median fill's share beside DG's denser-depth choice (``ModelConfig.dg_choice_median``)."""
-    weights = [None if c is None else [w.detach() for w in c.weight_list()] for c in (choice, ring_choice, coarse_choice)]
+    weights = [None if c is None else [w.detach() for w in c.weight_list()]
+               for c in (choice, ring_choice, coarse_choice, fine_choice)]
     sparse = sparse.to(next((given[0].device for given in weights if given is not None), sparse.device))
     with torch.inference_mode():
         out = _as_map(dense).to(sparse.device)
-        scan = bool(looks_like_scan(sparse)[0])
+        fine = bool(fine_rings(sparse)[0])
+        scan = fine or bool(looks_like_scan(sparse)[0])
         if bracket or not scan:
             out = classical_fills(sparse, out, skip_unused=True, choice=weights[0], ring_choice=weights[1],
                                   choice_median=choice_median)
         if bool(whole_rings(sparse)[0]):
             out = column_bracket(sparse, out, rows=COLUMN_BRACKET_ROWS if scan else COARSE_RING_ROWS)
-            if not scan and weights[2] is not None:
-                out = chosen_fill(sparse, out, weights[2])
+            chosen = weights[3] if fine else weights[2] if not scan else None
+            if chosen is not None:
+                out = chosen_fill(sparse, out, chosen)
     return out[0, 0].cpu().numpy()
 
 

@@ -456,6 +456,8 @@ class DenseGenerator(Trunk):
         self.ring_choice = FillChoice(config.dg_ring_choice) if config.dg_ring_choice else None
         #: the same on whole scans of coarse rings (``config.dg_coarse_choice``), or None
         self.coarse_choice = FillChoice(config.dg_coarse_choice) if config.dg_coarse_choice else None
+        #: the same on whole scans of fine rings (``config.dg_fine_choice``: a 128-beam LiDAR's), or None
+        self.fine_choice = FillChoice(config.dg_fine_choice) if config.dg_fine_choice else None
 
     def forward(self, sparse: torch.Tensor, dense: bool = False) -> torch.Tensor:
         """``dense=True``: ``sparse`` has a depth > 0 at every pixel (SG's answer); the encoder then

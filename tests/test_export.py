@@ -26,14 +26,16 @@ def _inputs(task: str, height: int, width: int, seed: int = 0) -> list[np.ndarra
     sparse = rng.uniform(2, 60, (2, height, width)).astype(np.float32)
     sparse[rng.uniform(size=sparse.shape) > 0.1] = 0
     rings = np.zeros_like(sparse[1])  # the second map lies as a scan's rings: column brackets, no row brackets
-    rings[::4, ::2] = sparse[0][::4, ::2] + 2
+    rings[::8, ::2] = sparse[0][::8, ::2] + 2
     sparse[1] = rings
     thinned = np.zeros_like(rings)  # the third: a random fifth of such a ring pattern: brackets and the row reach
     ring = thinned[1::4, ::2]
     thinned[1::4, ::2] = np.where(rng.uniform(size=ring.shape) < 0.2, rng.uniform(20, 21, ring.shape), 0)
     coarse = np.zeros_like(rings)  # the fourth: whole rings 3 px apart along each (a VLP-16's): DG's coarse choice
-    coarse[2::6, ::3] = sparse[0][2::6, ::3] + 2
-    return list(sparse) + [thinned, coarse]
+    coarse[2::7, ::3] = sparse[0][2::7, ::3] + 2
+    fine = np.zeros_like(rings)  # the fifth: a scan's rings 4 rows apart (a 128-beam LiDAR's): DG's fine choice
+    fine[3::4, ::2] = sparse[0][3::4, ::2] + 2
+    return list(sparse) + [thinned, coarse, fine]
 
 
 def _as_tensor(task: str, arrays: list[np.ndarray]) -> torch.Tensor:
@@ -134,7 +136,7 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
         pytest.importorskip("onnx", reason="ONNX export needs the optional 'onnx' package")
         ort = pytest.importorskip("onnxruntime", reason="checking the ONNX file needs 'onnxruntime'")
     config = dataclasses.replace(PRESETS["tiny"], dg_input=dg_input, dg_choice=dg_choice, dg_ring_choice=dg_choice,
-                                 dg_coarse_choice=dg_choice, sg_blocks=sg_blocks, num_levels=4 if sg_blocks else 3,
+                                 dg_coarse_choice=dg_choice, dg_fine_choice=dg_choice, sg_blocks=sg_blocks, num_levels=4 if sg_blocks else 3,
                                  dg_choice_median=0.5 if sg_blocks else 0.0,  # the median fill beside the choice
                                  dg_above_widen=0.5 if dg_choice else 0.0)  # a smooth continuation above the scan
     torch.manual_seed(1)
@@ -161,14 +163,20 @@ def test_fill_and_snap_dgs_export_at_any_size(tmp_path, fmt, dg_input, dg_choice
                                        rtol=1e-4, atol=1e-4)
 
 
-def test_the_complete_inputs_cover_scans_random_returns_thinned_and_coarse_rings():
-    from depthcli.fills import coarse_rings, column_bracket, denser_than_rings, looks_like_scan, thinned_rings, whole_rings
+def test_the_complete_inputs_cover_scans_random_returns_thinned_coarse_and_fine_rings():
+    from depthcli.fills import (coarse_rings, column_bracket, denser_than_rings, fine_rings, looks_like_scan,
+                                thinned_rings, whole_rings)
 
     maps = torch.from_numpy(np.stack(_inputs("complete", *SIZES[0])))[:, None]
-    assert looks_like_scan(maps).tolist() == [False, True, False, False]
-    assert denser_than_rings(maps).tolist() == [True, False, False, False]  # the denser-depth choice's
-    assert thinned_rings(maps).tolist() == [False, False, True, False]
-    assert whole_rings(maps).tolist() == [False, True, False, True]  # the column brackets run on the second
-    assert coarse_rings(maps).tolist() == [False, False, False, True]  # and DG's coarse choice on the fourth
+    assert looks_like_scan(maps).tolist() == [False, True, False, False, True]
+    assert denser_than_rings(maps).tolist() == [True, False, False, False, False]  # the denser-depth choice's
+    assert thinned_rings(maps).tolist() == [False, False, True, False, False]
+    assert whole_rings(maps).tolist() == [False, True, False, True, True]  # the column brackets run on these
+    assert coarse_rings(maps).tolist() == [False, False, False, True, False]  # DG's coarse choice on the fourth
+    assert fine_rings(maps).tolist() == [False, False, False, False, True]  # and its fine choice on the fifth
+    for size in SIZES[1:]:  # at every size tested: the two whole-scan choices on their maps
+        small = torch.from_numpy(np.stack(_inputs("complete", *size)))[:, None]
+        assert coarse_rings(small)[1:].tolist() == [False, False, True, False]
+        assert fine_rings(small)[1:].tolist() == [False, False, False, True]
     dense = torch.full_like(maps[1:2], 100.0)
     assert not torch.equal(column_bracket(maps[1:2], dense), dense)

@@ -235,31 +235,34 @@ def test_fill_choice_options_are_checked_in_one_line(fields, message):
         ScanConfig(out="unused", **fields)
 
 
-def test_train_dg_fill_choice_coarse_trains_that_choice_alone_on_a_coarse_lidars_scans(tmp_path):
-    """--fill-choice coarse: a VLP-16 tree of depthmt synth (scans and annotated depth) trains DG's coarse-ring
-    choice and nothing else; scans of a LiDAR that is not coarse are refused in one line, before any run folder."""
+@pytest.mark.parametrize("kind, lidar", [("coarse", "vlp-16"), ("fine", "os1-128")])
+def test_train_dg_whole_scan_choices_train_that_choice_alone_on_their_lidars_scans(tmp_path, kind, lidar):
+    """--fill-choice coarse / fine: a VLP-16 / OS1-128 tree of depthmt synth (scans and annotated depth) trains
+    DG's coarse-ring / fine-ring choice and nothing else; scans of another LiDAR (a HDL-64E's) are refused in
+    one line, before any run folder."""
     from depthcli.synth import generate
 
     config = dataclasses.replace(PRESETS["tiny"], dg_input="snap")
     torch.manual_seed(0)
     start = DepthModel(config).state_dict()
     save_checkpoint(tmp_path / "snap.pt", config, start)
-    generate(tmp_path / "vlp", scenes=1, frames=2, seed=5, layout="kitti", workers=1, preview=False, lidar="vlp-16")
-    args = ["train-dg", "--weights", str(tmp_path / "snap.pt"), "--fill-choice", "coarse", "--steps", "3", "-b", "2",
+    generate(tmp_path / "sim", scenes=1, frames=2, seed=5, layout="kitti", workers=1, preview=False, lidar=lidar)
+    args = ["train-dg", "--weights", str(tmp_path / "snap.pt"), "--fill-choice", kind, "--steps", "3", "-b", "2",
             "--crop", "32x64", "--lr", "1e-2", "--device", "cpu", "-q"]
-    result = CliRunner().invoke(main, args + ["--scans", str(tmp_path / "vlp" / "kitti_raw"), "--annotated",
-                                              str(tmp_path / "vlp" / "kitti"), "--out", str(tmp_path / "run")])
+    result = CliRunner().invoke(main, args + ["--scans", str(tmp_path / "sim" / "kitti_raw"), "--annotated",
+                                              str(tmp_path / "sim" / "kitti"), "--out", str(tmp_path / "run")])
     assert result.exit_code == 0, result.output
     trained = read_checkpoint(tmp_path / "run" / "final.pt", read_sidecar(tmp_path / "run" / "final.pt"))
-    assert trained["config"]["dg_coarse_choice"] == 12
-    assert trained["config"]["dg_choice"] == trained["config"]["dg_ring_choice"] == 0
+    assert trained["config"][f"dg_{kind}_choice"] == 12
+    others = {"dg_choice", "dg_ring_choice", "dg_coarse_choice", "dg_fine_choice"} - {f"dg_{kind}_choice"}
+    assert all(trained["config"][field] == 0 for field in others)
     assert all(torch.equal(trained["model"][k], start[k]) for k in start)  # SG and DG, BatchNorm statistics too
-    assert trained["model"]["dg.coarse_choice.weights.weight"].abs().sum() > 0  # it stepped
-    # a HDL-64E tree's scans are not coarse rings; without --annotated the option is refused as well
+    assert trained["model"][f"dg.{kind}_choice.weights.weight"].abs().sum() > 0  # it stepped
+    # a HDL-64E tree's scans are neither; without --annotated the option is refused as well
     _annotated_tree(tmp_path / "hdl", 9.0)
     result = CliRunner().invoke(main, args + ["--scans", str(tmp_path / "hdl" / "kitti_raw"), "--annotated",
                                               str(tmp_path / "hdl" / "kitti"), "--out", str(tmp_path / "hdl_run")])
     assert result.exit_code != 0 and "no scan under --scans is one" in result.output
     assert "Traceback" not in result.output and not (tmp_path / "hdl_run").exists()
-    result = CliRunner().invoke(main, args + ["--scans", str(tmp_path / "vlp" / "kitti_raw"), "--out", str(tmp_path / "x")])
-    assert result.exit_code == 2 and "--fill-choice coarse trains on annotated depth" in result.output
+    result = CliRunner().invoke(main, args + ["--scans", str(tmp_path / "sim" / "kitti_raw"), "--out", str(tmp_path / "x")])
+    assert result.exit_code == 2 and f"--fill-choice {kind} trains on annotated depth" in result.output

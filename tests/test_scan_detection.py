@@ -164,42 +164,47 @@ def test_rings_that_drift_across_rows_are_not_denser_depth(scan_and_truth):
     assert denser_than_rings(maps).tolist() == [False, True]
 
 
-def test_the_coarse_choice_runs_on_a_coarse_lidars_whole_scan_only(tmp_path, scan_and_truth, tiny_weights, tiny_model,
-                                                                   tiny_config):
-    """DG's coarse-ring choice (ModelConfig.dg_coarse_choice): after the column brackets, on whole scans that
-    do not look like a HDL-64E's (the VLP-16's), in completion_fills and in complete alike."""
+@pytest.mark.parametrize("kind, lidar", [("coarse", "vlp-16"), ("fine", "os1-128")])
+def test_the_whole_scan_choices_run_on_their_lidars_whole_scans_only(tmp_path, scan_and_truth, tiny_weights, tiny_model,
+                                                                     tiny_config, kind, lidar):
+    """DG's coarse-ring choice (ModelConfig.dg_coarse_choice) on whole scans that neither look like a HDL-64E's
+    nor lie on fine rings (the VLP-16's), its fine-ring choice (dg_fine_choice) on those of fine rings (the
+    OS1-128's): after the column brackets, in completion_fills and in complete alike, and nowhere else."""
     import dataclasses
 
-    from depthcli.fills import chosen_fill, coarse_rings
+    from depthcli.fills import chosen_fill, coarse_rings, fine_rings
     from depthcli.models import DepthModel, FillChoice
     from depthcli.weights import save_checkpoint
 
     scan, truth = scan_and_truth
-    generate(tmp_path / "vlp", scenes=1, frames=1, seed=5, layout="kitti", workers=1, preview=False, lidar="vlp-16")
-    coarse = io.read_kitti_depth(next((tmp_path / "vlp" / VAL / "velodyne_raw").glob("*.png")))
-    maps = torch.from_numpy(np.stack([scan, coarse, _share(scan, 0.5), _share(coarse, 0.5), _share(truth, 0.25)]))[:, None]
-    assert coarse_rings(maps).tolist() == [False, True, False, False, False]
+    generate(tmp_path / "sim", scenes=1, frames=1, seed=5, layout="kitti", workers=1, preview=False, lidar=lidar)
+    other = io.read_kitti_depth(next((tmp_path / "sim" / VAL / "velodyne_raw").glob("*.png")))
+    maps = torch.from_numpy(np.stack([scan, other, _share(scan, 0.5), _share(other, 0.5), _share(truth, 0.25)]))[:, None]
+    detector, absent = (coarse_rings, fine_rings) if kind == "coarse" else (fine_rings, coarse_rings)
+    assert detector(maps).tolist() == [False, True, False, False, False]
+    assert not absent(maps).any()
     torch.manual_seed(3)
     choice = FillChoice(4)
     torch.nn.init.normal_(choice.weights.weight, std=0.5)
     weights = [w.detach() for w in choice.weight_list()]
     dense = torch.full_like(maps, 7.0)
     with torch.no_grad():
-        plain, chosen = completion_fills(maps, dense), completion_fills(maps, dense, coarse_choice=weights)
+        plain, chosen = completion_fills(maps, dense), completion_fills(maps, dense, **{f"{kind}_choice": weights})
         assert torch.equal(chosen[1], chosen_fill(maps[1:2], plain[1:2], weights)[0])
+        wrong = completion_fills(maps, dense, **{f"{'fine' if kind == 'coarse' else 'coarse'}_choice": weights})
     assert not torch.equal(chosen[1], plain[1])
-    assert torch.equal(chosen[[0, 2, 3, 4]], plain[[0, 2, 3, 4]])
-    # complete with weights that hold such a choice: the same on the VLP-16's scan, nothing else changes
-    config = dataclasses.replace(tiny_config, dg_coarse_choice=4)
+    assert torch.equal(chosen[[0, 2, 3, 4]], plain[[0, 2, 3, 4]]) and torch.equal(wrong, plain)
+    # complete with weights that hold such a choice: the same on that LiDAR's scan, nothing else changes
+    config = dataclasses.replace(tiny_config, **{f"dg_{kind}_choice": 4})
     model = DepthModel(config)
-    model.load_state_dict({**tiny_model.state_dict(), **{f"dg.coarse_choice.{k}": v for k, v in choice.state_dict().items()}})
-    save_checkpoint(tmp_path / "coarse.pt", config, model.state_dict())
+    model.load_state_dict({**tiny_model.state_dict(), **{f"dg.{kind}_choice.{k}": v for k, v in choice.state_dict().items()}})
+    save_checkpoint(tmp_path / "choice.pt", config, model.state_dict())
     kwargs = dict(device="cpu", precision="fp32")
-    with_choice = complete([coarse, scan], weights=str(tmp_path / "coarse.pt"), **kwargs)
-    without = complete([coarse, scan], weights=str(tiny_weights), **kwargs)
-    answer = complete(coarse, weights=str(tiny_weights), keep_input=False, **kwargs)  # what the choice is given
-    expected = chosen_fill(torch.from_numpy(coarse)[None, None], torch.from_numpy(answer)[None, None], weights)[0, 0]
+    with_choice = complete([other, scan], weights=str(tmp_path / "choice.pt"), **kwargs)
+    without = complete([other, scan], weights=str(tiny_weights), **kwargs)
+    answer = complete(other, weights=str(tiny_weights), keep_input=False, **kwargs)  # what the choice is given
+    expected = chosen_fill(torch.from_numpy(other)[None, None], torch.from_numpy(answer)[None, None], weights)[0, 0]
     expected = expected.numpy()
-    np.testing.assert_allclose(with_choice[0], np.where(coarse > 0, coarse, expected), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(with_choice[0], np.where(other > 0, other, expected), rtol=1e-5, atol=1e-5)
     assert not np.allclose(with_choice[0], without[0])
     np.testing.assert_array_equal(with_choice[1], without[1])

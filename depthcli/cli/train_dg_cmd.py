@@ -71,14 +71,15 @@ _TO_FIELD = {"crop": ("crop_hw", _crop), "ring_steps": ("ring_steps", _ints)}
               help="Share of the scan splits of frames with --annotated depth that are scored on it at every pixel "
                    "the input does not measure (between the rings too), not on the held-out returns alone. "
                    "With synthetic annotated depth it cost accuracy on real scans (docs/training.md).")
-@click.option("--fill-choice", type=click.Choice(("denser", "rings", "coarse")), default=None,
+@click.option("--fill-choice", type=click.Choice(("denser", "rings", "coarse", "fine")), default=None,
               help="Train only one of DG's learned per-pixel choices among its answer and the classical fills (DG "
                    "itself unchanged). denser: on depth denser than a scan (needs --annotated; each sample a random "
                    "5-50 % of a frame's annotated depth in, the rest the target; --val-dir folders are then scored "
                    "with 25 % of their ground truth in); rings: on random subsets of a scan (each sample a random "
                    "10-70 % of a scan's returns in, the held-out returns the target); coarse: on whole scans of a "
                    "LiDAR whose returns lie pixels apart along its rings, as a VLP-16's (needs --annotated; each "
-                   "sample a frame's whole scan in, after the column brackets, its annotated depth the target).")
+                   "sample a frame's whole scan in, after the column brackets, its annotated depth the target); fine: "
+                   "the same on whole scans of a LiDAR whose rings lie a few rows apart, as a 128-beam one's.")
 @click.option("--val-dir", "val_dirs", type=click.Path(path_type=Path, exists=True, file_okay=False), multiple=True,
               help="Folders in the val_selection_cropped layout to score (RMSE / MAE mm) during training; repeatable.")
 @click.option("--val-every", type=click.IntRange(min=1), default=_DEFAULTS["val_every"], show_default=True)
@@ -104,12 +105,13 @@ def train_dg_cmd(raw_roots, annotated, out, config_file, weights, val_dirs, devi
       depthmt train-dg --scans my_raw/ --out runs/dg --resume auto     continue a run
       depthmt train-dg --scans T/kitti_raw --annotated T/kitti --weights W --fill-choice denser --out runs/choice
       depthmt train-dg --scans V/kitti_raw --annotated V/kitti --fill-choice coarse --out runs/vlp   (V: a VLP-16 tree)
+      depthmt train-dg --scans O/kitti_raw --annotated O/kitti --fill-choice fine --out runs/os1     (O: an OS1-128 tree)
       depthmt complete my_scans/ -o dense/ --weights runs/dg/final.pt
     """
     from ..train.scan_config import ScanConfig
 
     cfg = run_config(ScanConfig, config_file, out, flags, _TO_FIELD)  # checked before torch loads
-    if cfg.fill_choice in ("denser", "coarse") and not annotated:
+    if cfg.fill_choice in ("denser", "coarse", "fine") and not annotated:
         raise click.UsageError(f"--fill-choice {cfg.fill_choice} trains on annotated depth: give --annotated "
                                "KITTI_ROOT (a depth-completion root with data_depth_annotated/)")
     from ..train.scans import train_dg_on_scans

@@ -26,9 +26,11 @@ DENSE_TARGETS = ("returns", "input")
 TRAINED_DG_INPUTS = tuple(d for d in DG_INPUTS if d != "sparse")
 #: channels of the fill choice ``--fill-choice`` adds to weights that have none (``ModelConfig.dg_choice``)
 FILL_CHOICE_WIDTH = 12
-#: ``--fill-choice``: train DG itself (""), or its fill choice on denser depth, on random subsets of a scan or on
-#: whole scans of coarse rings
-FILL_CHOICES = ("", "denser", "rings", "coarse")
+#: ``--fill-choice``: train DG itself (""), or its fill choice on denser depth, on random subsets of a scan, on
+#: whole scans of coarse rings or on whole scans of fine rings
+FILL_CHOICES = ("", "denser", "rings", "coarse", "fine")
+#: the fill choices that take a frame's whole scan (after the column brackets), its annotated depth the target
+WHOLE_SCAN_CHOICES = ("coarse", "fine")
 #: the share of each val folder's ground truth a fill-choice run is scored with as the input
 FILL_CHOICE_VAL_SHARE = 0.25
 #: allowed values of ScanConfig's numeric fields (each element of a tuple)
@@ -75,7 +77,8 @@ class ScanConfig(RunConfig):
         returns in, the held-out returns the target; no ground truth needed), or ``"coarse"``,
         the choice on whole scans of coarse rings (``fills.coarse_rings``: every sample a frame's
         whole scan in, after the column brackets, its annotated depth the target; only such scans
-        are used).
+        are used), or ``"fine"``, the same on whole scans of fine rings (``fills.fine_rings``: a
+        128-beam LiDAR's).
     """
 
 

@@ -46,7 +46,7 @@ import torch
 from ..config import ModelConfig
 from ..data import DepthSample, index_val_selection
 from ..eigen import project_points, projection_matrix
-from ..fills import coarse_rings, completion_fills, row_fills
+from ..fills import coarse_rings, completion_fills, fine_rings, row_fills
 from ..errors import DataError, InputError
 from ..evaluate import evaluate_completion
 from ..inference import DepthPredictor, build_model, pick_device
@@ -57,7 +57,7 @@ from ..transforms import crop_to, pad_to_stride, rgb_to_tensor
 from ..weights import load_resolved, save_checkpoint
 from . import losses
 from . import run_folder as run
-from .scan_config import FILL_CHOICE_VAL_SHARE, FILL_CHOICE_WIDTH, SCAN_CONFIG_NAME, ScanConfig
+from .scan_config import FILL_CHOICE_VAL_SHARE, FILL_CHOICE_WIDTH, SCAN_CONFIG_NAME, WHOLE_SCAN_CHOICES, ScanConfig
 
 #: SG answers kept for SG-output samples (a frame's answer is reused; beyond this many, the oldest go)
 SG_CACHE_FRAMES = 512
@@ -238,9 +238,9 @@ def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cach
     Each frame has ``CHOICE_DRAWS`` inputs drawn from a generator seeded by ``(cfg.seed, scan
     number, draw)``: for ``fill_choice="denser"`` an ``accumulated_keep`` share of its annotated
     depth (the rest of it the target), for ``"rings"`` a ``ring_keep`` share of its scan's returns
-    (the held-out returns the target), for ``"coarse"`` the whole scan (one input a frame; its
+    (the held-out returns the target), for ``"coarse"`` and ``"fine"`` the whole scan (one input a frame; its
     annotated depth the target). DG answers each on the whole frame (padded as ``complete`` pads it; DG is frozen): DG on a crop
-    alone would answer otherwise than ``complete`` does; for ``"coarse"`` with the fills ``complete``
+    alone would answer otherwise than ``complete`` does; for those two with the fills ``complete``
     puts on it before that choice (:func:`~depthcli.fills.completion_fills` with DG's other choices). Every answer is kept (~3.7 MB an
     input at KITTI's size, both maps). A sample is a random ``crop_hw`` crop of the frame's band
     with ``CHOICE_MARGIN_PX`` more on each side, where the frame has them: the fills the choice
@@ -252,13 +252,13 @@ def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cach
     @torch.no_grad()
     def sample(number: int, scan: Scan, rng: np.random.Generator) -> ChoiceSample:
         draw = int(rng.integers(CHOICE_DRAWS))
-        draw = 0 if cfg.fill_choice == "coarse" else draw  # one input a frame: its whole scan
+        draw = 0 if cfg.fill_choice in WHOLE_SCAN_CHOICES else draw  # one input a frame: its whole scan
         if (number, draw) not in cache:
             made = np.random.default_rng([cfg.seed, number, draw])
             if cfg.fill_choice == "denser":
                 truth = _annotated_depth(scan, gt_cache)
                 keep = (truth > 0) & (made.random(truth.shape) < made.uniform(*cfg.accumulated_keep))
-            elif cfg.fill_choice == "coarse":
+            elif cfg.fill_choice in WHOLE_SCAN_CHOICES:
                 truth = scan_map(scan)
                 keep = truth > 0
             else:  # a random share of the scan's returns in, the rest held out
@@ -267,7 +267,7 @@ def dg_answers(model: DepthModel, device: torch.device, cfg: ScanConfig, gt_cach
             source = np.where(keep, truth, 0.0).astype(np.float32)
             padded, size = pad_to_stride(torch.from_numpy(source)[None, None], model.config.stride, "zeros")
             answer = crop_to(model.complete(padded.to(device)), size)
-            if cfg.fill_choice == "coarse":  # as complete gives it to that choice
+            if cfg.fill_choice in WHOLE_SCAN_CHOICES:  # as complete gives it to that choice
                 given = torch.from_numpy(source)[None, None].to(device)
                 answer = completion_fills(given, answer.float(), *[None if c is None else c.weight_list()
                                                                     for c in (model.dg.choice, model.dg.ring_choice)],
@@ -353,9 +353,15 @@ def starting_model(init: str | None, dg_input: str | None = None) -> tuple[Depth
     return convert_dg(config, state, dg_input), str(resolved.path)
 
 
+#: a whole-scan ``--fill-choice`` -> (the detector of its scans, what they are, how to make some)
+WHOLE_SCAN_KINDS = {
+    "coarse": (coarse_rings, "returns pixels apart along each ring, as a VLP-16's or VLP-32C's",
+               "depthmt synth --lidar vlp-16"),
+    "fine": (fine_rings, "rings a few rows apart on the road, as a 128-beam LiDAR's", "depthmt synth --lidar os1-128"),
+}
 #: ``--fill-choice`` kind -> (its ModelConfig field, its DenseGenerator attribute)
 CHOICE_PARTS = {"denser": ("dg_choice", "choice"), "rings": ("dg_ring_choice", "ring_choice"),
-                "coarse": ("dg_coarse_choice", "coarse_choice")}
+                "coarse": ("dg_coarse_choice", "coarse_choice"), "fine": ("dg_fine_choice", "fine_choice")}
 
 
 def fill_choice_of(model: DepthModel, kind: str) -> "torch.nn.Module | None":
@@ -458,7 +464,8 @@ def scan_step(state: ScanRun, cfg: ScanConfig, step: int, pairs: list[tuple[np.n
     target = torch.from_numpy(np.stack([p[-1] for p in pairs]))[:, None].to(device)
     if cfg.fill_choice:  # DG's answer with the fills before the choice, as complete gives it to the choice
         answer = torch.from_numpy(np.stack([p.answer for p in pairs]))[:, None].to(device)
-        given = answer if cfg.fill_choice == "coarse" else row_fills(source, answer)  # coarse: fills made per frame
+        # the whole-scan choices' fills were made per frame
+        given = answer if cfg.fill_choice in WHOLE_SCAN_CHOICES else row_fills(source, answer)
         chosen = fill_choice_of(state.model, cfg.fill_choice)(source, given)
         loss = losses.scan_loss(chosen, source, target, 0.0, cfg.loss)
     else:
@@ -498,17 +505,17 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     run.claim(out, checkpoint is not None, overwrite, resume is not None)  # a run is never replaced unasked
     where = pick_device(device)
     scans = load_scans(raw_roots, annotated)
-    if cfg.fill_choice in ("denser", "coarse"):
+    if cfg.fill_choice in ("denser",) + WHOLE_SCAN_CHOICES:
         scans = [scan for scan in scans if scan.annotated is not None]
         if not scans:
             raise DataError(f"--fill-choice {cfg.fill_choice} trains on annotated depth: no scan under --scans has a "
                             "frame in an --annotated root; give the KITTI depth-completion root(s) of those frames")
-    if cfg.fill_choice == "coarse":
-        scans = [scan for scan in scans if bool(coarse_rings(torch.from_numpy(scan_map(scan))[None, None])[0])]
+    if cfg.fill_choice in WHOLE_SCAN_CHOICES:
+        detector, what, example = WHOLE_SCAN_KINDS[cfg.fill_choice]
+        scans = [scan for scan in scans if bool(detector(torch.from_numpy(scan_map(scan))[None, None])[0])]
         if not scans:
-            raise DataError("--fill-choice coarse trains the choice complete puts on whole scans of coarse rings "
-                            "(returns pixels apart along each ring, as a VLP-16's or VLP-32C's): no scan under --scans "
-                            "is one; give such scans (depthmt synth --lidar vlp-16)")
+            raise DataError(f"--fill-choice {cfg.fill_choice} trains the choice complete puts on whole scans of "
+                            f"{cfg.fill_choice} rings ({what}): no scan under --scans is one; give such scans ({example})")
     if any(s.shape[0] < cfg.crop_hw[0] or s.shape[1] < cfg.crop_hw[1] for s in scans):
         raise DataError(f"--crop {cfg.crop_hw[0]}x{cfg.crop_hw[1]} is larger than some scans' images")
     state, init_path, start_step = _start(cfg, init, checkpoint, where)
