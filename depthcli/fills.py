@@ -533,6 +533,13 @@ def fine_rings(sparse: torch.Tensor, rows_apart: int = FINE_RING_ROWS, share_abo
     ``complete`` treats it as a scan (whether or not it :func:`looks_like_scan`: an OS1-128's returns lie
     1-2 px apart along its rings, on the 2 px test's edge) and DG's fine-ring fill choice runs on it
     after the column brackets. A ``B`` bool tensor."""
+    return whole_rings(sparse) & close_rings(sparse, rows_apart, share_above)
+
+
+def close_rings(sparse: torch.Tensor, rows_apart: int = FINE_RING_ROWS, share_above: float = FINE_RING_SHARE
+                 ) -> torch.Tensor:
+    """Per map, :func:`fine_rings`' test of the rows between rings alone (for maps known to be
+    :func:`whole_rings`, whose test it then spares). A ``B`` bool tensor."""
     valid = (sparse > 0).to(sparse.dtype)
     near = F.pad(F.max_pool2d(valid, (1, 3), stride=1, padding=(0, 1)), [0, 0, rows_apart, 0])
     height = valid.shape[-2]
@@ -543,7 +550,7 @@ def fine_rings(sparse: torch.Tensor, rows_apart: int = FINE_RING_ROWS, share_abo
     counted = valid * (rows * 4 >= (rows.amax(dim=-2, keepdim=True) + 1) * 3).to(valid.dtype)  # the bottom quarter
     count = counted.sum(dim=(1, 2, 3))
     share = (counted * above).sum(dim=(1, 2, 3)) / count.clamp(min=1.0)
-    return whole_rings(sparse) & (share >= share_above) & (count > 0)
+    return (share >= share_above) & (count > 0)
 
 
 def coarse_rings(sparse: torch.Tensor) -> torch.Tensor:
@@ -553,7 +560,7 @@ def coarse_rings(sparse: torch.Tensor) -> torch.Tensor:
     and DG's coarse-ring fill choice runs. A ``B`` bool tensor."""
     (row_share, column_share, count), on_rings, whole_share = _ring_runs(sparse, RINGS_ROW_OVER_COLUMN)
     scan = _scan_like(row_share, column_share, count, SCAN_ROW_NEIGHBOURS, SCAN_COLUMN_NEIGHBOURS)
-    return on_rings & (whole_share >= WHOLE_RING_NEIGHBOURS_3PX) & ~scan & ~fine_rings(sparse)
+    return on_rings & (whole_share >= WHOLE_RING_NEIGHBOURS_3PX) & ~scan & ~close_rings(sparse)  # not fine_rings
 
 
 def row_fills(sparse: torch.Tensor, dense: torch.Tensor, max_span_px: int = BRACKET_SPAN_PX,
@@ -787,14 +794,14 @@ def completion_fills(sparse: torch.Tensor, dense: torch.Tensor, choice: list[tor
     with DG's coarse-ring choice on those others (:func:`coarse_rings`; ``coarse_choice``: its weights),
     with its fine-ring choice on fine rings (``fine_choice``), where DG has them; ``choice_median``: as
     :func:`classical_fills`'."""
-    fine = fine_rings(sparse).view(-1, 1, 1, 1)
+    rings = whole_rings(sparse).view(-1, 1, 1, 1)
+    fine = rings & close_rings(sparse).view(-1, 1, 1, 1)  # fine_rings, whole_rings computed once
     scan = looks_like_scan(sparse).view(-1, 1, 1, 1) | fine
     filled = torch.where(scan, dense, classical_fills(sparse, dense, choice=choice, ring_choice=ring_choice,
                                                       choice_median=choice_median))
     reach = torch.where(scan, torch.full_like(sparse[:, :, :1, :1], float(scan_rows)),
                         torch.full_like(sparse[:, :, :1, :1], float(coarse_rows)))
     held = column_bracket(sparse, filled, rows=max(scan_rows, coarse_rows), reach=reach)
-    rings = whole_rings(sparse).view(-1, 1, 1, 1)
     if coarse_choice is not None:
         held = torch.where(rings & ~scan, chosen_fill(sparse, held, coarse_choice), held)
     if fine_choice is not None:

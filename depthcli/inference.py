@@ -21,7 +21,7 @@ from torch import nn
 from .config import ModelConfig
 from .errors import DepthmtError
 from .fills import (COARSE_RING_ROWS, COLUMN_BRACKET_ROWS, chosen_fill, classical_fills, column_bracket,
-                    fine_rings, looks_like_scan, whole_rings)
+                    close_rings, looks_like_scan, whole_rings)
 from .framing import Framing
 from .imgproc import resize_depth, resize_rgb
 from .inputs import as_arrays, as_rgb, as_sparse
@@ -277,12 +277,13 @@ def _filled(sparse: torch.Tensor, dense: np.ndarray, bracket: bool, choice: nn.M
     sparse = sparse.to(next((given[0].device for given in weights if given is not None), sparse.device))
     with torch.inference_mode():
         out = _as_map(dense).to(sparse.device)
-        fine = bool(fine_rings(sparse)[0])
+        rings = bool(whole_rings(sparse)[0])
+        fine = rings and bool(close_rings(sparse)[0])  # fine_rings, whole_rings computed once
         scan = fine or bool(looks_like_scan(sparse)[0])
         if bracket or not scan:
             out = classical_fills(sparse, out, skip_unused=True, choice=weights[0], ring_choice=weights[1],
                                   choice_median=choice_median)
-        if bool(whole_rings(sparse)[0]):
+        if rings:
             out = column_bracket(sparse, out, rows=COLUMN_BRACKET_ROWS if scan else COARSE_RING_ROWS)
             chosen = weights[3] if fine else weights[2] if not scan else None
             if chosen is not None:
