@@ -183,9 +183,9 @@ class DepthPredictor:
             InputError: an unreadable or malformed image, a focal length that is not positive or
                 maps to an unusable size, or a camera height no car has.
         """
+        camera_height = check_camera_height(camera_height, "camera_height")  # before reading any input
         single, rgbs = as_arrays(rgbs, as_rgb)
         focals, rows = _per_image(fx, len(rgbs), "focal lengths"), _per_image(cy, len(rgbs), "principal points")
-        camera_height = check_camera_height(camera_height, "camera_height")
         crops: list[np.ndarray] = []
         plans: list[tuple[Framing | None, int, int]] = []  # per image: framing, first crop, crop count
         for rgb, focal, row in zip(rgbs, focals, rows):
