@@ -7,7 +7,8 @@ from pathlib import Path
 import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from ..train.scan_config import DENSE_TARGETS, SCAN_LOSSES, TRAINED_DG_INPUTS, defaults
+from ..train.scan_config import (DENSE_TARGETS, FILL_CHOICES, SCAN_LOSSES, TRAINED_DG_INPUTS, WHOLE_SCAN_CHOICES,
+                                 defaults)
 from .common import console, handle_errors, run_config
 from .train_cmd import _crop
 
@@ -71,7 +72,7 @@ _TO_FIELD = {"crop": ("crop_hw", _crop), "ring_steps": ("ring_steps", _ints)}
               help="Share of the scan splits of frames with --annotated depth that are scored on it at every pixel "
                    "the input does not measure (between the rings too), not on the held-out returns alone. "
                    "With synthetic annotated depth it cost accuracy on real scans (docs/training.md).")
-@click.option("--fill-choice", type=click.Choice(("denser", "rings", "coarse", "fine")), default=None,
+@click.option("--fill-choice", type=click.Choice([c for c in FILL_CHOICES if c]), default=None,
               help="Train only one of DG's learned per-pixel choices among its answer and the classical fills (DG "
                    "itself unchanged). denser: on depth denser than a scan (needs --annotated; each sample a random "
                    "5-50 % of a frame's annotated depth in, the rest the target; --val-dir folders are then scored "
@@ -111,7 +112,7 @@ def train_dg_cmd(raw_roots, annotated, out, config_file, weights, val_dirs, devi
     from ..train.scan_config import ScanConfig
 
     cfg = run_config(ScanConfig, config_file, out, flags, _TO_FIELD)  # checked before torch loads
-    if cfg.fill_choice in ("denser", "coarse", "fine") and not annotated:
+    if cfg.fill_choice in ("denser",) + WHOLE_SCAN_CHOICES and not annotated:
         raise click.UsageError(f"--fill-choice {cfg.fill_choice} trains on annotated depth: give --annotated "
                                "KITTI_ROOT (a depth-completion root with data_depth_annotated/)")
     from ..train.scans import train_dg_on_scans

@@ -505,7 +505,7 @@ def train_dg_on_scans(cfg: ScanConfig, raw_roots: tuple[Path, ...], init: str | 
     run.claim(out, checkpoint is not None, overwrite, resume is not None)  # a run is never replaced unasked
     where = pick_device(device)
     scans = load_scans(raw_roots, annotated)
-    if cfg.fill_choice in ("denser",) + WHOLE_SCAN_CHOICES:
+    if cfg.fill_choice in ("denser",) + WHOLE_SCAN_CHOICES:  # these train on annotated depth
         scans = [scan for scan in scans if scan.annotated is not None]
         if not scans:
             raise DataError(f"--fill-choice {cfg.fill_choice} trains on annotated depth: no scan under --scans has a "
